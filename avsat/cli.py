@@ -1,0 +1,97 @@
+"""The ``avsat`` command."""
+
+import argparse
+import sys
+
+import numpy as np
+
+from . import __version__, scenarios
+
+__all__ = ["main"]
+
+
+def _df_command(args, out):
+    model = scenarios.default_model(accel=True, velocity=True)
+    sats = (("accel", model.accel_saturation, "m/s^2"),
+            ("velocity", model.velocity_saturation, "m/s"))
+    print(f"# avsat {__version__}: seed default model {model!r}", file=out)
+    print("\n## Describing functions N(B) against input amplitude B", file=out)
+    for label, sat, unit in sats:
+        amplitudes = np.linspace(0, args.max_ratio * sat.linear_amplitude,
+                                 args.amplitudes)
+        print(f"\n{label} saturation, limits [{sat.lower:g}, {sat.upper:g}] {unit}",
+              file=out)
+        print(f"{'B [' + unit + ']':>14} {'B/bound':>8} {'N(B)':>9} "
+              f"{'dN/dB':>10} {'regime':>7}", file=out)
+        for amp, gain, slope, regime in zip(
+                amplitudes, sat.describing_function(amplitudes),
+                sat.describing_function_derivative(amplitudes),
+                sat.regime(amplitudes), strict=True):
+            print(f"{amp:14.3f} {amp / sat.linear_amplitude:8.3f} {gain:9.5f} "
+                  f"{slope:10.5f} {regime:>7}", file=out)
+    freq = np.linspace(args.fmin, args.fmax, args.frequencies)
+    response = model.linear_frequency_response(2 * np.pi * freq)
+    print("\n## Linear frequency response T(jw) = p / p_lead (no limits)", file=out)
+    print(f"{'f [Hz]':>8} {'w [rad/s]':>10} {'|T|':>9} {'angle T [deg]':>14}",
+          file=out)
+    phase = np.degrees(np.unwrap(np.angle(response)))
+    for f, value, ph in zip(freq, response, phase, strict=True):
+        print(f"{f:8.3f} {2 * np.pi * f:10.4f} {abs(value):9.5f} {ph:14.3f}",
+              file=out)
+    return 0
+
+
+def _positive_float(text):
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _count(text):
+    value = int(text)
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"must be >= 2, got {text}")
+    return value
+
+
+def build_parser():
+    """The argument parser (exposed for documentation and tests)."""
+    parser = argparse.ArgumentParser(
+        prog="avsat",
+        description="Nonlinear oscillatory response of automated-vehicle "
+                    "car-following with acceleration and speed limits.")
+    parser.add_argument("--version", action="version",
+                        version=f"avsat {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    df = sub.add_parser(
+        "df", help="tables of the saturation DFs and the linear response",
+        description="Print, for the seed's default model (tau=1 s, kd=1, kv=2; "
+                    "a in [-5, 5] m/s^2, oscillatory speed in [-10, 10] m/s), the "
+                    "describing functions of both saturations against input "
+                    "amplitude and the linear frequency response.")
+    df.add_argument("--amplitudes", type=_count, default=13,
+                    help="number of amplitudes per table (default 13)")
+    df.add_argument("--max-ratio", type=_positive_float, default=4.0,
+                    help="largest amplitude over the bound (default 4)")
+    df.add_argument("--fmin", type=_positive_float, default=0.01,
+                    help="lowest frequency [Hz] (default 0.01)")
+    df.add_argument("--fmax", type=_positive_float, default=0.5,
+                    help="highest frequency [Hz] (default 0.5)")
+    df.add_argument("--frequencies", type=_count, default=50,
+                    help="number of frequencies (default 50)")
+    df.set_defaults(handler=_df_command)
+    return parser
+
+
+def main(argv=None, out=None):
+    """Entry point of the ``avsat`` command; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "fmin", 0) >= getattr(args, "fmax", 1):
+        parser.error("--fmin must be below --fmax")
+    return args.handler(args, out or sys.stdout)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

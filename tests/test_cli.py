@@ -1,0 +1,54 @@
+"""Tests of avsat.cli."""
+
+import io
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from avsat.cli import main
+from avsat.scenarios import default_model
+
+
+def run(argv):
+    out = io.StringIO()
+    status = main(argv, out=out)
+    return status, out.getvalue()
+
+
+def test_df_prints_tables_that_match_the_library():
+    status, text = run(["df", "--amplitudes", "5", "--frequencies", "4"])
+    assert status == 0
+    assert "accel saturation, limits [-5, 5] m/s^2" in text
+    assert "velocity saturation, limits [-10, 10] m/s" in text
+    model = default_model()
+    rows = [line.split() for line in text.splitlines()
+            if line.strip() and line.split()[0] in {"0.010", "0.500"}]
+    assert len(rows) == 2
+    for row in rows:
+        w = float(row[1])
+        np.testing.assert_allclose(float(row[2]),
+                                   abs(model.linear_frequency_response(w)),
+                                   rtol=0, atol=1e-5)
+    # B = 2 * bound: N = 0.60900 for a symmetric saturation.
+    assert "0.60900" in text
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["df", "--amplitudes", "1"], "must be >= 2"),
+    (["df", "--fmin", "-1"], "must be > 0"),
+    (["df", "--fmin", "0.4", "--fmax", "0.1"], "--fmin must be below --fmax"),
+    ([], "required"),
+])
+def test_bad_arguments(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_console_script_help():
+    done = subprocess.run([sys.executable, "-m", "avsat.cli", "df", "--help"],
+                          capture_output=True, text=True, check=True)
+    assert "describing functions" in done.stdout
