@@ -1,0 +1,103 @@
+"""Fan grid computations out over any `concurrent.futures.Executor`.
+
+Every grid computation in avsat takes ``executor=``. The grid's points are
+split into contiguous chunks, each chunk is computed by a top-level (hence
+picklable) function, and the results are put back in order. Each point's
+result depends only on that point, never on which chunk it fell in, so a run
+with an executor is identical, bit for bit, to the serial run.
+
+A `concurrent.futures.ProcessPoolExecutor` uses the cores of one machine. For
+a cluster, pass ``dask.distributed.Client(...).get_executor()`` (install the
+``avsat[distributed]`` extra); dask is never required.
+"""
+
+import os
+
+import numpy as np
+
+__all__ = ["map_chunks", "split_chunks"]
+
+
+def split_chunks(n_items, *, executor=None, chunk_size=None):
+    """Slices that cut ``range(n_items)`` into contiguous chunks.
+
+    Parameters
+    ----------
+    n_items : int
+        Number of grid points.
+    executor : concurrent.futures.Executor, optional
+        When given and `chunk_size` is not, about four chunks per worker.
+    chunk_size : int, optional
+        Points per chunk.
+
+    Returns
+    -------
+    list of slice
+
+    Examples
+    --------
+    >>> split_chunks(10, chunk_size=4)
+    [slice(0, 4, None), slice(4, 8, None), slice(8, 10, None)]
+    """
+    if n_items <= 0:
+        return []
+    if chunk_size is None:
+        if executor is None:
+            chunk_size = n_items
+        else:
+            workers = getattr(executor, "_max_workers", None) or os.cpu_count() or 1
+            chunk_size = max(1, -(-n_items // (4 * workers)))
+    chunk_size = int(chunk_size)
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+    return [slice(start, min(start + chunk_size, n_items))
+            for start in range(0, n_items, chunk_size)]
+
+
+def map_chunks(function, arrays, *, executor=None, chunk_size=None, args=()):
+    """Apply ``function(*chunk_arrays, *args)`` to chunks of aligned 1-D arrays.
+
+    Parameters
+    ----------
+    function : callable
+        Top-level function (picklable for process pools). It receives the
+        chunk of each array in `arrays`, then `args`, and returns a list (or
+        1-D sequence) with one result per point of the chunk.
+    arrays : sequence of array_like
+        Aligned 1-D arrays of equal length: the flattened grid.
+    executor : concurrent.futures.Executor, optional
+        None runs serially in this process.
+    chunk_size : int, optional
+        Points per chunk; see `split_chunks`.
+    args : tuple, optional
+        Extra arguments passed to every call (e.g. the model).
+
+    Returns
+    -------
+    list
+        One result per point, in grid order.
+
+    Examples
+    --------
+    >>> from concurrent.futures import ThreadPoolExecutor
+    >>> with ThreadPoolExecutor(2) as pool:
+    ...     out = map_chunks(np.add, [np.arange(5), np.ones(5)], executor=pool,
+    ...                      chunk_size=2)
+    >>> [float(v) for v in out]
+    [1.0, 2.0, 3.0, 4.0, 5.0]
+    """
+    arrays = [np.asarray(a) for a in arrays]
+    n_items = len(arrays[0]) if arrays else 0
+    if any(len(a) != n_items for a in arrays):
+        raise ValueError("arrays must all have the same length")
+    slices = split_chunks(n_items, executor=executor, chunk_size=chunk_size)
+    if executor is None:
+        parts = [function(*(a[s] for a in arrays), *args) for s in slices]
+    else:
+        futures = [executor.submit(function, *(a[s] for a in arrays), *args)
+                   for s in slices]
+        parts = [future.result() for future in futures]
+    results = []
+    for part in parts:
+        results.extend(list(part))
+    return results

@@ -1,0 +1,40 @@
+"""Tests of avsat.parallel: chunked fan-out equals the serial run."""
+
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+
+import numpy as np
+import pytest
+
+from avsat.parallel import map_chunks, split_chunks
+
+
+def _square_plus(x, y, offset):
+    return list(x**2 + y + offset)
+
+
+def test_split_chunks():
+    assert split_chunks(0) == []
+    assert split_chunks(5) == [slice(0, 5)]
+    assert [s.stop - s.start for s in split_chunks(10, chunk_size=3)] == [3, 3, 3, 1]
+    with ThreadPoolExecutor(2) as pool:
+        assert len(split_chunks(80, executor=pool)) == 8
+    with pytest.raises(ValueError, match="chunk_size"):
+        split_chunks(4, chunk_size=0)
+
+
+def test_map_chunks_serial_thread_process_identical():
+    rng = np.random.default_rng(1)
+    x, y = rng.normal(size=101), rng.normal(size=101)
+    serial = map_chunks(_square_plus, [x, y], args=(0.5,))
+    with ThreadPoolExecutor(2) as pool:
+        threaded = map_chunks(_square_plus, [x, y], args=(0.5,), executor=pool)
+    with ProcessPoolExecutor(2) as pool:
+        processed = map_chunks(_square_plus, [x, y], args=(0.5,), executor=pool,
+                               chunk_size=7)
+    assert serial == threaded == processed
+    assert len(serial) == 101
+
+
+def test_map_chunks_length_mismatch():
+    with pytest.raises(ValueError, match="same length"):
+        map_chunks(_square_plus, [np.ones(3), np.ones(4)], args=(0,))
