@@ -11,9 +11,19 @@ from .model import CarFollowingModel
 
 __all__ = [
     "ACCEL_BOUND",
+    "ACCEL_RATIOS",
+    "BOTH_RATIOS",
+    "DF_CURVE_BOUNDS",
+    "MISJUDGED_ACCEL_AMPLITUDE",
+    "MISJUDGED_FREQUENCY_HZ",
+    "SENSITIVITY_FREQUENCY_HZ",
+    "SENSITIVITY_RATIO",
     "VELOCITY_BOUND",
+    "VELOCITY_RATIOS",
     "default_model",
     "frequency_grid_hz",
+    "misjudged_amplitude",
+    "misjudged_model",
 ]
 
 #: Symmetric acceleration bound of the seed's Section 6.1 [m/s^2].
@@ -54,3 +64,54 @@ def frequency_grid_hz(start=0.01, stop=0.5, num=50):
     if not 0 < start < stop:
         raise ValueError(f"need 0 < start < stop, got start={start}, stop={stop}")
     return np.linspace(start, stop, num)
+
+
+#: R / a_bound of the four panels of the control-saturation figure (seed 6.1).
+ACCEL_RATIOS = (0.1, 1.4, 2.7, 4.0)
+#: R / v~_bound of the four panels of the state-saturation figure (seed 6.1).
+VELOCITY_RATIOS = (0.1, 1.4, 2.7, 4.0)
+#: (R / a_bound, R / v~_bound) of the both-saturations figure (seed 6.3).
+#: With a_bound = 5 and v~_bound = 10 both ratios give the same R.
+BOTH_RATIOS = ((0.1, 0.05), (1.4, 0.7), (2.7, 1.35), (4.0, 2.0))
+
+#: Frequency range [Hz] and R / a_bound range of the sensitivity maps (seed 6.4).
+SENSITIVITY_FREQUENCY_HZ = (0.1, 0.5)
+SENSITIVITY_RATIO = (0.0, 8.0)
+
+#: a_max values [m/s^2] of the DF-curve figure (symmetric limits, seed 3.2).
+DF_CURVE_BOUNDS = (1.0, 2.0, 3.0, 5.0)
+
+#: The misjudged-string-stability example (seed 6.5): the leader oscillates
+#: with this acceleration amplitude [m/s^2] at this frequency [Hz].
+MISJUDGED_ACCEL_AMPLITUDE = 3.0
+MISJUDGED_FREQUENCY_HZ = 0.02
+
+
+def misjudged_model(**kwargs):
+    """The seed's linearly string-unstable truck (seed Section 6.5).
+
+    tau = 0.4 s, kd = 1 s^-2, kv = 0.4 s^-1 (k3 = -0.8 s^-1), |a| <= 1 m/s^2,
+    speeds in [0, 20] m/s around v_e = 10 m/s (v~ in [-10, 10] m/s).
+
+    Examples
+    --------
+    >>> misjudged_model().k3
+    -0.8
+    """
+    return CarFollowingModel(
+        1.0, 0.4, 0.4, accel_limits=(-1.0, 1.0),
+        velocity_limits=(-VELOCITY_BOUND, VELOCITY_BOUND), **kwargs)
+
+
+def misjudged_amplitude():
+    """Leader amplitude R = a_p / w^2 [m] of the misjudged example, 189.98 m.
+
+    The seed holds this R over the whole frequency range.
+
+    Examples
+    --------
+    >>> round(misjudged_amplitude(), 2)
+    189.98
+    """
+    omega = 2 * np.pi * MISJUDGED_FREQUENCY_HZ
+    return MISJUDGED_ACCEL_AMPLITUDE / omega**2
