@@ -18,21 +18,71 @@ the DC term that an asymmetric saturation produces (see
 """
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from control import DescribingFunctionNonlinearity
+from scipy.optimize import elementwise
 
-__all__ = ["Saturation"]
+__all__ = ["BiasAwareDF", "DualInputDF", "Saturation"]
+
+
+class DualInputDF(NamedTuple):
+    """Result of `Saturation.dual_input_describing_function`.
+
+    Attributes
+    ----------
+    dc_output : float or ndarray
+        Mean of the output over one period (the DC term), in the units of
+        the signal. Given as the value itself, not as a gain ``dc/bias``,
+        because an asymmetric saturation has a DC output at zero bias.
+    gain : float or ndarray
+        First-harmonic gain N1: amplitude of the output's fundamental over A.
+    """
+
+    dc_output: object
+    gain: object
+
+
+class BiasAwareDF(NamedTuple):
+    """Result of `Saturation.bias_aware_describing_function`.
+
+    Attributes
+    ----------
+    gain : float or ndarray
+        First-harmonic gain N1 at the zero-mean bias.
+    bias : float or ndarray
+        Input bias that makes the output's mean zero.
+    """
+
+    gain: object
+    bias: object
 
 _REGIMES = ("linear", "lower", "upper", "both")
 
 
 def _half_gain(x):
-    """f(x) above, for x >= 0 (x may be +inf); arrays in, arrays out."""
-    x = np.asarray(x, dtype=float)
-    inside = np.minimum(x, 1.0)
-    value = (2 / np.pi) * (np.arcsin(inside) + inside * np.sqrt(1 - inside**2))
-    return np.where(x >= 1.0, 1.0, value)
+    """f(x) above, extended as an odd function: f = sign(x) for |x| >= 1.
+
+    Clipping to [-1, 1] is exact: the formula gives +-1 at +-1. x may be inf.
+    """
+    inside = np.clip(np.asarray(x, dtype=float), -1.0, 1.0)
+    return (2 / np.pi) * (np.arcsin(inside) + inside * np.sqrt(1 - inside**2))
+
+
+def _mean_excess(gap, A):
+    """Mean over one period of max(A sin(t) - gap, 0), for A >= 0.
+
+    Zero for gap >= A, -gap for gap <= -A, and in between
+    (sqrt(A^2 - gap^2) - gap (pi/2 - asin(gap/A))) / pi. gap may be +inf.
+    """
+    gap, A = np.broadcast_arrays(np.asarray(gap, float), np.asarray(A, float))
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ratio = np.clip(np.where(A > 0, gap / np.where(A > 0, A, 1.0), np.sign(gap)),
+                        -1.0, 1.0)
+    partial = A * (np.sqrt(1 - ratio**2)
+                   - ratio * (np.pi / 2 - np.arcsin(ratio))) / np.pi
+    return np.where(gap >= A, 0.0, np.where(gap <= -A, -gap, partial))
 
 
 def _half_slope(x):
@@ -263,3 +313,123 @@ class Saturation(DescribingFunctionNonlinearity):
         index = (arr > -self._lower).astype(int) + 2 * (arr > self._upper).astype(int)
         names = np.asarray(_REGIMES)[index]
         return str(names) if scalar else names
+
+    # -- bias + sinusoid (dual-input describing function) -------------------
+    def dual_input_describing_function(self, bias, A):
+        """DC output and first-harmonic gain for the input ``bias + A sin(wt)``.
+
+        With ``f`` the odd extension of the DF kernel (``f = sign`` beyond
+        +-1) and ``E(g, A)`` the mean of ``max(A sin t - g, 0)``::
+
+            gain      = ( f((upper - bias)/A) + f((bias - lower)/A) ) / 2
+            dc_output = bias - E(upper - bias, A) + E(bias - lower, A)
+
+        derived from ``clip(x) = x - max(x - upper, 0) + max(lower - x, 0)``.
+        At ``bias = 0`` the gain is `describing_function`. At ``A = 0`` the
+        gain is the slope of the saturation at `bias` (1/2 exactly on a limit)
+        and the DC output is ``clip(bias)``.
+
+        Parameters
+        ----------
+        bias : float or array_like
+            Mean of the input, in the units of the signal.
+        A : float or array_like
+            Amplitude of the sinusoid, ``A >= 0``; broadcasts with `bias`.
+
+        Returns
+        -------
+        DualInputDF
+            ``(dc_output, gain)``, floats for scalar inputs.
+
+        Examples
+        --------
+        >>> sat = Saturation(-4, 1)
+        >>> dc, gain = sat.dual_input_describing_function(0.0, 2.0)
+        >>> round(dc, 4), round(gain, 4)
+        (-0.218, 0.8045)
+        >>> bool(gain == sat.describing_function(2.0))
+        True
+        """
+        arr, scalar = _amplitude(A)
+        bias = np.asarray(bias, dtype=float)
+        if not np.all(np.isfinite(bias)):
+            raise ValueError("bias must be finite")
+        bias, arr = np.broadcast_arrays(bias, arr)
+        upper_gap, lower_gap = self._upper - bias, bias - self._lower
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            positive = np.where(arr > 0, arr, 1.0)
+            gain = (_half_gain(upper_gap / positive)
+                    + _half_gain(lower_gap / positive)) / 2
+        slope = np.where((upper_gap > 0) & (lower_gap > 0), 1.0,
+                         np.where((upper_gap == 0) | (lower_gap == 0), 0.5, 0.0))
+        gain = np.where(arr > 0, gain, slope)
+        dc = bias - _mean_excess(upper_gap, arr) + _mean_excess(lower_gap, arr)
+        scalar = scalar and bias.ndim == 0
+        return DualInputDF(_out(dc + 0.0, scalar), _out(gain, scalar))
+
+    def zero_mean_bias(self, A):
+        """Input bias b for which ``clip(b + A sin(wt))`` has zero mean.
+
+        In a periodic steady state of the car-following loop the integrators
+        force the mean saturated acceleration and the mean saturated speed to
+        zero, so the input of each saturation settles at this bias. The DC
+        output is continuous and non-decreasing in b, from ``lower`` to
+        ``upper``, so the bias exists; it is 0 for symmetric limits and in the
+        linear regime, and is found by a bracketing root finder elsewhere.
+
+        Parameters
+        ----------
+        A : float or array_like
+            Amplitude of the sinusoid, ``A >= 0``.
+
+        Returns
+        -------
+        float or ndarray
+
+        Examples
+        --------
+        >>> sat = Saturation(-4, 1)
+        >>> b = sat.zero_mean_bias(3.0)
+        >>> dc = sat.dual_input_describing_function(b, 3.0).dc_output
+        >>> round(b, 4), abs(dc) < 1e-12
+        (0.9107, True)
+        """
+        arr, scalar = _amplitude(A)
+        bias = np.zeros_like(arr)
+        dc_at_zero = self.dual_input_describing_function(0.0, arr).dc_output
+        dc_at_zero = np.asarray(dc_at_zero)
+        # Zero bias is the answer whenever its DC output vanishes exactly
+        # (symmetric limits, or no limit reached); solve only the rest.
+        todo = dc_at_zero != 0
+        if np.any(todo):
+            amp, below = arr[todo], dc_at_zero[todo] < 0
+            # dc < 0 at b = 0 means the lower limit clips more: the bias is
+            # positive, and b = upper + A puts the whole input at the upper limit.
+            low = np.where(below, 0.0, self._lower - amp)
+            high = np.where(below, self._upper + amp, 0.0)
+            result = elementwise.find_root(
+                lambda b, a: self.dual_input_describing_function(b, a).dc_output,
+                (low, high), args=(amp,))
+            bias[todo] = result.x
+        return _out(bias + 0.0, scalar)
+
+    def bias_aware_describing_function(self, A):
+        """First-harmonic gain at the zero-mean bias, and that bias.
+
+        The describing function that the seed's Remark on asymmetric limits
+        asks for: the input ``b + A sin(wt)`` with b from `zero_mean_bias`.
+        Equal to `describing_function` for symmetric limits.
+
+        Returns
+        -------
+        BiasAwareDF
+            ``(gain, bias)``.
+
+        Examples
+        --------
+        >>> gain, bias = Saturation(-4, 1).bias_aware_describing_function(3.0)
+        >>> round(gain, 4), round(bias, 4)
+        (0.5189, 0.9107)
+        """
+        bias = self.zero_mean_bias(A)
+        return BiasAwareDF(self.dual_input_describing_function(bias, A).gain, bias)

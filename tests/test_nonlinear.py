@@ -242,3 +242,78 @@ def test_python_control_saturation_is_wrong_for_asymmetric_limits():
     with pytest.raises(ValueError, match="math domain"):
         ct.describing_function_response(ct.tf([8], [1, 2, 2, 1]), theirs,
                                         np.linspace(1, 6, 60))
+
+
+# -- dual-input (bias + sinusoid) describing function -------------------------
+
+def fourier_dual(sat, bias, A, points=200_000):
+    t = (np.arange(points) + 0.5) * (2 * np.pi / points)
+    y = sat(bias + A * np.sin(t))
+    return y.mean(), 2 * np.mean(y * np.sin(t)) / A, 2 * np.mean(y * np.cos(t)) / A
+
+
+@pytest.mark.parametrize("lower, upper", [(-1, 1), (-4, 1), (-18, 2), (-INF, 1.5),
+                                          (-2, INF)])
+@pytest.mark.parametrize("bias, A", [(0.0, 0.5), (0.0, 3.0), (0.7, 2.0), (-1.5, 2.0),
+                                     (3.0, 1.0), (-6.0, 2.5), (0.3, 40.0)])
+def test_dual_input_df_matches_fourier_integral(lower, upper, bias, A):
+    sat = Saturation(lower, upper)
+    dc, gain = sat.dual_input_describing_function(bias, A)
+    dc_num, gain_num, quadrature = fourier_dual(sat, bias, A)
+    assert abs(quadrature) < 1e-9  # no phase shift, as for the plain DF
+    np.testing.assert_allclose(dc, dc_num, rtol=0, atol=1e-8 * max(1, A))
+    np.testing.assert_allclose(gain, gain_num, rtol=0, atol=1e-8)
+
+
+@settings(max_examples=100, deadline=None)
+@given(sat=saturations(), A=amplitude)
+def test_dual_input_df_at_zero_bias_is_the_df(sat, A):
+    assert sat.dual_input_describing_function(0.0, A).gain == pytest.approx(
+        sat.describing_function(A), abs=1e-15)
+
+
+def test_dual_input_df_at_zero_amplitude_is_static():
+    sat = Saturation(-2, 1)
+    dc, gain = sat.dual_input_describing_function(np.array([-3.0, -2.0, 0.5, 1.0, 4.0]),
+                                                  0.0)
+    np.testing.assert_array_equal(dc, [-2.0, -2.0, 0.5, 1.0, 1.0])
+    np.testing.assert_array_equal(gain, [0.0, 0.5, 1.0, 0.5, 0.0])
+    with pytest.raises(ValueError, match="bias must be finite"):
+        sat.dual_input_describing_function(math.nan, 1.0)
+    with pytest.raises(ValueError, match="A < 0"):
+        sat.dual_input_describing_function(0.0, -1.0)
+
+
+@pytest.mark.parametrize("lower, upper", [(-4, 1), (-18, 2), (-1, 3), (-INF, 2),
+                                          (-0.5, INF)])
+@pytest.mark.parametrize("A", [0.5, 1.5, 3.0, 10.0, 100.0])
+def test_zero_mean_bias_zeroes_the_mean(lower, upper, A):
+    sat = Saturation(lower, upper)
+    bias = sat.zero_mean_bias(A)
+    dc, gain = sat.dual_input_describing_function(bias, A)
+    np.testing.assert_allclose(dc, 0.0, rtol=0, atol=1e-12 * max(1.0, A))
+    dc_num, gain_num, _ = fourier_dual(sat, bias, A)
+    np.testing.assert_allclose(dc_num, 0.0, rtol=0, atol=1e-8 * A)
+    np.testing.assert_allclose(sat.bias_aware_describing_function(A).gain, gain,
+                               rtol=0, atol=0)
+    if A <= sat.linear_amplitude:
+        assert bias == 0.0 and gain == 1.0
+
+
+@settings(max_examples=100, deadline=None)
+@given(upper=limit, A=amplitude)
+def test_bias_aware_df_equals_df_for_symmetric_limits(upper, A):
+    sat = Saturation(-upper, upper)
+    gain, bias = sat.bias_aware_describing_function(A)
+    assert bias == 0.0
+    assert gain == sat.describing_function(A)
+
+
+def test_bias_aware_df_vectorised():
+    sat = Saturation(-18, 2)
+    A = np.linspace(0, 30, 31).reshape(31, 1)
+    gain, bias = sat.bias_aware_describing_function(A)
+    assert gain.shape == bias.shape == (31, 1)
+    # The upper limit clips first, so the bias rises with A to keep the mean 0.
+    assert np.all(np.diff(bias[:, 0]) >= -1e-12)
+    assert np.all((gain > 0) & (gain <= 1))
