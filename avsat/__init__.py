@@ -20,12 +20,14 @@ NonlinearFrequencyResponse
 __version__ = "0.1.0"
 
 from .model import Block, CarFollowingModel
-from .nonlinear import Saturation
+from .nonlinear import BiasAwareDF, DualInputDF, Saturation
 from .response import NonlinearFrequencyResponse
 
 __all__ = [
+    "BiasAwareDF",
     "Block",
     "CarFollowingModel",
+    "DualInputDF",
     "NonlinearFrequencyResponse",
     "Saturation",
     "__version__",

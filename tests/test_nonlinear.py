@@ -293,6 +293,7 @@ def test_zero_mean_bias_zeroes_the_mean(lower, upper, A):
     dc, gain = sat.dual_input_describing_function(bias, A)
     np.testing.assert_allclose(dc, 0.0, rtol=0, atol=1e-12 * max(1.0, A))
     dc_num, gain_num, _ = fourier_dual(sat, bias, A)
+    np.testing.assert_allclose(gain, gain_num, rtol=0, atol=1e-8)
     np.testing.assert_allclose(dc_num, 0.0, rtol=0, atol=1e-8 * A)
     np.testing.assert_allclose(sat.bias_aware_describing_function(A).gain, gain,
                                rtol=0, atol=0)
