@@ -41,6 +41,15 @@ def _df_command(args, out):
     return 0
 
 
+def _reproduce_command(args, out):
+    from .reproduce import reproduce
+
+    summary = reproduce(args.out, quick=args.quick, only=args.only, pdf=args.pdf)
+    print(f"wrote {len(summary['figures'])} figure(s), summary.json and summary.md "
+          f"to {args.out} in {summary['seconds']:.1f} s", file=out)
+    return 0
+
+
 def _positive_float(text):
     value = float(text)
     if not value > 0:
@@ -81,6 +90,23 @@ def build_parser():
     df.add_argument("--frequencies", type=_count, default=50,
                     help="number of frequencies (default 50)")
     df.set_defaults(handler=_df_command)
+
+    from .reproduce import FIGURES
+
+    rep = sub.add_parser(
+        "reproduce", help="regenerate every figure of the seed's study",
+        description="Write every figure of the seed's Sections 3 and 6 (and "
+                    "avsat's extensions) as PNG under --out, with summary.json "
+                    "and summary.md. Progress goes to stderr. Figures: "
+                    + ", ".join(FIGURES) + ".")
+    rep.add_argument("--out", default="reproduce-out",
+                     help="output folder (default ./reproduce-out)")
+    rep.add_argument("--quick", action="store_true",
+                     help="coarser grids and shorter simulations")
+    rep.add_argument("--only", nargs="+", metavar="NAME", choices=list(FIGURES),
+                     help="make only these figures")
+    rep.add_argument("--pdf", action="store_true", help="also write PDF files")
+    rep.set_defaults(handler=_reproduce_command)
     return parser
 
 
