@@ -15,20 +15,44 @@ CarFollowingModel
     nonlinear python-control systems, numpy block evaluation.
 NonlinearFrequencyResponse
     Amplitude-dependent frequency response with ``.plot()``.
+oscillation_candidates, OscillationCandidate
+    Every forced-oscillation candidate of the harmonic balance, with its
+    incremental-DF stability verdict.
+incremental_locus, locus_plot, winding_number, delay_margin
+    The open-loop incremental frequency response and its -1 test.
+limit_cycles, LimitCycle
+    Self-sustained oscillations of the unforced loop (with delay).
 """
 
 __version__ = "0.1.0"
 
+from .balance import OscillationCandidate, oscillation_candidates
 from .model import Block, CarFollowingModel
 from .nonlinear import BiasAwareDF, DualInputDF, Saturation
 from .response import NonlinearFrequencyResponse
+from .stability import (
+    LimitCycle,
+    delay_margin,
+    incremental_locus,
+    limit_cycles,
+    locus_plot,
+    winding_number,
+)
 
 __all__ = [
     "BiasAwareDF",
     "Block",
     "CarFollowingModel",
     "DualInputDF",
+    "LimitCycle",
     "NonlinearFrequencyResponse",
+    "OscillationCandidate",
     "Saturation",
     "__version__",
+    "delay_margin",
+    "incremental_locus",
+    "limit_cycles",
+    "locus_plot",
+    "oscillation_candidates",
+    "winding_number",
 ]

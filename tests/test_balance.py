@@ -1,0 +1,213 @@
+"""Tests of avsat.balance: every candidate of the harmonic balance."""
+
+import math
+
+import numpy as np
+import pytest
+
+from avsat import CarFollowingModel, OscillationCandidate, oscillation_candidates
+from avsat.balance import _root_range, loop_coefficients, loop_gains, solve_balance
+from avsat.scenarios import default_model, misjudged_model
+
+INF = math.inf
+
+#: The three-candidate (jump-resonance) case: the seed's misjudged truck
+#: (tau = 0.4 s, kd = 1, kv = 0.4, |a| <= 1 m/s^2, v~ in [-10, 10] m/s).
+JUMP_OMEGA = 2 * np.pi * 0.1
+JUMP_AMPLITUDE = 1.8
+
+
+def _models():
+    """All four saturation cases, with and without delay (below the margin)."""
+    accel, velocity = (-1.0, 1.5), (-10.0, 2.0)
+    out = []
+    for delay in (0.0, 0.2):
+        for a_lim in ((-INF, INF), accel):
+            for v_lim in ((-INF, INF), velocity):
+                out.append(CarFollowingModel(1.0, 0.4, 0.4, accel_limits=a_lim,
+                                             velocity_limits=v_lim,
+                                             actuation_delay=delay))
+    return out
+
+
+def balance_residual(model, cand):
+    """Relative residual of A (1 - Nd k1/w^2 + j Nd k3/w) = R (k1 + j w k2)."""
+    w, r = cand.omega, cand.amplitude
+    delay = np.exp(-1j * w * model.actuation_delay)
+    gain = cand.accel_gain * cand.velocity_gain * delay
+    lhs = cand.accel_phasor * (1 - gain * model.k1 / w**2 + 1j * gain * model.k3 / w)
+    rhs = r * (model.k1 + 1j * w * model.k2)
+    return abs(lhs - rhs) / abs(rhs)
+
+
+@pytest.mark.parametrize("omega, amplitude, message", [
+    (0.0, 1.0, "omega must be > 0"),
+    (-1.0, 1.0, "omega must be > 0"),
+    (math.nan, 1.0, "omega must be finite"),
+    (math.inf, 1.0, "omega must be finite"),
+    (1.0, math.nan, "amplitude R must be finite"),
+    (1.0, math.inf, "amplitude R must be finite"),
+    (1.0, -0.1, "amplitude R must be >= 0"),
+    ([1.0, 2.0], 1.0, "scalar omega and amplitude"),
+    (1.0, [[1.0]], "amplitude must be a scalar or 1-D"),
+])
+def test_invalid_input(omega, amplitude, message):
+    with pytest.raises(ValueError, match=message):
+        oscillation_candidates(default_model(accel=True), omega, amplitude)
+
+
+def test_unknown_keyword_is_type_error():
+    with pytest.raises(TypeError):
+        oscillation_candidates(default_model(), 1.0, 1.0, tolerance=1)
+
+
+@pytest.mark.parametrize("model", _models(), ids=repr)
+def test_every_candidate_satisfies_the_complex_balance(model):
+    rng = np.random.default_rng(3)
+    for _ in range(25):
+        w = 2 * np.pi * rng.uniform(0.01, 0.5)
+        r = 10 ** rng.uniform(-1, 2.5)
+        cands = oscillation_candidates(model, w, r)
+        assert cands
+        for cand in cands:
+            assert balance_residual(model, cand) < 1e-9
+            # F = -Nd A / (w^2 R), |F| = B_a N / (w^2 R)
+            n = cand.accel_gain * cand.velocity_gain
+            np.testing.assert_allclose(cand.magnitude,
+                                       cand.accel_amplitude * n / (w**2 * r),
+                                       rtol=1e-12, atol=0)
+            np.testing.assert_allclose(
+                cand.response,
+                -n * np.exp(-1j * w * model.actuation_delay) * cand.accel_phasor
+                / (w**2 * r), rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.3])
+def test_no_limits_gives_the_linear_response(delay):
+    model = default_model(actuation_delay=delay)
+    for w in 2 * np.pi * np.array([0.01, 0.07, 0.2, 0.5, 2.0]):
+        (cand,) = oscillation_candidates(model, w, 7.5)
+        np.testing.assert_allclose(cand.response, model.linear_frequency_response(w),
+                                   rtol=1e-10, atol=0)
+        assert (cand.accel_regime, cand.velocity_regime) == ("linear", "linear")
+        assert cand.stable and not cand.marginal
+
+
+def test_zero_amplitude_gives_the_zero_oscillation():
+    model = default_model(accel=True, velocity=True)
+    w = 2 * np.pi * 0.2
+    (cand,) = oscillation_candidates(model, w, 0.0)
+    assert cand.accel_amplitude == 0 and cand.velocity_amplitude == 0
+    assert cand.position_phasor == 0 and cand.initial_state == (0.0, 0.0)
+    # F itself is the small-signal limit, the response of the linear loop
+    np.testing.assert_allclose(cand.response, model.linear_frequency_response(w),
+                               rtol=1e-12, atol=0)
+
+
+def test_fields_are_consistent():
+    model = misjudged_model(actuation_delay=0.1)
+    w = 2 * np.pi * 0.05
+    for cand in oscillation_candidates(model, w, 30.0):
+        assert isinstance(cand, OscillationCandidate)
+        n_a, b_v, n_v = loop_gains(model, w, cand.accel_amplitude)
+        np.testing.assert_allclose([cand.accel_gain, cand.velocity_amplitude,
+                                    cand.velocity_gain], [n_a, b_v, n_v],
+                                   rtol=1e-14, atol=0)
+        assert cand.accel_regime == model.accel_saturation.regime(cand.accel_amplitude)
+        assert cand.velocity_regime == model.velocity_saturation.regime(b_v)
+        # v~ lags the saturated acceleration by the delay and the integrator
+        expected = cand.accel_phase - w * model.actuation_delay - np.pi / 2
+        assert abs(np.angle(np.exp(1j * (cand.velocity_phase - expected)))) < 1e-12
+        np.testing.assert_allclose(
+            cand.velocity_phasor,
+            n_a * cand.accel_phasor * np.exp(-1j * w * model.actuation_delay)
+            / (1j * w),
+            rtol=1e-12, atol=0)
+        np.testing.assert_allclose(cand.position_phasor, cand.response * 30.0,
+                                   rtol=1e-15, atol=0)
+        assert -np.pi < cand.accel_phase <= np.pi
+
+
+def _dense_root_count(model, w, r, points=400_000):
+    """Independent count: sign changes of g on a very fine linear grid."""
+    c, q = loop_coefficients(model, w)
+    b = np.linspace(1e-6, 50.0, points)
+    n_a, _, n_v = loop_gains(model, w, b)
+    g = b * np.abs(1 - n_a * n_v * c) - r * abs(q)
+    return int(np.sum(g[:-1] * g[1:] < 0))
+
+
+def test_three_candidate_case_is_found_completely():
+    model = misjudged_model()
+    cands = oscillation_candidates(model, JUMP_OMEGA, JUMP_AMPLITUDE)
+    b = [c.accel_amplitude for c in cands]
+    assert len(cands) == 3 == _dense_root_count(model, JUMP_OMEGA, JUMP_AMPLITUDE)
+    np.testing.assert_allclose(b, [0.9313, 2.0865, 4.1251], rtol=0, atol=5e-4)
+    assert [c.accel_regime for c in cands] == ["linear", "both", "both"]
+    assert np.all(np.diff(b) > 0)
+    for cand in cands:
+        assert balance_residual(model, cand) < 1e-9
+
+
+def _fold_amplitude(model, w, r_lo, r_hi):
+    """Bisect the R at which the two upper candidates merge (count 3 -> 1)."""
+    for _ in range(60):
+        r = 0.5 * (r_lo + r_hi)
+        if len(oscillation_candidates(model, w, r)) == 3:
+            r_lo = r
+        else:
+            r_hi = r
+    return r_lo
+
+
+def test_nearly_tangent_pair_is_not_missed():
+    model = misjudged_model()
+    r_fold = _fold_amplitude(model, JUMP_OMEGA, JUMP_AMPLITUDE, 2.5)
+    r = r_fold * (1 - 1e-9)
+    roots, _, _ = solve_balance(model, np.array([JUMP_OMEGA]), np.array([r]))
+    roots = roots[0][np.isfinite(roots[0])]
+    assert roots.size == 3
+    # the merging pair is far closer than the scan step (ratio ~ 1.05)
+    assert np.min(roots[1:] / roots[:-1]) - 1 < 1e-3
+    cands = oscillation_candidates(model, JUMP_OMEGA, r)
+    for cand in cands:
+        assert balance_residual(model, cand) < 1e-9
+    # near the fold the locus of the merging pair touches -1
+    assert min(c.locus_distance for c in cands[1:]) < 1e-2
+
+
+def test_root_count_is_odd_and_roots_lie_in_the_proven_range():
+    rng = np.random.default_rng(11)
+    for model in _models():
+        w = 2 * np.pi * rng.uniform(0.01, 0.5, 40)
+        r = 10 ** rng.uniform(-1, 2.5, 40)
+        roots, unbounded, tangent = solve_balance(model, w, r)
+        assert not unbounded.any()
+        c, q = loop_coefficients(model, w)
+        lower, upper, _ = _root_range(model, w, r * np.abs(q), c)
+        count = np.isfinite(roots).sum(axis=1)
+        simple = ~tangent.any(axis=1)
+        assert np.all(count[simple] % 2 == 1)
+        finite = np.isfinite(roots)
+        lo = np.broadcast_to(lower[:, None], roots.shape)[finite]
+        hi = np.broadcast_to(upper[:, None], roots.shape)[finite]
+        assert np.all((roots[finite] >= lo * (1 - 1e-12))
+                      & (roots[finite] <= hi * (1 + 1e-12)))
+
+
+def test_root_range_without_a_bound_is_flagged():
+    # 1 - N c = 0 with N at its large-amplitude limit: no bound on B_a
+    model = default_model()  # N = 1 always
+    _, upper, delta = _root_range(model, np.array([1.0]), np.array([2.0]),
+                                  np.array([1.0 + 0j]))
+    assert delta[0] == 0 and upper[0] == INF
+    roots, unbounded, _ = solve_balance(model, np.array([1.0]), np.array([0.0]))
+    assert roots[0, 0] == 0 and not unbounded[0]
+
+
+def test_candidates_are_sorted_by_amplitude_and_magnitude():
+    model = misjudged_model()
+    cands = oscillation_candidates(model, JUMP_OMEGA, JUMP_AMPLITUDE)
+    assert np.all(np.diff([c.magnitude for c in cands]) > 0)
+    with pytest.raises(AttributeError):
+        cands[0].stable = False  # frozen
