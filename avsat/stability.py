@@ -364,6 +364,13 @@ def limit_cycles(model, *, omega_max=None):
     (``w_max^2 = (k3^2 + sqrt(k3^4 + 4 k1^2)) / 2``).
 
     Without delay ``Im c = -k3 / w > 0``: no limit cycle (Proposition 1).
+    An empty list does not prove the loop stable: beyond `delay_margin` the
+    linear loop is unstable, and for ``d >= -k3 / k1`` the quasi-linear
+    characteristic equation has negative damping for every N (expand it for
+    small s: ``s^2 + N (k1 - (k3 + k1 d) s) = 0``), so the first-harmonic
+    balance has no solution and oscillations grow without bound; as d
+    approaches ``-k3 / k1`` from below the cycle's frequency goes to 0 and
+    its amplitude to infinity.
 
     The incremental-DF locus of a limit cycle always passes through -1 (at
     ``theta = pi/2`` the perturbation is a time shift of the cycle, which
