@@ -22,6 +22,9 @@ incremental_locus, locus_plot, winding_number, delay_margin
     The open-loop incremental frequency response and its -1 test.
 limit_cycles, LimitCycle
     Self-sustained oscillations of the unforced loop (with delay).
+periodic_orbits, PeriodicOrbit, periodic_orbit_response, primary_orbit
+    Exact periodic orbits of the saturated loop (shooting on the exact
+    piecewise-linear flow) with Floquet multipliers; their grid response.
 """
 
 __version__ = "0.1.0"
@@ -29,6 +32,12 @@ __version__ = "0.1.0"
 from .balance import OscillationCandidate, oscillation_candidates
 from .model import Block, CarFollowingModel
 from .nonlinear import BiasAwareDF, DualInputDF, Saturation
+from .orbits import (
+    PeriodicOrbit,
+    periodic_orbit_response,
+    periodic_orbits,
+    primary_orbit,
+)
 from .response import NonlinearFrequencyResponse
 from .stability import (
     LimitCycle,
@@ -47,6 +56,7 @@ __all__ = [
     "LimitCycle",
     "NonlinearFrequencyResponse",
     "OscillationCandidate",
+    "PeriodicOrbit",
     "Saturation",
     "__version__",
     "delay_margin",
@@ -54,5 +64,8 @@ __all__ = [
     "limit_cycles",
     "locus_plot",
     "oscillation_candidates",
+    "periodic_orbit_response",
+    "periodic_orbits",
+    "primary_orbit",
     "winding_number",
 ]

@@ -1,0 +1,342 @@
+"""Tests of avsat.orbits: exact periodic orbits, Floquet stability, grid response."""
+
+import itertools
+import math
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.integrate import solve_ivp
+from scipy.linalg import expm
+from scipy.optimize import linear_sum_assignment
+
+from avsat import CarFollowingModel
+from avsat.balance import oscillation_candidates
+from avsat.orbits import (
+    PeriodicOrbit,
+    periodic_orbit_response,
+    periodic_orbits,
+    primary_orbit,
+)
+from avsat.piecewise import PiecewiseLinearLoop
+from avsat.scenarios import default_model
+
+INF = math.inf
+HZ = 2 * np.pi
+
+
+def _sorted(values):
+    values = np.asarray(values, dtype=complex)
+    return values[np.lexsort((values.imag, np.abs(values)))]
+
+
+# --------------------------------------------------------------------------
+# linear regime
+
+
+@pytest.mark.parametrize("model, f_hz, amplitude", [
+    (default_model(), 0.1, 10.0),
+    (default_model(), 0.5, 100.0),
+    (default_model(accel=True, velocity=True), 0.3, 1.0),
+    (default_model(accel=True, velocity=True), 0.05, 0.5),
+    (CarFollowingModel(1.0, 0.4, 0.4, accel_limits=(-1, 1)), 0.2, 0.5),  # complex poles
+    (CarFollowingModel(1.0, 1.0, 1.0), 0.15, 3.0),                        # double pole
+])
+def test_linear_regime_is_T_and_pole_exponentials(model, f_hz, amplitude):
+    omega = HZ * f_hz
+    (orbit,) = periodic_orbits(model, omega, amplitude, seeds=["rest", "linear"])
+    assert orbit.modes == (("linear", "linear"),)
+    assert_allclose(orbit.response, model.linear_frequency_response(omega),
+                    rtol=0, atol=1e-10)
+    a, period = model.linear_system().A, 2 * np.pi / omega
+    assert_allclose(orbit.monodromy, expm(a * period), rtol=0, atol=1e-13)
+    expected = np.exp(np.linalg.eigvals(a) * period)
+    assert_allclose(np.poly(orbit.floquet_multipliers), np.poly(expected),
+                    rtol=0, atol=1e-13)
+    # A double pole's exponentials are only sqrt(eps)-conditioned.
+    defective = model.k3**2 == 4 * model.k1
+    assert_allclose(_sorted(orbit.floquet_multipliers), _sorted(expected),
+                    rtol=0, atol=1e-7 if defective else 1e-10)
+    assert orbit.stable and not orbit.marginal
+    assert orbit.thd < 1e-9
+    assert set(orbit.seeds) == {"rest", "linear"}
+
+
+def test_zero_amplitude_is_the_zero_orbit():
+    model = default_model(accel=True)
+    (orbit,) = periodic_orbits(model, 1.0, 0.0)
+    assert orbit.initial_state == (0.0, 0.0)
+    assert orbit.response == complex(model.linear_frequency_response(1.0))
+
+
+# --------------------------------------------------------------------------
+# saturated orbits against integration
+
+
+def _rhs(model, omega, amplitude):
+    def rhs(t, x):
+        signals = model.evaluate(amplitude * np.sin(omega * t),
+                                 amplitude * omega * np.cos(omega * t), x[0], x[1])
+        return [signals["d_v_tilde"], signals["d_p"]]
+    return rhs
+
+
+SATURATED = [
+    ("accel", default_model(accel=True), 0.2, 20.0),
+    ("velocity", default_model(velocity=True), 0.1, 30.0),
+    ("both", default_model(accel=True, velocity=True), 0.3, 20.0),
+    ("asymmetric", CarFollowingModel.from_speed_limits(
+        1.0, 2.0, 1.0, speed_limits=(0, 20), equilibrium_speed=18,
+        accel_limits=(-4, 1)), 0.15, 15.0),
+]
+
+
+@pytest.mark.parametrize("name, model, f_hz, amplitude", SATURATED,
+                         ids=[case[0] for case in SATURATED])
+def test_saturated_orbit_is_periodic_under_tight_integration(name, model, f_hz,
+                                                             amplitude):
+    omega = HZ * f_hz
+    orbits = periodic_orbits(model, omega, amplitude)
+    orbit = primary_orbit(orbits)
+    assert orbit is not None and orbit.stable and len(orbit.switch_times) >= 2
+    period = 2 * np.pi / omega
+    sol = solve_ivp(_rhs(model, omega, amplitude), (0, 3 * period),
+                    orbit.initial_state, method="DOP853", rtol=1e-12, atol=1e-12,
+                    dense_output=True)
+    times = np.linspace(0, period, 51)
+    signals = orbit.trajectory(times)
+    for k in range(3):
+        simulated = sol.sol(times + k * period)
+        assert_allclose(simulated[0], signals["v_tilde"], rtol=0, atol=1e-7)
+        assert_allclose(simulated[1], signals["p"], rtol=0, atol=1e-7)
+
+
+@pytest.mark.parametrize("name, model, f_hz, amplitude", SATURATED,
+                         ids=[case[0] for case in SATURATED])
+def test_rest_orbit_is_where_the_exact_flow_from_rest_settles(name, model, f_hz,
+                                                              amplitude):
+    omega = HZ * f_hz
+    orbit = primary_orbit(periodic_orbits(model, omega, amplitude))
+    assert "rest" in orbit.seeds
+    loop = PiecewiseLinearLoop(model, omega)
+    x = np.zeros(2)
+    for _ in range(300):
+        x = loop.propagate(x, amplitude).final_state[:2]
+    assert_allclose(x, orbit.initial_state, rtol=0, atol=1e-9)
+
+
+def test_newton_converges_quadratically():
+    model = default_model(accel=True, velocity=True)
+    for f_hz, amplitude in ((0.2, 20.0), (0.45, 30.0), (0.1, 40.0)):
+        (orbit,) = periodic_orbits(model, HZ * f_hz, amplitude, seeds="linear")
+        relative = np.array(orbit.residual_history) / (1 + amplitude)
+        assert relative[-1] < 1e-12
+        pairs = [(a, b) for a, b in itertools.pairwise(relative)
+                 if a < 1e-2 and b > 1e-14]
+        assert pairs, orbit.residual_history
+        for before, after in pairs:
+            assert after <= 10 * before**2
+
+
+# --------------------------------------------------------------------------
+# windup: neutral orbits
+
+
+def test_windup_orbit_is_neutral_and_never_settles():
+    """Both limits, 0.1 Hz, R = 8 a_bound: the orbit never visits the fully
+    linear mode, the only one with damping (trace k3), so the period map
+    preserves area: multipliers on the unit circle, no periodic steady state."""
+    model, omega, amplitude = default_model(accel=True, velocity=True), HZ * 0.1, 40.0
+    (orbit,) = periodic_orbits(model, omega, amplitude)
+    assert orbit.marginal and not orbit.stable
+    assert ("linear", "linear") not in orbit.modes
+    assert_allclose(np.abs(orbit.floquet_multipliers), 1.0, rtol=0, atol=1e-9)
+    assert_allclose(np.linalg.det(orbit.monodromy), 1.0, rtol=0, atol=1e-12)
+    assert orbit.accel_regime == "both" and orbit.velocity_regime == "both"
+    loop = PiecewiseLinearLoop(model, omega)
+    x, distances = np.zeros(2), []
+    for _ in range(200):
+        x = loop.propagate(x, amplitude).final_state[:2]
+        distances.append(np.linalg.norm(x - orbit.initial_state))
+    assert min(distances[100:]) > 0.5      # circles the orbit, never reaches it
+
+
+# --------------------------------------------------------------------------
+# three candidates: IDF verdicts against Floquet multipliers
+
+THREE = {
+    # name: (gains, accel_limits, velocity_limits, f [Hz], R [m],
+    #        IDF verdicts, Floquet verdicts) for the small, middle, large candidate
+    "accel, kd=2 kv=0.5 tau=0.1": ((2, 0.5, 0.1), (-5, 5), (-INF, INF), 0.14, 3.9467,
+                                   "SUS", "SUS"),
+    "accel, kd=0.5 kv=0.3 tau=0.5": ((0.5, 0.3, 0.5), (-5, 5), (-INF, INF), 0.06,
+                                     20.608, "SUS", "SUS"),
+    "accel, kd=1 kv=0.4 tau=0.4": ((1, 0.4, 0.4), (-5, 5), (-INF, INF), 0.06, 31.15,
+                                   "SUS", "SUS"),
+    "both, kd=1 kv=0.5 tau=0.2": ((1, 0.5, 0.2), (-1, 1), (-10, 10), 0.04, 16.76,
+                                  "SUS", "SUS"),
+    "both, kd=2 kv=0.5 tau=0.1": ((2, 0.5, 0.1), (-5, 5), (-10, 10), 0.1, 3.9467,
+                                  "SUS", "SUM"),
+    "both, seed's truck": ((1, 0.4, 0.4), (-1, 1), (-10, 10), 0.02, 20.6,
+                           "SUS", "SUM"),
+}
+
+
+def _letter(stable, marginal):
+    return "M" if marginal else "S" if stable else "U"
+
+
+@pytest.mark.parametrize("name", sorted(THREE))
+def test_idf_against_floquet_on_three_candidates(name):
+    gains, accel, velocity, f_hz, amplitude, idf, floquet = THREE[name]
+    model = CarFollowingModel(*gains, accel_limits=accel, velocity_limits=velocity)
+    omega = HZ * f_hz
+    candidates = oscillation_candidates(model, omega, amplitude)
+    orbits = periodic_orbits(model, omega, amplitude, candidates=candidates)
+    assert len(candidates) == 3 and len(orbits) == 3
+    cost = np.abs(np.subtract.outer([c.response for c in candidates],
+                                    [o.response for o in orbits]))
+    rows, cols = linear_sum_assignment(cost)
+    matched = [orbits[j] for j in cols[np.argsort(rows)]]
+    assert "".join(_letter(c.stable, c.marginal) for c in candidates) == idf
+    assert "".join(_letter(o.stable, o.marginal) for o in matched) == floquet
+    # The middle one is a saddle: one real multiplier outside the unit circle.
+    saddle = matched[1]
+    assert abs(saddle.floquet_multipliers[0].imag) < 1e-12
+    assert abs(saddle.floquet_multipliers[0]) > 1 > abs(saddle.floquet_multipliers[1])
+
+
+# --------------------------------------------------------------------------
+# the record
+
+
+def test_orbit_record_fields_and_trajectory():
+    model = CarFollowingModel.from_speed_limits(
+        1.0, 2.0, 1.0, speed_limits=(0, 20), equilibrium_speed=18,
+        accel_limits=(-4, 1))
+    omega, amplitude = HZ * 0.15, 15.0
+    orbit = primary_orbit(periodic_orbits(model, omega, amplitude))
+    assert isinstance(orbit, PeriodicOrbit)
+    n = 8192
+    times = np.arange(n + 1) * (2 * np.pi / omega) / n
+    sig = orbit.trajectory(times)
+    assert sig["a"].max() <= 1.0 and sig["a"].min() >= -4.0
+    assert sig["v"].max() <= 2.0 and sig["v"].min() >= -18.0
+    assert_allclose([sig["v_tilde"][-1], sig["p"][-1]], orbit.initial_state,
+                    rtol=0, atol=1e-9)
+    # First harmonics and means against the sampled orbit.
+    def harmonic(x):
+        return 2 * np.mean(x[:-1] * np.exp(-1j * omega * times[:-1])) * 1j
+    assert_allclose(harmonic(sig["p"]) / amplitude, orbit.response, rtol=0, atol=1e-9)
+    velocity = harmonic(sig["v_tilde"])
+    # Sampling errors: v_tilde has kinks in its second derivative, a_cmd in
+    # its first.
+    assert_allclose(abs(velocity), orbit.velocity_amplitude, rtol=0, atol=1e-9)
+    assert_allclose(np.angle(velocity), orbit.velocity_phase, rtol=0, atol=1e-9)
+    accel = harmonic(sig["a_cmd"])
+    assert_allclose(abs(accel), orbit.accel_amplitude, rtol=0, atol=1e-7)
+    assert_allclose(np.angle(accel), orbit.accel_phase, rtol=0, atol=1e-7)
+    assert_allclose(np.mean(sig["p"][:-1]), orbit.mean_position, rtol=0, atol=1e-9)
+    assert_allclose(np.mean(sig["v_tilde"][:-1]), orbit.mean_velocity_state,
+                    rtol=0, atol=1e-9)
+    # The integrators force zero-mean saturated signals; asymmetric limits
+    # move the means of the saturation inputs.
+    assert_allclose([np.mean(sig["a"][:-1]), np.mean(sig["v"][:-1])], 0.0,
+                    rtol=0, atol=1e-6)
+    assert_allclose(np.mean(sig["a_cmd"][:-1]), -model.k1 * orbit.mean_position,
+                    rtol=0, atol=1e-6)
+    assert abs(orbit.mean_position) > 1.0    # a_cmd is biased by k1 times this
+    # The switching structure: modes change at the listed instants.
+    assert len(orbit.modes) == len(orbit.switch_times) + 1
+    assert all(np.diff(orbit.switch_times) > 0)
+    assert orbit.accel_regime in ("lower", "upper", "both")
+    with pytest.raises(ValueError, match="times must lie in"):
+        orbit.trajectory([-1.0])
+
+
+def test_subharmonic_search_contains_the_harmonic_orbit():
+    model, omega, amplitude = default_model(accel=True), HZ * 0.2, 20.0
+    (single,) = periodic_orbits(model, omega, amplitude, seeds="rest")
+    (double,) = periodic_orbits(model, omega, amplitude, seeds="rest", periods=2)
+    assert double.periods == 2
+    assert_allclose(double.response, single.response, rtol=0, atol=1e-10)
+    assert_allclose(np.abs(double.floquet_multipliers),
+                    np.abs(single.floquet_multipliers) ** 2, rtol=0, atol=1e-10)
+
+
+def test_explicit_state_seeds_are_merged():
+    model, omega, amplitude = default_model(accel=True), HZ * 0.2, 20.0
+    (orbit,) = periodic_orbits(model, omega, amplitude, seeds="rest")
+    near = np.add(orbit.initial_state, [[0.1, 0.0], [0.0, -0.1]])
+    (again,) = periodic_orbits(model, omega, amplitude, seeds=near)
+    assert again.seeds == ("state 0", "state 1")
+    assert_allclose(again.initial_state, orbit.initial_state, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("kwargs, error, message", [
+    (dict(omega=0.0), ValueError, "omega must be finite and > 0"),
+    (dict(omega=-1.0), ValueError, "omega must be finite and > 0"),
+    (dict(omega=math.nan), ValueError, "omega must be finite and > 0"),
+    (dict(omega=[1.0, 2.0]), ValueError, "real scalars"),
+    (dict(amplitude=-1.0), ValueError, "amplitude must be finite and >= 0"),
+    (dict(amplitude=INF), ValueError, "amplitude must be finite and >= 0"),
+    (dict(seeds="bogus"), ValueError, "seeds must be among"),
+    (dict(seeds=[[1.0, 2.0, 3.0]]), ValueError, r"shaped \(n, 2\)"),
+    (dict(periods=0), ValueError, "periods must be an integer >= 1"),
+    (dict(max_iterations=0), ValueError, "max_iterations must be an integer >= 1"),
+    (dict(tol=0.0), ValueError, "tol must be > 0"),
+    (dict(marginal_tolerance=-1.0), ValueError, "marginal_tolerance must be >= 0"),
+    (dict(model=default_model(accel=True, actuation_delay=0.3)), NotImplementedError,
+     "actuation_delay"),
+    (dict(bogus=1), TypeError, "bogus"),
+])
+def test_bad_arguments(kwargs, error, message):
+    args = dict(model=default_model(accel=True), omega=1.0, amplitude=5.0)
+    args.update(kwargs)
+    with pytest.raises(error, match=message):
+        periodic_orbits(args.pop("model"), args.pop("omega"), args.pop("amplitude"),
+                        **args)
+
+
+# --------------------------------------------------------------------------
+# grid response
+
+
+def test_orbit_response_grid():
+    model = default_model(accel=True, velocity=True)
+    omega = HZ * np.array([0.1, 0.3, 0.5])
+    amplitude = np.array([0.5, 20.0, 40.0])
+    resp = periodic_orbit_response(model, omega, amplitude, seeds="rest")
+    assert resp.method == "orbit" and resp.shape == (3, 3)
+    assert_allclose(resp.complex[0], model.linear_frequency_response(omega),
+                    rtol=0, atol=1e-10)
+    assert resp.converged.all()
+    # 0.1 Hz at R = 40 m is the neutral windup orbit.
+    assert resp.marginal[2, 0] and not resp.marginal[1, 1]
+    assert_allclose(resp.max_multiplier[2, 0], 1.0, rtol=0, atol=1e-9)
+    assert resp.n_orbits.shape == (3, 3) and resp.thd.shape == (3, 3)
+    assert isinstance(resp.candidates[1][1][0], PeriodicOrbit)
+    with ThreadPoolExecutor(2) as pool:
+        parallel = periodic_orbit_response(model, omega, amplitude, seeds="rest",
+                                           executor=pool, chunk_size=2)
+    assert np.array_equal(parallel.complex, resp.complex)
+    single = periodic_orbit_response(model, omega, 20.0, seeds="rest")
+    assert single.shape == (3,)
+    assert np.array_equal(single.complex, resp.complex[1])
+
+
+@pytest.mark.parametrize("kwargs, error, message", [
+    (dict(omega=[0.0, 1.0]), ValueError, "omega must be 1-D, finite and > 0"),
+    (dict(amplitude=[[1.0]]), ValueError, "amplitude must be a scalar or 1-D"),
+    (dict(amplitude=-1.0), ValueError, "amplitude must be a scalar or 1-D"),
+    (dict(bogus=1), TypeError, "bogus"),
+    (dict(model=default_model(accel=True, actuation_delay=0.3)), NotImplementedError,
+     "actuation_delay"),
+])
+def test_grid_bad_arguments(kwargs, error, message):
+    args = dict(model=default_model(accel=True), omega=[1.0], amplitude=5.0)
+    args.update(kwargs)
+    with pytest.raises(error, match=message):
+        periodic_orbit_response(args.pop("model"), args.pop("omega"),
+                                args.pop("amplitude"), **args)
