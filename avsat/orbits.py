@@ -443,30 +443,35 @@ def _edge_shot(loop, amplitude, first, second, *, tol, max_iterations):
     In the plane of ``(v_tilde, p)`` the basins of two stable orbits are
     separated by the stable manifold of a saddle orbit. Bisection on the
     segment between them (classifying points by where their forward orbit
-    goes) gives a point within 1e-7 of that manifold; its forward orbit
-    passes close to the saddle, where Newton converges to it.
+    goes) gives a point near that manifold (within 1e-3, 1e-5, then 1e-7 of
+    the scaled distance between the attractors, as needed); its forward
+    orbit passes close to the saddle, where Newton converges to it.
     """
     scale = _state_scale(loop, amplitude)
     attractors = (first, second)
     a, b = np.array(first, dtype=float), np.array(second, dtype=float)
-    while np.linalg.norm((b - a) / scale) > 1e-7:
-        middle = 0.5 * (a + b)
-        fate = _fate(loop, middle, amplitude, attractors)
-        if fate is None:
-            return None
-        if fate == 0:
-            a = middle
-        else:
-            b = middle
-    x = 0.5 * (a + b)
-    for _ in range(60):
-        shot = _newton(loop, x, amplitude, tol=tol, max_iterations=min(
-            max_iterations, 12))
-        if shot.converged and all(
-                np.linalg.norm((shot.state - target) / scale) > 1e-6
-                for target in attractors):
-            return shot
-        x = loop.propagate(x, amplitude).final_state[:2]
+    # Coarse first: the forward orbit of a point at distance d from the
+    # stable manifold passes within about d**0.6 to d**0.9 of the saddle,
+    # which is often already inside Newton's basin.
+    for width in (1e-3, 1e-5, 1e-7):
+        while np.linalg.norm((b - a) / scale) > width:
+            middle = 0.5 * (a + b)
+            fate = _fate(loop, middle, amplitude, attractors)
+            if fate is None:
+                return None
+            if fate == 0:
+                a = middle
+            else:
+                b = middle
+        x = 0.5 * (a + b)
+        for _ in range(40):
+            shot = _newton(loop, x, amplitude, tol=tol,
+                           max_iterations=min(max_iterations, 12))
+            if shot.converged and all(
+                    np.linalg.norm((shot.state - target) / scale) > 1e-6
+                    for target in attractors):
+                return shot
+            x = loop.propagate(x, amplitude).final_state[:2]
     return None
 
 
@@ -708,9 +713,24 @@ def primary_orbit(orbits):
     return min(stable, key=lambda o: o.magnitude) if stable else None
 
 
+def _uses_candidates(seeds):
+    return (seeds == "candidates" if isinstance(seeds, str)
+            else not isinstance(seeds, np.ndarray)
+            and any(isinstance(s, str) and s == "candidates" for s in seeds))
+
+
 def _orbit_chunk(omegas, amplitudes, model, options):
-    return [periodic_orbits(model, w, r, **options)
-            for w, r in zip(omegas, amplitudes, strict=True)]
+    candidates = [None] * len(omegas)
+    if _uses_candidates(options.get("seeds", "candidates")):
+        # One vectorised harmonic balance for the whole chunk.
+        from .balance import candidate_lists
+
+        lists, unbounded = candidate_lists(model, np.asarray(omegas, dtype=float),
+                                           np.asarray(amplitudes, dtype=float))
+        candidates = [[] if bad else found
+                      for found, bad in zip(lists, unbounded, strict=True)]
+    return [periodic_orbits(model, w, r, candidates=c, **options)
+            for w, r, c in zip(omegas, amplitudes, candidates, strict=True)]
 
 
 def periodic_orbit_response(model, omega, amplitude, *, executor=None,

@@ -1,0 +1,161 @@
+"""Benchmark: exact periodic orbits against simulation to steady state.
+
+Run with ``python benchmarks/bench_orbits.py [--grid N] [--workers W]``.
+
+1. One orbit: `avsat.periodic_orbits` (default seeds: rest and every DF
+   candidate) at representative points of the seed's sensitivity grid.
+2. The sensitivity map, both saturations (0.1-0.5 Hz x R/a_bound 0-8,
+   a_bound = 5 m/s^2, v~ bound 10 m/s), N x N, serial and with a process pool.
+3. The same numbers by simulation with python-control's
+   `input_output_response`, measured on a few points and extrapolated to the
+   grid (labelled as such): the periods each point needs to settle to 1e-6
+   follow from its exact Floquet multiplier, ``log(1e-6) / log max|mu|``;
+   points with a neutral orbit (windup, ``|mu| = 1``) never settle.
+4. The fast batched backend of `avsat.simulate`, when present, on the whole
+   grid.
+"""
+
+import argparse
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from functools import partial
+
+import control as ct
+import numpy as np
+
+from avsat.orbits import periodic_orbit_response, periodic_orbits
+from avsat.scenarios import (
+    ACCEL_BOUND,
+    SENSITIVITY_FREQUENCY_HZ,
+    SENSITIVITY_RATIO,
+    default_model,
+)
+
+SETTLE = 1e-6
+
+
+def best_of(function, repeats=3):
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        value = function()
+        times.append(time.perf_counter() - start)
+    return min(times), value
+
+
+def one_orbit(model):
+    print("## One orbit (periodic_orbits, default seeds), best of 3")
+    print(f"{'f [Hz]':>7} {'R [m]':>6} {'orbits':>6} {'max|mu|':>8} "
+          f"{'regimes (a, v)':>16} {'time [ms]':>10}")
+    worst = 0.0
+    for f_hz, amplitude in ((0.1, 5.0), (0.3, 10.0), (0.2, 20.0), (0.3, 20.0),
+                            (0.5, 40.0), (0.1, 40.0), (0.1, 19.0)):
+        omega = 2 * np.pi * f_hz
+        periodic_orbits(model, omega, amplitude)        # build the mode tables
+        elapsed, orbits = best_of(partial(periodic_orbits, model, omega, amplitude))
+        worst = max(worst, elapsed)
+        o = orbits[-1]
+        print(f"{f_hz:7.2f} {amplitude:6.1f} {len(orbits):6d} {o.max_multiplier:8.4f} "
+              f"{o.accel_regime + ', ' + o.velocity_regime:>16} {1e3 * elapsed:10.1f}")
+    print(f"worst: {1e3 * worst:.1f} ms (target < 50 ms)\n")
+
+
+def grid(model, n, workers):
+    f_hz = np.linspace(*SENSITIVITY_FREQUENCY_HZ, n)
+    amplitude = np.linspace(*SENSITIVITY_RATIO, n) * ACCEL_BOUND
+    omega = 2 * np.pi * f_hz
+    print(f"## Sensitivity map, both saturations, {n} x {n} = {n * n} points")
+    start = time.perf_counter()
+    resp = periodic_orbit_response(model, omega, amplitude)
+    serial = time.perf_counter() - start
+    print(f"periodic_orbit_response serial: {serial:.2f} s "
+          f"({1e3 * serial / n**2:.1f} ms per point; target < 60 s)")
+    if workers > 1:
+        start = time.perf_counter()
+        with ProcessPoolExecutor(workers) as pool:
+            parallel = periodic_orbit_response(model, omega, amplitude, executor=pool)
+        elapsed = time.perf_counter() - start
+        same = np.array_equal(parallel.complex, resp.complex, equal_nan=True)
+        print(f"periodic_orbit_response, {workers} processes: {elapsed:.2f} s "
+              f"(identical to serial: {same})")
+    print(f"points: {resp.converged.sum()} with a primary orbit, "
+          f"{resp.marginal.sum()} neutral (windup, |mu| = 1), "
+          f"{resp.multivalued.sum()} with two stable orbits, "
+          f"max orbits at a point {resp.n_orbits.max()}\n")
+    return resp, serial
+
+
+def settle_periods(max_multiplier):
+    """Periods until a disturbance of relative size 1 decays to SETTLE."""
+    if not np.isfinite(max_multiplier) or max_multiplier >= 1 - 1e-6:
+        return math.inf
+    return max(1.0, math.log(SETTLE) / math.log(max(max_multiplier, 1e-300)))
+
+
+def python_control(model, resp, serial):
+    print("## Simulation with python-control input_output_response "
+          "(solve_ivp RK45, rtol 1e-8, atol 1e-10, 100 samples per period)")
+    system = model.nonlinear_system()
+    per_period = []
+    for f_hz, amplitude in ((0.1, 5.0), (0.3, 10.0), (0.2, 20.0)):
+        omega = 2 * np.pi * f_hz
+        (orbit,) = periodic_orbits(model, omega, amplitude)
+        periods = math.ceil(settle_periods(orbit.max_multiplier))
+        t = np.linspace(0, periods * 2 * np.pi / omega, 100 * periods + 1)
+        u = [amplitude * np.sin(omega * t), amplitude * omega * np.cos(omega * t)]
+        start = time.perf_counter()
+        out = ct.input_output_response(
+            system, t, u, solve_ivp_kwargs=dict(rtol=1e-8, atol=1e-10))
+        elapsed = time.perf_counter() - start
+        error = np.max(np.abs(out.states[:, -1] - orbit.initial_state))
+        per_period.append(elapsed / periods)
+        print(f"f = {f_hz} Hz, R = {amplitude} m: {periods} periods to settle in "
+              f"{elapsed:.2f} s ({elapsed / periods:.3f} s per period); "
+              f"max |x(end) - orbit| = {error:.1e}")
+    cost = float(np.mean(per_period))
+    needed = np.array([settle_periods(m) for m in resp.max_multiplier.ravel()])
+    finite = np.isfinite(needed)
+    total = cost * needed[finite].sum()
+    print(f"EXTRAPOLATED to the grid: {needed[finite].sum():.0f} periods for the "
+          f"{finite.sum()} points that settle (to {SETTLE:g}, from their exact "
+          f"multipliers) x {cost:.3f} s = {total:.0f} s = {total / 3600:.1f} h "
+          f"({total / serial:.0f} x the exact orbits); {(~finite).sum()} points "
+          "never settle (neutral windup orbits)\n")
+
+
+def fast_backend(model, resp, serial, n):
+    try:
+        from avsat.simulate import simulated_frequency_response
+    except ImportError:
+        print("## Fast backend: avsat.simulate not available in this tree\n")
+        return
+    f_hz = np.linspace(*SENSITIVITY_FREQUENCY_HZ, n)
+    amplitude = np.linspace(*SENSITIVITY_RATIO, n) * ACCEL_BOUND
+    print("## Fast backend: simulated_frequency_response(backend='fast') on the grid")
+    start = time.perf_counter()
+    sim = simulated_frequency_response(model, 2 * np.pi * f_hz, amplitude)
+    elapsed = time.perf_counter() - start
+    both = sim.converged & resp.converged & ~resp.marginal
+    error = np.abs(sim.complex - resp.complex)[both]
+    print(f"{elapsed:.2f} s ({elapsed / serial:.2f} x the exact orbits); "
+          f"converged at {sim.converged.sum()} of {n * n} points; "
+          f"max |F_sim - F_orbit| over {both.sum()} settled points: "
+          f"{error.max() if error.size else math.nan:.1e}\n")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--grid", type=int, default=41)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    model = default_model(accel=True, velocity=True)
+    print(f"# bench_orbits: {model!r}\n")
+    one_orbit(model)
+    resp, serial = grid(model, args.grid, args.workers)
+    python_control(model, resp, serial)
+    fast_backend(model, resp, serial, args.grid)
+
+
+if __name__ == "__main__":
+    main()
