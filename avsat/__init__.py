@@ -22,7 +22,8 @@ incremental_locus, locus_plot, winding_number, delay_margin
     The open-loop incremental frequency response and its -1 test.
 limit_cycles, LimitCycle
     Self-sustained oscillations of the unforced loop (with delay).
-periodic_orbits, PeriodicOrbit, periodic_orbit_response, primary_orbit
+periodic_orbits, PeriodicOrbit, periodic_orbit_response, primary_orbit,
+match_candidates
     Exact periodic orbits of the saturated loop (shooting on the exact
     piecewise-linear flow) with Floquet multipliers; their grid response.
 """
@@ -34,6 +35,7 @@ from .model import Block, CarFollowingModel
 from .nonlinear import BiasAwareDF, DualInputDF, Saturation
 from .orbits import (
     PeriodicOrbit,
+    match_candidates,
     periodic_orbit_response,
     periodic_orbits,
     primary_orbit,
@@ -63,6 +65,7 @@ __all__ = [
     "incremental_locus",
     "limit_cycles",
     "locus_plot",
+    "match_candidates",
     "oscillation_candidates",
     "periodic_orbit_response",
     "periodic_orbits",

@@ -73,6 +73,7 @@ from .response import NonlinearFrequencyResponse
 __all__ = [
     "MARGINAL_TOLERANCE",
     "PeriodicOrbit",
+    "match_candidates",
     "periodic_orbit_response",
     "periodic_orbits",
     "primary_orbit",
@@ -717,6 +718,44 @@ def _uses_candidates(seeds):
     return (seeds == "candidates" if isinstance(seeds, str)
             else not isinstance(seeds, np.ndarray)
             and any(isinstance(s, str) and s == "candidates" for s in seeds))
+
+
+def match_candidates(candidates, orbits):
+    """Pair DF candidates with exact orbits, one to one, by nearest response.
+
+    Minimises the total ``|F_candidate - F_orbit|`` over one-to-one pairings
+    (`scipy.optimize.linear_sum_assignment`), so a poor candidate is not
+    paired with an orbit that another candidate predicts better.
+
+    Parameters
+    ----------
+    candidates : list of OscillationCandidate
+    orbits : list of PeriodicOrbit
+
+    Returns
+    -------
+    list of (OscillationCandidate, PeriodicOrbit or None)
+        In the order of `candidates`; None where there are fewer orbits.
+
+    Examples
+    --------
+    >>> from avsat import oscillation_candidates
+    >>> from avsat.scenarios import default_model
+    >>> model, omega = default_model(accel=True), 2 * np.pi * 0.2
+    >>> candidates = oscillation_candidates(model, omega, 20.0)
+    >>> [(c.stable, o.stable) for c, o in match_candidates(
+    ...     candidates, periodic_orbits(model, omega, 20.0))]
+    [(True, True)]
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    pairs = [None] * len(candidates)
+    if candidates and orbits:
+        cost = np.abs(np.subtract.outer([c.response for c in candidates],
+                                        [o.response for o in orbits]))
+        for row, col in zip(*linear_sum_assignment(cost), strict=True):
+            pairs[row] = orbits[col]
+    return list(zip(candidates, pairs, strict=True))
 
 
 def _orbit_chunk(omegas, amplitudes, model, options):

@@ -9,12 +9,12 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
-from scipy.optimize import linear_sum_assignment
 
 from avsat import CarFollowingModel
 from avsat.balance import oscillation_candidates
 from avsat.orbits import (
     PeriodicOrbit,
+    match_candidates,
     periodic_orbit_response,
     periodic_orbits,
     primary_orbit,
@@ -195,10 +195,7 @@ def test_idf_against_floquet_on_three_candidates(name):
     candidates = oscillation_candidates(model, omega, amplitude)
     orbits = periodic_orbits(model, omega, amplitude, candidates=candidates)
     assert len(candidates) == 3 and len(orbits) == 3
-    cost = np.abs(np.subtract.outer([c.response for c in candidates],
-                                    [o.response for o in orbits]))
-    rows, cols = linear_sum_assignment(cost)
-    matched = [orbits[j] for j in cols[np.argsort(rows)]]
+    matched = [orbit for _, orbit in match_candidates(candidates, orbits)]
     assert "".join(_letter(c.stable, c.marginal) for c in candidates) == idf
     assert "".join(_letter(o.stable, o.marginal) for o in matched) == floquet
     # The middle one is a saddle: one real multiplier outside the unit circle.
