@@ -22,6 +22,9 @@ incremental_locus, locus_plot, winding_number, delay_margin
     The open-loop incremental frequency response and its -1 test.
 limit_cycles, LimitCycle
     Self-sustained oscillations of the unforced loop (with delay).
+frequency_response, string_stability, StringStability
+    F = p / p_lead by the 'linear', 'idf' and 'df_approx' methods on an
+    (R, omega) grid, and the verdict max |F| <= 1.
 periodic_orbits, PeriodicOrbit, periodic_orbit_response, primary_orbit,
 match_candidates
     Exact periodic orbits of the saturated loop (shooting on the exact
@@ -40,7 +43,12 @@ from .orbits import (
     periodic_orbits,
     primary_orbit,
 )
-from .response import NonlinearFrequencyResponse
+from .response import (
+    NonlinearFrequencyResponse,
+    StringStability,
+    frequency_response,
+    string_stability,
+)
 from .stability import (
     LimitCycle,
     delay_margin,
@@ -60,8 +68,10 @@ __all__ = [
     "OscillationCandidate",
     "PeriodicOrbit",
     "Saturation",
+    "StringStability",
     "__version__",
     "delay_margin",
+    "frequency_response",
     "incremental_locus",
     "limit_cycles",
     "locus_plot",
@@ -70,5 +80,6 @@ __all__ = [
     "periodic_orbit_response",
     "periodic_orbits",
     "primary_orbit",
+    "string_stability",
     "winding_number",
 ]

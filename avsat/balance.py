@@ -476,6 +476,8 @@ def candidate_fields(model, omega, amplitude, accel_amplitude):
         response=np.where(valid, response, nan + 0j),
         accel_gain=np.where(valid, accel_gain, nan),
         velocity_gain=np.where(valid, velocity_gain, nan),
+        accel_regime=model.accel_saturation.regime(b0),
+        velocity_regime=model.velocity_saturation.regime(velocity_amplitude),
     )
 
 
@@ -506,27 +508,32 @@ def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
     return fields, unbounded
 
 
-def candidates_from_fields(model, omega, amplitude, fields, index):
-    """The `OscillationCandidate` list of grid point `index`."""
+_FIELD_NAMES = ("accel_amplitude", "accel_phase", "velocity_amplitude",
+                "velocity_phase", "response", "stable", "marginal", "accel_regime",
+                "velocity_regime", "accel_gain", "velocity_gain", "winding_number",
+                "locus_distance")
+
+
+def candidates_from_fields(omega, amplitude, fields):
+    """Per grid point, the list of its `OscillationCandidate` objects."""
+    columns = {name: fields[name].tolist() for name in _FIELD_NAMES}
+    valid = fields["valid"].tolist()
+    omega, amplitude = np.asarray(omega).tolist(), np.asarray(amplitude).tolist()
     out = []
-    sat_a, sat_v = model.accel_saturation, model.velocity_saturation
-    for j in np.flatnonzero(fields["valid"][index]):
-        b_a = float(fields["accel_amplitude"][index, j])
-        b_v = float(fields["velocity_amplitude"][index, j])
-        out.append(OscillationCandidate(
-            omega=float(omega[index]), amplitude=float(amplitude[index]),
-            accel_amplitude=b_a, accel_phase=float(fields["accel_phase"][index, j]),
-            velocity_amplitude=b_v,
-            velocity_phase=float(fields["velocity_phase"][index, j]),
-            response=complex(fields["response"][index, j]),
-            stable=bool(fields["stable"][index, j]),
-            marginal=bool(fields["marginal"][index, j]),
-            accel_regime=sat_a.regime(b_a), velocity_regime=sat_v.regime(b_v),
-            accel_gain=float(fields["accel_gain"][index, j]),
-            velocity_gain=float(fields["velocity_gain"][index, j]),
-            winding_number=int(fields["winding_number"][index, j]),
-            locus_distance=float(fields["locus_distance"][index, j])))
+    for i, row in enumerate(valid):
+        out.append([OscillationCandidate(
+            omega=omega[i], amplitude=amplitude[i],
+            **{name: columns[name][i][j] for name in _FIELD_NAMES})
+            for j, ok in enumerate(row) if ok])
     return out
+
+
+def candidate_lists(model, omega, amplitude, *, n_scan=N_SCAN,
+                    marginal_tolerance=MARGINAL_TOLERANCE):
+    """Candidates of a flat grid: ``(list of lists, unbounded flags)``."""
+    fields, unbounded = candidate_grid(model, omega, amplitude, n_scan=n_scan,
+                                       marginal_tolerance=marginal_tolerance)
+    return candidates_from_fields(omega, amplitude, fields), unbounded
 
 
 def oscillation_candidates(model, omega, amplitude, *,
@@ -595,12 +602,12 @@ def oscillation_candidates(model, omega, amplitude, *,
         raise ValueError("oscillation_candidates takes a scalar omega and amplitude; "
                          "use avsat.frequency_response for grids")
     w, r = w.reshape(1), r.reshape(1)
-    fields, unbounded = candidate_grid(model, w, r, n_scan=n_scan,
-                                       marginal_tolerance=marginal_tolerance)
+    (candidates,), unbounded = candidate_lists(
+        model, w, r, n_scan=n_scan, marginal_tolerance=marginal_tolerance)
     if unbounded[0]:
         raise ValueError(
             f"no bounded oscillation at omega={float(w[0])!r} rad/s: the loop's "
             "first harmonic has a pole there for large amplitudes "
             "(the limit-cycle condition 1 = N c with N at its large-amplitude "
             "limit); see avsat.limit_cycles")
-    return candidates_from_fields(model, w, r, fields, 0)
+    return candidates

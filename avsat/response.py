@@ -1,16 +1,48 @@
-"""Amplitude-dependent frequency responses and their plots.
+"""Amplitude-dependent frequency responses, string stability and plots.
 
 A `NonlinearFrequencyResponse` holds ``F = p / p_lead`` on a grid of
 leader amplitudes R [m] and frequencies omega [rad/s], whichever method made
 it (``'linear'``, ``'idf'``, ``'df_approx'``, ``'simulation'``, ...).
 Arrays are shaped ``(n_amplitude, n_omega)``, squeezed to ``(n_omega,)``
 when the amplitude is a scalar.
+
+`frequency_response` computes the three describing-function-era methods:
+
+``'linear'``
+    ``T(jw)`` with the exact delay (`CarFollowingModel.linear_frequency_response`).
+``'idf'``
+    The seed's method: all candidates of the harmonic balance
+    (`avsat.oscillation_candidates`), each judged by its incremental-DF locus;
+    the value at a point is its lowest-amplitude stable candidate.
+``'df_approx'``
+    This project's reading of the seed's "DF approximation" baseline
+    (zhou2023data; ``shared/NOTES.md`` section 5): the saturation is put
+    outside the loop, ``F = N(B_lin) T(jw)``, with ``B_lin`` the amplitude
+    that enters the saturation in the *linear* loop (``w^2 R |T|`` for the
+    acceleration, ``w R |T|`` for the speed). It keeps the linear phase and
+    is undefined with both saturations, as the seed says.
 """
+
+from dataclasses import dataclass
 
 import numpy as np
 from control import ControlPlot
 
-__all__ = ["NonlinearFrequencyResponse", "response_plot"]
+from .balance import N_SCAN, _check_amplitude, _check_omega, candidate_lists
+from .parallel import map_chunks
+from .stability import MARGINAL_TOLERANCE
+
+__all__ = [
+    "METHODS",
+    "NonlinearFrequencyResponse",
+    "StringStability",
+    "frequency_response",
+    "response_plot",
+    "string_stability",
+]
+
+#: The methods of `frequency_response`.
+METHODS = ("linear", "idf", "df_approx")
 
 
 def _nan_unwrap(phase):
@@ -112,6 +144,10 @@ class NonlinearFrequencyResponse:
         """
         return response_plot([self, *others], **kwargs)
 
+    def string_stability(self, *, tolerance=1e-9):
+        """String-stability verdict ``max |F| <= 1``; see `string_stability`."""
+        return string_stability(self, tolerance=tolerance)
+
 
 _STYLES = {
     "linear": dict(color="tab:orange", linestyle="--"),
@@ -124,8 +160,32 @@ _STYLES = {
 }
 
 
+def _other_stable(resp, row):
+    """Indices and F of stable candidates other than the value shown, per row."""
+    cands = resp.candidates
+    if cands is None:
+        return np.empty(0, dtype=int), np.empty(0, dtype=complex)
+    if resp.amplitude.ndim:
+        cands = cands[row]
+    shown = np.atleast_2d(resp.complex)[row]
+    index, value = [], []
+    for j, point in enumerate(cands):
+        for cand in point or ():
+            if getattr(cand, "stable", False) and cand.response != shown[j]:
+                index.append(j)
+                value.append(cand.response)
+    return np.asarray(index, dtype=int), np.asarray(value, dtype=complex)
+
+
+def _flag_row(resp, name, row):
+    flags = getattr(resp, name, None)
+    if flags is None:
+        return None
+    return np.atleast_2d(np.asarray(flags, dtype=bool))[row]
+
+
 def response_plot(responses, *, hz=True, amplitude_index=None, axes=None,
-                  title=None, threshold=True):
+                  title=None, threshold=True, branches=True):
     """Bode-style magnitude and phase plot of one or more responses.
 
     Parameters
@@ -142,6 +202,10 @@ def response_plot(responses, *, hz=True, amplitude_index=None, axes=None,
         Figure title.
     threshold : bool, optional
         Draw the string-stability threshold ``|F| = 1``.
+    branches : bool, optional
+        Where a response holds several stable candidates (``multivalued``),
+        draw the ones not shown by the line as hollow markers in its colour:
+        the other stable branches of a jump resonance.
 
     Returns
     -------
@@ -150,9 +214,10 @@ def response_plot(responses, *, hz=True, amplitude_index=None, axes=None,
 
     Notes
     -----
-    Points of a simulation that did not converge are drawn as grey crosses
-    along the bottom of the magnitude axis and the top of the phase axis,
-    never as values.
+    Points of a simulation that did not converge, and points of an
+    ``'idf'`` response without any stable candidate (``no_stable``), are
+    drawn as grey crosses along the bottom of the magnitude axis and the top
+    of the phase axis, never as values.
 
     Examples
     --------
@@ -186,18 +251,36 @@ def response_plot(responses, *, hz=True, amplitude_index=None, axes=None,
             label = resp.label if count == 0 else None
             if len(rows) > 1 and resp.amplitude.ndim:
                 label = f"{resp.label}, R={resp.amplitude[i]:g} m"
-            lines[0, 0] += axes[0].plot(x, mags[i], label=label, **style)
+            drawn = axes[0].plot(x, mags[i], label=label, **style)
+            lines[0, 0] += drawn
             lines[1, 0] += axes[1].plot(x, phases[i], **style)
-            if resp.converged is not None:
-                bad = ~np.atleast_2d(resp.converged)[i]
+            if branches:
+                j, value = _other_stable(resp, i)
+                if j.size:
+                    # put the other branch's phase on the line's 2 pi sheet
+                    degrees = np.degrees(np.angle(value))
+                    ref = np.where(np.isfinite(phases[i][j]), phases[i][j], degrees)
+                    degrees += 360 * np.round((ref - degrees) / 360)
+                    marks = dict(linestyle="none", marker="o", markersize=4,
+                                 markerfacecolor="none",
+                                 color=drawn[0].get_color())
+                    lines[0, 0] += axes[0].plot(
+                        x[j], np.abs(value), **marks,
+                        label=f"{resp.label}: other stable" if count == 0 else None)
+                    lines[1, 0] += axes[1].plot(x[j], degrees, **marks)
+            for name, text, invert in (("converged", "not converged", True),
+                                       ("no_stable", "no stable candidate", False)):
+                flags = _flag_row(resp, name, i)
+                if flags is None:
+                    continue
+                bad = ~flags if invert else flags
                 if bad.any():
                     for ax, y in ((axes[0], 0.03), (axes[1], 0.97)):
                         tr = blended_transform_factory(ax.transData, ax.transAxes)
                         lines[0 if ax is axes[0] else 1, 0] += ax.plot(
                             x[bad], np.full(bad.sum(), y), transform=tr,
                             linestyle="none", marker="x", color="0.4",
-                            label=("not converged" if ax is axes[0] and count == 0
-                                   else None))
+                            label=(text if ax is axes[0] and count == 0 else None))
     if threshold:
         axes[0].axhline(1.0, color="0.6", linewidth=0.8, zorder=0)
     axes[0].set_ylabel("|F| = |p / p_lead|  [-]")
@@ -209,3 +292,276 @@ def response_plot(responses, *, hz=True, amplitude_index=None, axes=None,
     if title:
         fig.suptitle(title)
     return ControlPlot(lines, axes.reshape(2, 1), fig, legend=legend)
+
+
+# --------------------------------------------------------------------------
+# frequency_response
+
+
+def _linear_amplitudes(model, omega, amplitude):
+    """T(jw) and the amplitudes at both saturation inputs in the linear loop."""
+    t = model.linear_frequency_response(omega)
+    position = amplitude * np.abs(t)
+    return t, omega**2 * position, omega * position
+
+
+def _explicit_chunk(omega, amplitude, model, method):
+    """'linear' and 'df_approx' at the points of one chunk."""
+    t, accel, velocity = _linear_amplitudes(model, omega, amplitude)
+    if method == "df_approx":
+        # the one finite saturation, outside the loop (NOTES.md section 5)
+        sat_a, sat_v = model.accel_saturation, model.velocity_saturation
+        if sat_a.is_bounded:
+            t = t * sat_a.describing_function(accel)
+        elif sat_v.is_bounded:
+            t = t * sat_v.describing_function(velocity)
+    return list(zip(t.tolist(), accel.tolist(), velocity.tolist(), strict=True))
+
+
+def _idf_chunk(omega, amplitude, model, options):
+    """'idf' at the points of one chunk: every candidate of every point."""
+    lists, unbounded = candidate_lists(model, omega, amplitude, **options)
+    return list(zip(lists, unbounded.tolist(), strict=True))
+
+
+def _limit_reached(model, accel, velocity):
+    return ((accel > model.accel_saturation.linear_amplitude)
+            | (velocity > model.velocity_saturation.linear_amplitude))
+
+
+def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
+                       chunk_size=None, n_scan=N_SCAN,
+                       marginal_tolerance=MARGINAL_TOLERANCE):
+    """Amplitude-dependent frequency response ``F = p / p_lead`` of the AV loop.
+
+    Parameters
+    ----------
+    model : CarFollowingModel
+    omega : float or array_like
+        Frequencies [rad/s], 1-D, finite and > 0.
+    amplitude : float or array_like
+        Leader amplitudes R [m], scalar or 1-D, finite and >= 0.
+    method : {'idf', 'linear', 'df_approx'}
+        See the module docstring. ``'df_approx'`` is this project's reading
+        of the seed's DF-approximation baseline.
+    executor : concurrent.futures.Executor, optional
+        Fan the grid out with `avsat.parallel.map_chunks`; the result is
+        identical to the serial run (every point depends only on itself).
+    chunk_size : int, optional
+        Grid points per chunk (default: all in one without an executor).
+    n_scan, marginal_tolerance : optional
+        Passed to the harmonic-balance solver (``'idf'`` only); see
+        `avsat.oscillation_candidates`.
+
+    Returns
+    -------
+    NonlinearFrequencyResponse
+        Shaped ``(n_amplitude, n_omega)``, squeezed to ``(n_omega,)`` for a
+        scalar amplitude. With ``'idf'`` the value at a point is its stable
+        candidate of least amplitude; NaN where no candidate is stable
+        (flag ``no_stable``) or no bound exists (flag ``unbounded``).
+        ``candidates`` holds the `OscillationCandidate` list of each point
+        (nested lists shaped like the grid) and ``multivalued`` marks points
+        with more than one stable candidate. Extra per-point arrays, for all
+        methods: ``accel_amplitude`` and ``velocity_amplitude`` (B_a [m/s^2]
+        and B_v [m/s] of the value shown; for ``'linear'`` and
+        ``'df_approx'`` those of the linear loop) and ``saturated`` (a limit
+        is reached there). ``'idf'`` adds ``n_candidates``, ``n_stable``,
+        ``marginal`` (the value's candidate is marginal), ``no_stable`` and
+        ``unbounded``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown method (the message lists the valid ones), invalid
+        omega or amplitude, or ``'df_approx'`` with both saturations finite.
+
+    Examples
+    --------
+    >>> from avsat.scenarios import default_model
+    >>> model = default_model(accel=True, velocity=True)
+    >>> w = 2 * np.pi * np.linspace(0.1, 0.5, 5)
+    >>> idf = frequency_response(model, w, [0.5, 20.0])
+    >>> idf.shape
+    (2, 5)
+    >>> bool(np.allclose(idf.complex[0], model.linear_frequency_response(w),
+    ...                  rtol=1e-12, atol=0))
+    True
+    >>> bool(np.all(idf.magnitude[1] < abs(model.linear_frequency_response(w))))
+    True
+    >>> frequency_response(model, w, 20.0, method='linear').shape
+    (5,)
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(map(repr, METHODS))}; "
+                         f"got {method!r}")
+    w = np.atleast_1d(_check_omega(omega))
+    r = _check_amplitude(amplitude)
+    amplitudes = np.atleast_1d(r)
+    if (method == "df_approx" and model.accel_saturation.is_bounded
+            and model.velocity_saturation.is_bounded):
+        raise ValueError(
+            "method='df_approx' is undefined with both saturations finite (the "
+            "seed excludes this case); use method='idf'")
+    grid_r, grid_w = np.meshgrid(amplitudes, w, indexing="ij")
+    shape = grid_r.shape
+    flat = [grid_w.ravel(), grid_r.ravel()]
+    if method == "idf":
+        options = dict(n_scan=n_scan, marginal_tolerance=marginal_tolerance)
+        points = map_chunks(_idf_chunk, flat, executor=executor,
+                            chunk_size=chunk_size, args=(model, options))
+        fields = _assemble_idf(points, shape)
+    else:
+        points = map_chunks(_explicit_chunk, flat, executor=executor,
+                            chunk_size=chunk_size, args=(model, method))
+        values, accel, velocity = (np.array(x).reshape(shape) for x in zip(*points,
+                                                                          strict=True))
+        fields = dict(response=values, candidates=None,
+                      multivalued=np.zeros(shape, dtype=bool),
+                      accel_amplitude=accel, velocity_amplitude=velocity,
+                      saturated=_limit_reached(model, accel, velocity))
+    if r.ndim == 0:
+        fields = {k: (v[0] if v is not None else None) for k, v in fields.items()}
+    label = "DF approx. (our reading)" if method == "df_approx" else None
+    response = fields.pop("response")
+    candidates = fields.pop("candidates")
+    multivalued = fields.pop("multivalued")
+    return NonlinearFrequencyResponse(
+        w, r, response, method=method, candidates=candidates,
+        multivalued=multivalued, model=model, label=label, **fields)
+
+
+def _assemble_idf(points, shape):
+    """Per-point candidate lists -> primary values and flags (grid arrays)."""
+    n = len(points)
+    response = np.full(n, np.nan + 0j)
+    accel = np.full(n, np.nan)
+    velocity = np.full(n, np.nan)
+    counts = np.zeros(n, dtype=int)
+    stable_counts = np.zeros(n, dtype=int)
+    marginal = np.zeros(n, dtype=bool)
+    saturated = np.zeros(n, dtype=bool)
+    unbounded = np.zeros(n, dtype=bool)
+    candidates = np.empty(n, dtype=object)
+    for i, (cands, no_bound) in enumerate(points):
+        candidates[i] = cands
+        unbounded[i] = no_bound
+        counts[i] = len(cands)
+        stable = [c for c in cands if c.stable]
+        stable_counts[i] = len(stable)
+        if stable:
+            # candidates come sorted by amplitude: the first stable one
+            best = stable[0]
+            response[i] = best.response
+            accel[i] = best.accel_amplitude
+            velocity[i] = best.velocity_amplitude
+            marginal[i] = best.marginal
+            saturated[i] = (best.accel_regime, best.velocity_regime) != ("linear",
+                                                                         "linear")
+    grid = {name: value.reshape(shape) for name, value in dict(
+        response=response, accel_amplitude=accel, velocity_amplitude=velocity,
+        n_candidates=counts, n_stable=stable_counts, marginal=marginal,
+        saturated=saturated, unbounded=unbounded,
+        no_stable=(stable_counts == 0) & ~unbounded,
+        multivalued=stable_counts > 1).items()}
+    grid["candidates"] = candidates.reshape(shape).tolist()
+    return grid
+
+
+# --------------------------------------------------------------------------
+# string stability
+
+
+@dataclass(frozen=True)
+class StringStability:
+    """Verdict ``max |F| <= 1`` over a frequency response.
+
+    Attributes
+    ----------
+    stable : bool
+        ``max |F| <= 1 + tolerance`` over the defined points.
+    max_magnitude : float
+        The largest ``|F|`` [-].
+    worst_omega : float
+        Where it occurs [rad/s].
+    worst_amplitude : float
+        At which leader amplitude R [m].
+    method : str
+        The method of the response.
+    tolerance : float
+    undefined : int
+        Points without a value (NaN), left out of the verdict.
+    """
+
+    stable: bool
+    max_magnitude: float
+    worst_omega: float
+    worst_amplitude: float
+    method: str
+    tolerance: float
+    undefined: int
+
+    @property
+    def worst_frequency_hz(self):
+        """`worst_omega` in [Hz]."""
+        return self.worst_omega / (2 * np.pi)
+
+    def __bool__(self):
+        return self.stable
+
+    def __repr__(self):
+        verdict = "string stable" if self.stable else "string UNSTABLE"
+        note = (f"; {self.undefined} point(s) without a value left out"
+                if self.undefined else "")
+        return (f"<StringStability {self.method!r}: {verdict}, max |F| = "
+                f"{self.max_magnitude:.4g} at {self.worst_frequency_hz:.4g} Hz, "
+                f"R = {self.worst_amplitude:.4g} m{note}>")
+
+
+def string_stability(response, *, tolerance=1e-9):
+    """String-stability verdict of a response: ``max |F| <= 1``.
+
+    The criterion of the seed's Section 6.5 over the response's whole grid
+    of frequencies and amplitudes.
+
+    Parameters
+    ----------
+    response : NonlinearFrequencyResponse
+    tolerance : float, optional
+        Slack on the threshold, for round-off (``|T(0)| = 1`` exactly).
+
+    Returns
+    -------
+    StringStability
+        Truthy when string stable.
+
+    Raises
+    ------
+    ValueError
+        If the response has no finite value at all.
+
+    Examples
+    --------
+    >>> from avsat.scenarios import misjudged_model, misjudged_amplitude
+    >>> model = misjudged_model()
+    >>> w = 2 * np.pi * np.linspace(0.03, 0.5, 48)
+    >>> string_stability(frequency_response(model, w, misjudged_amplitude(),
+    ...                                     method='linear'))
+    <StringStability 'linear': string UNSTABLE, max |F| = 1.435 at 0.13 Hz, R = 190 m>
+    >>> bool(string_stability(frequency_response(model, w, misjudged_amplitude())))
+    True
+    """
+    magnitude = np.atleast_2d(response.magnitude)
+    finite = np.isfinite(magnitude)
+    if not finite.any():
+        raise ValueError("the response has no finite value")
+    index = np.unravel_index(np.argmax(np.where(finite, magnitude, -np.inf)),
+                             magnitude.shape)
+    amplitudes = np.atleast_1d(response.amplitude)
+    worst = float(magnitude[index])
+    return StringStability(
+        stable=worst <= 1 + tolerance, max_magnitude=worst,
+        worst_omega=float(response.omega[index[1]]),
+        worst_amplitude=float(amplitudes[index[0]]), method=response.method,
+        tolerance=float(tolerance), undefined=int((~finite).sum()))
+

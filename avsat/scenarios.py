@@ -93,6 +93,25 @@ def misjudged_model(**kwargs):
     tau = 0.4 s, kd = 1 s^-2, kv = 0.4 s^-1 (k3 = -0.8 s^-1), |a| <= 1 m/s^2,
     speeds in [0, 20] m/s around v_e = 10 m/s (v~ in [-10, 10] m/s).
 
+    What `avsat.frequency_response` (``method='idf'``) says at the seed's
+    R = 189.98 m (checked in ``tests/test_response.py``): linear
+    ``|T| > 1`` from 0 to 0.196 Hz, while the IDF value stays
+    ``<= 1`` from about 0.0102 Hz to 0.5 Hz (0.19 at 0.03 Hz, 0.92 at
+    0.011 Hz), with both limits reached. At lower frequencies the verdict
+    turns: below about 0.0102 Hz a (nearly) linear candidate comes back,
+    with ``|F| = 1.0001 to 1.005`` (about ``|T|``) and is the value shown,
+    next to a stable, heavily saturated candidate with ``|F|`` between
+    about 1.2 and 5.3 (and an unstable one between them). So the DF itself
+    calls the truck slightly string unstable below about 0.01 Hz. Between
+    0.0102 and 0.03 Hz its single candidate has windup of the speed state;
+    NOTES.md section 6 reports that simulation finds no periodic steady state
+    there (at 0.02 Hz), so those DF values are not backed by a simulation.
+
+    The same truck has a jump resonance: at 0.1 Hz and R = 1.8 m it has
+    three candidates, B_a = 0.931 (linear, stable), 2.086 (unstable) and
+    4.125 m/s^2 (stable), confirmed by simulation in
+    ``tests/test_stability.py``.
+
     Examples
     --------
     >>> misjudged_model().k3
