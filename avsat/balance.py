@@ -481,6 +481,16 @@ def candidate_fields(model, omega, amplitude, accel_amplitude):
     )
 
 
+def _check_options(n_scan, marginal_tolerance):
+    if isinstance(n_scan, bool) or not isinstance(n_scan, (int, np.integer)) \
+            or n_scan < 8:
+        raise ValueError(f"n_scan must be an integer >= 8, got {n_scan!r}")
+    tol = float(marginal_tolerance)
+    if not (math.isfinite(tol) and tol >= 0):
+        raise ValueError(f"marginal_tolerance must be finite and >= 0, got "
+                         f"{marginal_tolerance!r}")
+
+
 def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
                    marginal_tolerance=MARGINAL_TOLERANCE):
     """Candidates of a flat grid, as arrays (the grid path of the solver).
@@ -492,7 +502,8 @@ def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
         and ``locus_distance``; ``valid`` marks the real entries.
     unbounded : ndarray of bool, shape (n,)
     """
-    roots, unbounded, _ = solve_balance(model, omega, amplitude, n_scan=n_scan)
+    _check_options(n_scan, marginal_tolerance)
+    roots, unbounded, _ = solve_balance(model, omega, amplitude, n_scan=int(n_scan))
     fields = candidate_fields(model, omega, amplitude, roots)
     valid = np.isfinite(roots)
     point_omega = np.broadcast_to(omega[:, None], roots.shape)[valid]

@@ -56,6 +56,17 @@ def test_invalid_input(omega, amplitude, message):
         oscillation_candidates(default_model(accel=True), omega, amplitude)
 
 
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(n_scan=3), "n_scan must be an integer >= 8"),
+    (dict(n_scan=20.5), "n_scan must be an integer >= 8"),
+    (dict(marginal_tolerance=-1.0), "marginal_tolerance must be finite and >= 0"),
+    (dict(marginal_tolerance=math.nan), "marginal_tolerance must be finite"),
+])
+def test_invalid_options(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        oscillation_candidates(default_model(accel=True), 1.0, 1.0, **kwargs)
+
+
 def test_unknown_keyword_is_type_error():
     with pytest.raises(TypeError):
         oscillation_candidates(default_model(), 1.0, 1.0, tolerance=1)
