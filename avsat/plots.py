@@ -9,7 +9,12 @@ from control import ControlPlot
 
 from .nonlinear import Saturation
 
-__all__ = ["df_curves_plot"]
+__all__ = [
+    "df_curves_plot",
+    "difference_maps_plot",
+    "response_maps_plot",
+    "saturation_onset",
+]
 
 
 def df_curves_plot(bounds, *, max_amplitude=None, num=400, ax=None, title=None):
@@ -59,3 +64,191 @@ def df_curves_plot(bounds, *, max_amplitude=None, num=400, ax=None, title=None):
     legend = ax.legend(fontsize="small")
     ax.set_title(title or "DF of symmetric acceleration saturation")
     return ControlPlot(lines, np.array([[ax]]), ax.figure, legend=legend)
+
+
+def _grid_edges(centres):
+    """Cell edges around 1-D cell centres, for pcolormesh."""
+    centres = np.asarray(centres, dtype=float)
+    if centres.size == 1:
+        return np.array([centres[0] - 0.5, centres[0] + 0.5])
+    middle = (centres[1:] + centres[:-1]) / 2
+    return np.concatenate([[2 * centres[0] - middle[0]], middle,
+                           [2 * centres[-1] - middle[-1]]])
+
+
+def _heatmap(ax, x, y, values, *, label, cmap, norm=None, vmin=None, vmax=None):
+    """One heat map on ax with its colour bar; NaN cells are hatched grey."""
+    ax.set_facecolor("0.85")
+    mesh = ax.pcolormesh(_grid_edges(x), _grid_edges(y), values, cmap=cmap,
+                         norm=norm, vmin=None if norm else vmin,
+                         vmax=None if norm else vmax, shading="flat",
+                         rasterized=True)
+    ax.figure.colorbar(mesh, ax=ax, label=label)
+    return mesh
+
+
+def saturation_onset(model, omega):
+    """Leader amplitude R [m] at which the *linear* loop first reaches a limit.
+
+    In the linear loop ``a_cmd = s^2 T p_lead`` and ``v~ = s T p_lead``, so the
+    acceleration limit is reached at ``R = a_bound / (w^2 |T|)`` and the speed
+    limit at ``R = v_bound / (w |T|)``; the onset is the smaller of the two
+    (``a_bound``, ``v_bound`` being the nearer limit of each saturation).
+
+    Parameters
+    ----------
+    model : CarFollowingModel
+    omega : array_like
+        Frequencies [rad/s], > 0.
+
+    Returns
+    -------
+    ndarray
+        R [m] per frequency (inf where no limit is finite).
+
+    Examples
+    --------
+    >>> from avsat.scenarios import default_model
+    >>> r = saturation_onset(default_model(accel=True), [1.0])
+    >>> bool(np.isclose(r[0], 5 / abs(default_model().linear_frequency_response(1.0))))
+    True
+    """
+    w = np.asarray(omega, dtype=float)
+    gain = np.abs(model.linear_frequency_response(w))
+    accel = model.accel_saturation.linear_amplitude / (w**2 * gain)
+    velocity = model.velocity_saturation.linear_amplitude / (w * gain)
+    return np.minimum(accel, velocity)
+
+
+def response_maps_plot(responses, ratio, *, quantities=("magnitude", "phase"),
+                       ylabel="R / a_bound  [-]", onset=None, titles=None,
+                       share_scale=True, suptitle=None):
+    """Heat maps of responses over (frequency, amplitude) (seed's sensitivity maps).
+
+    Parameters
+    ----------
+    responses : list of NonlinearFrequencyResponse
+        Each over the same amplitudes (rows) and frequencies (columns).
+        One row of panels per response.
+    ratio : array_like
+        The amplitude axis to show, e.g. ``R / a_bound`` [-], one per row of
+        the responses' grid.
+    quantities : tuple of {'magnitude', 'phase'}
+        Columns of panels: ``|F|`` [-] and ``angle F`` [deg].
+    ylabel : str
+        Label of the amplitude axis.
+    onset : array_like, optional
+        Amplitude (in `ratio` units) per frequency where the limits start to
+        be reached; drawn as a red line.
+    titles : list of str, optional
+        One per response (default: its label).
+    share_scale : bool
+        Same colour scale for all panels of one quantity.
+    suptitle : str, optional
+        Figure title.
+
+    Returns
+    -------
+    control.ControlPlot
+        ``axes`` shaped (n_responses, n_quantities).
+    """
+    import matplotlib.pyplot as plt
+
+    ratio = np.asarray(ratio, dtype=float)
+    n_rows, n_cols = len(responses), len(quantities)
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(5.2 * n_cols, 3.9 * n_rows),
+                             squeeze=False, constrained_layout=True)
+    data = {q: [np.degrees(r.phase) if q == "phase" else r.magnitude
+                for r in responses] for q in quantities}
+    lines = np.empty((n_rows, n_cols), dtype=object)
+    for j, quantity in enumerate(quantities):
+        stack = np.concatenate([np.ravel(v) for v in data[quantity]])
+        finite = stack[np.isfinite(stack)]
+        vmin, vmax = ((finite.min(), finite.max()) if share_scale and finite.size
+                      else (None, None))
+        for i, resp in enumerate(responses):
+            ax = axes[i, j]
+            label = "|F|  [-]" if quantity == "magnitude" else "angle F  [deg]"
+            cmap = "viridis" if quantity == "magnitude" else "magma"
+            _heatmap(ax, resp.frequency_hz, ratio, data[quantity][i], label=label,
+                     cmap=cmap, vmin=vmin, vmax=vmax)
+            lines[i, j] = []
+            if onset is not None:
+                lines[i, j] += ax.plot(resp.frequency_hz, onset, color="red",
+                                       linewidth=1.5,
+                                       label="limits start to be reached")
+                ax.set_ylim(ratio.min(), ratio.max())
+            name = (titles[i] if titles else resp.label)
+            ax.set_title(f"{name}: {'|F|' if quantity == 'magnitude' else 'angle F'}")
+            ax.set_xlabel("frequency  [Hz]")
+            ax.set_ylabel(ylabel)
+    if onset is not None:
+        axes[0, 0].legend(loc="upper right", fontsize="small")
+    if suptitle:
+        fig.suptitle(suptitle)
+    return ControlPlot(lines, axes, fig)
+
+
+def difference_maps_plot(first, second, ratio, *, onset=None, ylabel="R / a_bound  [-]",
+                         labels=("lin", "IDF"), suptitle=None, phase_wrap=True):
+    """Maps of ``|F|_1 - |F|_2`` and ``angle F_1 - angle F_2`` (seed's difference maps).
+
+    The regions below and above the `onset` line (where the limits start to
+    be reached) are labelled.
+
+    Parameters
+    ----------
+    first, second : NonlinearFrequencyResponse
+        On the same grid.
+    ratio : array_like
+        Amplitude axis values, one per grid row.
+    onset : array_like, optional
+        Onset of saturation per frequency, in `ratio` units.
+    labels : (str, str)
+        Subscripts of the two methods.
+    phase_wrap : bool
+        Wrap the phase difference into (-180, 180] deg.
+
+    Returns
+    -------
+    control.ControlPlot
+        ``axes`` shaped (1, 2).
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import TwoSlopeNorm
+
+    ratio = np.asarray(ratio, dtype=float)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), squeeze=False,
+                             constrained_layout=True)
+    magnitude = first.magnitude - second.magnitude
+    phase = np.degrees(np.angle(first.complex) - np.angle(second.complex)
+                       if phase_wrap else first.phase - second.phase)
+    if phase_wrap:
+        phase = (phase + 180) % 360 - 180
+    lines = np.empty((1, 2), dtype=object)
+    x = first.frequency_hz
+    for ax, values, name, unit in ((axes[0, 0], magnitude, "|F|", "[-]"),
+                                   (axes[0, 1], phase, "angle F", "[deg]")):
+        finite = values[np.isfinite(values)]
+        span = max(abs(finite.min()), abs(finite.max()), 1e-12) if finite.size else 1
+        _heatmap(ax, x, ratio, values, label=f"{name}_{labels[0]} - {name}_{labels[1]}"
+                 f"  {unit}", cmap="RdBu_r", norm=TwoSlopeNorm(0, -span, span))
+        lines[0, 0 if name == "|F|" else 1] = []
+        if onset is not None:
+            lines[0, 0 if name == "|F|" else 1] += ax.plot(
+                x, onset, color="red", linewidth=1.5)
+            ax.set_ylim(ratio.min(), ratio.max())
+            # Label the unsaturated side where it is widest (largest onset).
+            widest = int(np.nanargmax(np.where(np.isfinite(onset), onset, -np.inf)))
+            ax.text(x[widest], min(onset[widest] / 3, 0.3 * ratio.max()),
+                    "limits not\nreached", ha="left", va="center", fontsize=9,
+                    bbox=dict(facecolor="white", alpha=0.7, edgecolor="none"))
+            ax.text(x[len(x) // 2], 0.8 * ratio.max(), "limits reached",
+                    ha="center", va="center", fontsize=9,
+                    bbox=dict(facecolor="white", alpha=0.7, edgecolor="none"))
+        ax.set_title(f"{name}_{labels[0]} - {name}_{labels[1]}")
+        ax.set_xlabel("frequency  [Hz]")
+        ax.set_ylabel(ylabel)
+    if suptitle:
+        fig.suptitle(suptitle)
+    return ControlPlot(lines, axes, fig)

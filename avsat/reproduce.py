@@ -79,6 +79,67 @@ def _df_curves(ctx):
     return cplt.figure, {"settings": {"a_max": list(bounds)}}
 
 
+def _sensitivity_grid(ctx):
+    """(model, omega, ratio, R) of the seed's sensitivity maps (Section 6.4)."""
+    model = scenarios.default_model(accel=True, velocity=True)
+    n_freq, n_ratio = (21, 17) if ctx.quick else (81, 81)
+    freq = np.linspace(*scenarios.SENSITIVITY_FREQUENCY_HZ, n_freq)
+    ratio = np.linspace(*scenarios.SENSITIVITY_RATIO, n_ratio)
+    return model, 2 * np.pi * freq, ratio, ratio * scenarios.ACCEL_BOUND
+
+
+def _linear_and_idf_maps(ctx):
+    from .response import frequency_response
+
+    model, omega, ratio, amplitude = _sensitivity_grid(ctx)
+    linear = frequency_response(model, omega, amplitude, method="linear")
+    idf = frequency_response(model, omega, amplitude, method="idf",
+                             executor=ctx.executor)
+    return model, omega, ratio, linear, idf
+
+
+def _map_settings(model, omega, ratio):
+    return {"model": repr(model),
+            "frequency_hz": [float(omega[0] / (2 * np.pi)),
+                             float(omega[-1] / (2 * np.pi)), len(omega)],
+            "R_over_a_bound": [float(ratio[0]), float(ratio[-1]), len(ratio)]}
+
+
+@_figure("sensitivity_maps", "Sensitivity maps, linear vs IDF (seed Section 6.4)")
+def _sensitivity_maps(ctx):
+    from .plots import response_maps_plot, saturation_onset
+
+    model, omega, ratio, linear, idf = _linear_and_idf_maps(ctx)
+    onset = saturation_onset(model, omega) / scenarios.ACCEL_BOUND
+    cplt = response_maps_plot(
+        [linear, idf], ratio, onset=onset, titles=["linear", "IDF"],
+        suptitle="Both saturations (|a| <= 5 m/s², |v~| <= 10 m/s), default "
+                 "controller: linear vs IDF frequency response")
+    entry = {"settings": _map_settings(model, omega, ratio),
+             "multivalued_frequencies": int(np.any(idf.multivalued, axis=0).sum()),
+             "no_stable_points": int(np.sum(idf.no_stable))}
+    return cplt.figure, entry
+
+
+@_figure("difference_maps", "Linear minus IDF, with the onset of saturation "
+                            "(seed Section 6.4)")
+def _difference_maps(ctx):
+    from .plots import difference_maps_plot, saturation_onset
+
+    model, omega, ratio, linear, idf = _linear_and_idf_maps(ctx)
+    onset = saturation_onset(model, omega) / scenarios.ACCEL_BOUND
+    cplt = difference_maps_plot(
+        linear, idf, ratio, onset=onset,
+        suptitle="Frequency-response differences |F|_lin - |F|_IDF and "
+                 "angle F_lin - angle F_IDF (both saturations)")
+    diff = linear.magnitude - idf.magnitude
+    entry = {"settings": _map_settings(model, omega, ratio),
+             "max_magnitude_overestimate": float(np.nanmax(diff)),
+             "max_phase_difference_deg": float(np.nanmax(np.abs(np.degrees(
+                 np.angle(linear.complex / idf.complex)))))}
+    return cplt.figure, entry
+
+
 # -- driver -------------------------------------------------------------------
 
 def _markdown(summary):

@@ -20,3 +20,39 @@ def test_df_curves_plot_draws_the_df():
 def test_df_curves_plot_rejects_bad_bounds(bounds):
     with pytest.raises(ValueError, match="bounds"):
         df_curves_plot(bounds)
+
+
+def test_saturation_onset_is_where_the_linear_loop_reaches_a_limit():
+    from avsat.plots import saturation_onset
+    from avsat.scenarios import default_model
+
+    model = default_model(accel=True, velocity=True)
+    w = 2 * np.pi * np.linspace(0.05, 0.5, 10)
+    onset = saturation_onset(model, w)
+    gain = np.abs(model.linear_frequency_response(w))
+    accel, speed = w**2 * gain * onset, w * gain * onset
+    # at the onset one of the two linear amplitudes sits exactly on its bound
+    hit = np.isclose(accel, 5.0, rtol=1e-12, atol=0) | np.isclose(speed, 10.0,
+                                                                   rtol=1e-12, atol=0)
+    assert hit.all()
+    assert np.all(accel <= 5.0 * (1 + 1e-12)) and np.all(speed <= 10.0 * (1 + 1e-12))
+    assert np.all(np.isinf(saturation_onset(default_model(), w)))
+
+
+def test_response_and_difference_maps():
+    from avsat import frequency_response
+    from avsat.plots import difference_maps_plot, response_maps_plot
+    from avsat.scenarios import default_model
+
+    model = default_model(accel=True, velocity=True)
+    w = 2 * np.pi * np.linspace(0.1, 0.5, 6)
+    ratio = np.linspace(0, 8, 5)
+    linear = frequency_response(model, w, 5 * ratio, method="linear")
+    idf = frequency_response(model, w, 5 * ratio)
+    cplt = response_maps_plot([linear, idf], ratio, onset=np.ones(6))
+    assert cplt.axes.shape == (2, 2)
+    cplt = difference_maps_plot(linear, idf, ratio, onset=np.ones(6))
+    assert cplt.axes.shape == (1, 2)
+    mesh = cplt.axes[0, 0].collections[0]
+    np.testing.assert_allclose(mesh.get_array().reshape(5, 6),
+                               linear.magnitude - idf.magnitude, rtol=0, atol=1e-15)
