@@ -14,6 +14,8 @@ __all__ = [
     "ACCEL_RATIOS",
     "BOTH_RATIOS",
     "DF_CURVE_BOUNDS",
+    "JUMP_AMPLITUDE",
+    "JUMP_FREQUENCY_HZ",
     "MISJUDGED_ACCEL_AMPLITUDE",
     "MISJUDGED_FREQUENCY_HZ",
     "SENSITIVITY_FREQUENCY_HZ",
@@ -22,6 +24,7 @@ __all__ = [
     "VELOCITY_RATIOS",
     "default_model",
     "frequency_grid_hz",
+    "jump_resonance",
     "misjudged_amplitude",
     "misjudged_model",
 ]
@@ -134,3 +137,26 @@ def misjudged_amplitude():
     """
     omega = 2 * np.pi * MISJUDGED_FREQUENCY_HZ
     return MISJUDGED_ACCEL_AMPLITUDE / omega**2
+
+
+#: A jump-resonance point of the misjudged truck: three DF candidates
+#: (stable, unstable, stable) at this frequency [Hz] and leader amplitude [m].
+JUMP_FREQUENCY_HZ = 0.1
+JUMP_AMPLITUDE = 1.8
+
+
+def jump_resonance():
+    """``(model, omega, amplitude)`` of the three-candidate case.
+
+    The misjudged truck (`misjudged_model`) at 0.1 Hz and R = 1.8 m: a small
+    linear candidate and a large saturated one, both stable, around an
+    unstable middle one. Used by the locus figure, the candidates-vs-orbits
+    figure and the coexistence tests.
+
+    Examples
+    --------
+    >>> model, omega, amplitude = jump_resonance()
+    >>> round(omega, 4), amplitude
+    (0.6283, 1.8)
+    """
+    return misjudged_model(), 2 * np.pi * JUMP_FREQUENCY_HZ, JUMP_AMPLITUDE
