@@ -51,6 +51,42 @@ monodromy matrix) have ``|mu| < 1`` and none is within `marginal_tolerance`
 ``||mu| - 1| <= marginal_tolerance``. The two flags exclude each other; an
 orbit that is neither is unstable.
 
+IDF verdicts against Floquet multipliers
+----------------------------------------
+Tested in ``tests/test_orbits.py`` on three-candidate (jump-resonance) cases,
+letters for the small, middle and large candidate (S stable, U unstable, M
+marginal):
+
+=====================================  =========  ======  ====  =======
+case (gains kd, kv, tau; limits)       f [Hz]     R [m]   IDF   Floquet
+=====================================  =========  ======  ====  =======
+2, 0.5, 0.1; a in +-5                  0.14       3.95    SUS   SUS
+0.5, 0.3, 0.5; a in +-5                0.06       20.6    SUS   SUS
+1, 0.4, 0.4; a in +-5                  0.06       31.2    SUS   SUS
+1, 0.5, 0.2; a in +-1, v~ in +-10      0.04       16.8    SUS   SUS
+seed's truck; a in +-1, v~ in +-10     0.1        1.8     SUS   SUS
+2, 0.5, 0.1; a in +-5, v~ in +-10      0.1        3.95    SUS   SUM
+seed's truck; a in +-1, v~ in +-10     0.02       20.6    SUS   SUM
+=====================================  =========  ======  ====  =======
+
+They agree wherever the large orbit keeps the speed out of saturation for
+part of the time the acceleration is linear. They disagree on large orbits
+where the speed is saturated whenever the acceleration is linear. The trace
+of the Jacobian of ``(v_tilde, p)`` is k3 in the fully linear mode and 0 in the
+eight others, so ``det(monodromy) = exp(k3 * time in the fully linear mode)``
+(Liouville; tested); an orbit that never visits that mode has ``det = 1``,
+its complex multipliers lie on the unit circle, and nearby motions neither
+decay nor grow: a simulation from rest circles the orbit without settling.
+The IDF calls these orbits stable; they are ``marginal`` here. The seed's
+misjudged truck at 0.02 Hz, R = 189.98 m, is such a case (the "no periodic
+steady state" of NOTES.md section 6), and so are 42 of the 1681 points of the
+seed's both-saturations sensitivity map (0.1-0.11 Hz, R >= 20 m). The DF can
+also miss orbits: at 0.1 Hz, R = 19 m on that map it has one candidate,
+while the loop has two stable orbits and a saddle between them; and with the
+seed's default gains, a in +-5 m/s^2, at 0.02 Hz and R = 162.7 m it has three
+candidates while Newton from a 17 x 17 grid of seeds around them finds only
+the small orbit.
+
 Actuation delay
 ---------------
 Not supported: a delay makes the loop a delay-differential equation whose

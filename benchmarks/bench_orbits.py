@@ -9,8 +9,9 @@ Run with ``python benchmarks/bench_orbits.py [--grid N] [--workers W]``.
 3. The same numbers by simulation with python-control's
    `input_output_response`, measured on a few points and extrapolated to the
    grid (labelled as such): the periods each point needs to settle to 1e-6
-   follow from its exact Floquet multiplier, ``log(1e-6) / log max|mu|``;
-   points with a neutral orbit (windup, ``|mu| = 1``) never settle.
+   from rest follow from its exact Floquet multiplier,
+   ``log(1e-6 / |x_orbit|) / log max|mu|``; points with a neutral orbit
+   (windup, ``|mu| = 1``) never settle.
 4. The fast batched backend of `avsat.simulate`, when present, on the whole
    grid.
 """
@@ -86,42 +87,76 @@ def grid(model, n, workers):
     return resp, serial
 
 
-def settle_periods(max_multiplier):
-    """Periods until a disturbance of relative size 1 decays to SETTLE."""
+def settle_periods(max_multiplier, distance):
+    """Periods until a disturbance of size `distance` decays to SETTLE."""
     if not np.isfinite(max_multiplier) or max_multiplier >= 1 - 1e-6:
         return math.inf
-    return max(1.0, math.log(SETTLE) / math.log(max(max_multiplier, 1e-300)))
+    ratio = SETTLE / max(distance, SETTLE)
+    return max(1.0, math.log(ratio) / math.log(max(max_multiplier, 1e-300)))
+
+
+def forced_loop(model, omega):
+    """The nonlinear system closed with the leader as a harmonic oscillator.
+
+    python-control interpolates sampled inputs linearly, which alone costs
+    about 1e-3 accuracy at 100 samples per period; generating the leader
+    inside the system removes that error.
+    """
+    leader = ct.ss([[0.0, omega], [-omega, 0.0]], np.zeros((2, 0)),
+                   [[1.0, 0.0], [0.0, omega]], np.zeros((2, 0)),
+                   outputs=["p_lead", "v_lead"], states=["s", "c"], name="leader")
+    loop = model.nonlinear_system()
+    return ct.interconnect([loop, leader], inputs=[], outputs=list(loop.output_labels),
+                           states=[*loop.state_labels, "s", "c"])
 
 
 def python_control(model, resp, serial):
     print("## Simulation with python-control input_output_response "
-          "(solve_ivp RK45, rtol 1e-8, atol 1e-10, 100 samples per period)")
-    system = model.nonlinear_system()
+          "(leader generated inside the system; solve_ivp RK45, rtol 1e-10, "
+          "atol 1e-10)")
     per_period = []
-    for f_hz, amplitude in ((0.1, 5.0), (0.3, 10.0), (0.2, 20.0)):
+    # Cost per period on 10 periods; accuracy on one full run to steady state.
+    for f_hz, amplitude, full in ((0.1, 5.0, False), (0.3, 10.0, False),
+                                  (0.2, 20.0, True)):
         omega = 2 * np.pi * f_hz
         (orbit,) = periodic_orbits(model, omega, amplitude)
-        periods = math.ceil(settle_periods(orbit.max_multiplier))
-        t = np.linspace(0, periods * 2 * np.pi / omega, 100 * periods + 1)
-        u = [amplitude * np.sin(omega * t), amplitude * omega * np.cos(omega * t)]
+        settle = math.ceil(settle_periods(orbit.max_multiplier,
+                                          np.max(np.abs(orbit.initial_state))))
+        periods = settle if full else 10
+        t = np.linspace(0, periods * 2 * np.pi / omega, 20 * periods + 1)
+        system = forced_loop(model, omega)
         start = time.perf_counter()
         out = ct.input_output_response(
-            system, t, u, solve_ivp_kwargs=dict(rtol=1e-8, atol=1e-10))
+            system, t, 0, X0=[0.0, 0.0, 0.0, amplitude],
+            solve_ivp_kwargs=dict(rtol=1e-10, atol=1e-10))
         elapsed = time.perf_counter() - start
-        error = np.max(np.abs(out.states[:, -1] - orbit.initial_state))
         per_period.append(elapsed / periods)
-        print(f"f = {f_hz} Hz, R = {amplitude} m: {periods} periods to settle in "
-              f"{elapsed:.2f} s ({elapsed / periods:.3f} s per period); "
-              f"max |x(end) - orbit| = {error:.1e}")
+        line = (f"f = {f_hz} Hz, R = {amplitude} m: {periods} periods in "
+                f"{elapsed:.2f} s ({elapsed / periods:.3f} s per period)")
+        if full:
+            error = np.max(np.abs(out.states[:2, -1] - orbit.initial_state))
+            line += (f", the {settle} periods to settle from rest: "
+                     f"max |x(end) - orbit| = {error:.1e}")
+        print(line)
     cost = float(np.mean(per_period))
-    needed = np.array([settle_periods(m) for m in resp.max_multiplier.ravel()])
+    needed = np.array([
+        settle_periods(multiplier, np.max(np.abs(orbit.initial_state)))
+        if orbit is not None else math.inf
+        for multiplier, orbit in zip(resp.max_multiplier.ravel(),
+                                     _primary_orbits(resp), strict=True)])
     finite = np.isfinite(needed)
     total = cost * needed[finite].sum()
     print(f"EXTRAPOLATED to the grid: {needed[finite].sum():.0f} periods for the "
-          f"{finite.sum()} points that settle (to {SETTLE:g}, from their exact "
-          f"multipliers) x {cost:.3f} s = {total:.0f} s = {total / 3600:.1f} h "
+          f"{finite.sum()} points that settle (to {SETTLE:g} from rest, from their "
+          f"exact multipliers) x {cost:.3f} s = {total:.0f} s = {total / 3600:.1f} h "
           f"({total / serial:.0f} x the exact orbits); {(~finite).sum()} points "
           "never settle (neutral windup orbits)\n")
+
+
+def _primary_orbits(resp):
+    from avsat.orbits import primary_orbit
+
+    return [primary_orbit(point) for row in resp.candidates for point in row]
 
 
 def fast_backend(model, resp, serial, n):

@@ -180,6 +180,8 @@ THREE = {
                                   "SUS", "SUM"),
     "both, seed's truck": ((1, 0.4, 0.4), (-1, 1), (-10, 10), 0.02, 20.6,
                            "SUS", "SUM"),
+    "both, seed's truck (README)": ((1, 0.4, 0.4), (-1, 1), (-10, 10), 0.1, 1.8,
+                                    "SUS", "SUS"),
 }
 
 
