@@ -140,6 +140,36 @@ def _difference_maps(ctx):
     return cplt.figure, entry
 
 
+@_figure("locus_examples", "Incremental loci: a stable and an unstable candidate "
+                           "(seed Section 5.3)")
+def _locus_examples(ctx):
+    import matplotlib.pyplot as plt
+
+    from .balance import oscillation_candidates
+    from .stability import locus_plot
+
+    model, omega, amplitude = scenarios.jump_resonance()
+    candidates = oscillation_candidates(model, omega, amplitude)
+    stable = next(c for c in reversed(candidates) if c.stable)
+    unstable = next(c for c in candidates if not c.stable)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8), constrained_layout=True)
+    theta = np.linspace(0, np.pi, 400 if ctx.quick else 2000)
+    for ax, cand, tag in ((axes[0], stable, "(a) stable"),
+                          (axes[1], unstable, "(b) unstable")):
+        locus_plot(model, cand, ax=ax, theta=theta,
+                   title=f"{tag}: B_a = {cand.accel_amplitude:.3g} m/s², "
+                         f"winding number {cand.winding_number}")
+    fig.suptitle(f"Open-loop incremental locus T_o(jw; theta), theta in [0, pi]: "
+                 f"misjudged truck at {omega / (2 * np.pi):.2g} Hz, R = {amplitude} m")
+    entry = {"settings": {"model": repr(model), "frequency_hz": omega / (2 * np.pi),
+                          "R": amplitude},
+             "candidates": [{"accel_amplitude": c.accel_amplitude,
+                             "stable": c.stable, "marginal": c.marginal,
+                             "winding_number": c.winding_number,
+                             "magnitude": abs(c.response)} for c in candidates]}
+    return fig, entry
+
+
 # -- driver -------------------------------------------------------------------
 
 def _markdown(summary):
