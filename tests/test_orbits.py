@@ -20,7 +20,12 @@ from avsat.orbits import (
     primary_orbit,
 )
 from avsat.piecewise import PiecewiseLinearLoop
-from avsat.scenarios import default_model
+from avsat.scenarios import (
+    JUMP_AMPLITUDE,
+    JUMP_FREQUENCY_HZ,
+    default_model,
+    jump_resonance,
+)
 
 INF = math.inf
 HZ = 2 * np.pi
@@ -180,8 +185,8 @@ THREE = {
                                   "SUS", "SUM"),
     "both, seed's truck": ((1, 0.4, 0.4), (-1, 1), (-10, 10), 0.02, 20.6,
                            "SUS", "SUM"),
-    "both, seed's truck (README)": ((1, 0.4, 0.4), (-1, 1), (-10, 10), 0.1, 1.8,
-                                    "SUS", "SUS"),
+    "both, seed's truck, scenarios.jump_resonance()": (
+        None, None, None, JUMP_FREQUENCY_HZ, JUMP_AMPLITUDE, "SUS", "SUS"),
 }
 
 
@@ -192,8 +197,12 @@ def _letter(stable, marginal):
 @pytest.mark.parametrize("name", sorted(THREE))
 def test_idf_against_floquet_on_three_candidates(name):
     gains, accel, velocity, f_hz, amplitude, idf, floquet = THREE[name]
-    model = CarFollowingModel(*gains, accel_limits=accel, velocity_limits=velocity)
-    omega = HZ * f_hz
+    if gains is None:
+        model, omega, amplitude = jump_resonance()
+    else:
+        model = CarFollowingModel(*gains, accel_limits=accel,
+                                  velocity_limits=velocity)
+        omega = HZ * f_hz
     candidates = oscillation_candidates(model, omega, amplitude)
     orbits = periodic_orbits(model, omega, amplitude, candidates=candidates)
     assert len(candidates) == 3 and len(orbits) == 3
