@@ -100,10 +100,9 @@ class _Mode:
         self.exits = loop.exits(accel_mode, velocity_mode)
         if self.exits:
             rows = np.array([e.row for e in self.exits])      # (m, n)
-            self.exit_rows = rows
-            self.exit_values = np.einsum("mi,kij->kmj", rows, powers)
-            slope_rows = rows @ self.matrix
-            self.exit_slopes = np.einsum("mi,kij->kmj", slope_rows, powers)
+            # Values and slopes of the exit functions, stacked: (2m, n).
+            self.exit_rows = np.concatenate([rows, rows @ self.matrix])
+            self.exit_grid = np.einsum("mi,kij->kmj", self.exit_rows, powers)
             self.exit_taylor = np.einsum("mi,kij->kmj", rows, self.taylor)
 
     def transition(self, tau, step, n_steps):
@@ -138,17 +137,18 @@ def _poly(coefs, tau):
     return value, slope
 
 
-def _poly_root(coefs, lo, hi, *, derivative=False):
-    """Root in [lo, hi] of the polynomial (or of its derivative) given a sign change.
+def _poly_root(coefs, lo, hi, f_lo, f_hi):
+    """Root in [lo, hi] of a polynomial with f(lo) <= 0 < f(hi) (either order).
 
-    Newton steps while they stay inside the shrinking bracket, bisection
-    otherwise; converged when the Newton step falls below rounding.
+    Newton steps from the secant point, kept inside the shrinking bracket,
+    bisection otherwise; converged when the Newton step falls below rounding.
     """
-    if derivative:
-        coefs = [n * c for n, c in enumerate(coefs) if n]
-    sign = 1.0 if _poly(coefs, lo)[0] <= 0 else -1.0
+    sign = 1.0 if f_lo <= 0 else -1.0
     eps = 4 * np.finfo(float).eps
-    tau = 0.5 * (lo + hi)
+    span = f_hi - f_lo
+    tau = lo - f_lo * (hi - lo) / span if span != 0 else 0.5 * (lo + hi)
+    if not lo < tau < hi:
+        tau = 0.5 * (lo + hi)
     for _ in range(200):
         value, slope = _poly(coefs, tau)
         value, slope = sign * value, sign * slope
@@ -165,6 +165,17 @@ def _poly_root(coefs, lo, hi, *, derivative=False):
             return 0.5 * (lo + hi)
         tau = newton if lo < newton < hi else 0.5 * (lo + hi)
     return tau
+
+
+def _derivative(coefs):
+    return [n * c for n, c in enumerate(coefs) if n]
+
+
+def _trim(coefs, width):
+    """Drop trailing Taylor terms below rounding over [0, width]."""
+    terms = np.abs(coefs) * width ** _EXPONENTS
+    keep = np.flatnonzero(terms > 1e-18 * terms.max()) if terms.max() > 0 else [0]
+    return coefs[:keep[-1] + 1].tolist()
 
 
 @dataclass(frozen=True)
@@ -361,30 +372,31 @@ class PiecewiseLinearLoop:
         return accel_mode, velocity_mode
 
     # -- propagation -------------------------------------------------------------
-    def _first_switch(self, mode, y0, n_full, rest):
-        """First exit (interval index, tau, exit) of a segment, or None."""
+    def _first_switch(self, mode, y0, y_end, n_full, rest):
+        """First exit (interval index, tau, exit, y_k) of a segment, or None."""
         if not mode.exits:
             return None
-        values = mode.exit_values[:n_full + 1] @ y0          # (n_full+1, m)
-        slopes = mode.exit_slopes[:n_full + 1] @ y0
-        y_end = _taylor_eval(mode.taylor, rest) @ (mode.powers[n_full] @ y0)
-        values = np.vstack([values, mode.exit_rows @ y_end])
-        slopes = np.vstack([slopes, mode.exit_rows @ mode.matrix @ y_end])
-        widths = np.full(n_full + 1, self.step)
+        m = len(mode.exits)
+        grid = np.concatenate([mode.exit_grid[:n_full + 1] @ y0,
+                               (mode.exit_rows @ y_end)[None]])   # (n+2, 2m)
+        values, slopes = grid[:, :m], grid[:, m:]
+        widths = np.full((n_full + 1, 1), self.step)
         widths[-1] = rest
         values[0] = np.minimum(values[0], 0.0)
         rise = values[1:] > 0
         peak = ((slopes[:-1] > 0) & (slopes[1:] < 0)
-                & (np.minimum(values[:-1] + slopes[:-1] * widths[:, None],
-                              values[1:] - slopes[1:] * widths[:, None]) > 0))
-        for k in np.flatnonzero((rise | peak).any(axis=1)):
-            if widths[k] <= 0:
+                & (np.minimum(values[:-1] + slopes[:-1] * widths,
+                              values[1:] - slopes[1:] * widths) > 0))
+        flagged = rise | peak
+        for k in np.flatnonzero(flagged.any(axis=1)):
+            width = float(widths[k, 0])
+            if width <= 0:
                 continue
             y_k = mode.powers[k] @ y0
             coefs = mode.exit_taylor @ y_k                     # (K+1, m)
             best = None
-            for j in np.flatnonzero(rise[k] | peak[k]):
-                tau = self._exit_time(coefs[:, j].tolist(), widths[k], k == 0)
+            for j in np.flatnonzero(flagged[k]):
+                tau = self._exit_time(_trim(coefs[:, j], width), width, k == 0)
                 if tau is not None and (best is None or tau < best[0]):
                     best = (tau, j)
             if best is not None:
@@ -399,21 +411,23 @@ class PiecewiseLinearLoop:
         if at_start:
             start = min(start, 0.0)
         if end > 0:
-            lo = 0.0
+            lo, f_lo = 0.0, start
             if slope0 < 0 and slope1 > 0:
                 # Dips inward first (just entered through this surface).
-                lo = _poly_root(coefs, 0.0, width, derivative=True)
-                if _poly(coefs, lo)[0] > 0:
-                    lo = 0.0
-            if _poly(coefs, lo)[0] > 0:
+                lo = _poly_root(_derivative(coefs), 0.0, width, slope0, slope1)
+                f_lo = _poly(coefs, lo)[0]
+                if f_lo > 0:
+                    lo, f_lo = 0.0, start
+            if f_lo > 0:
                 return lo
-            return _poly_root(coefs, lo, width)
+            return _poly_root(coefs, lo, width, f_lo, end)
         if slope0 > 0 > slope1:
-            peak = _poly_root(coefs, 0.0, width, derivative=True)
-            if _poly(coefs, peak)[0] > 0:
+            peak = _poly_root(_derivative(coefs), 0.0, width, slope0, slope1)
+            f_peak = _poly(coefs, peak)[0]
+            if f_peak > 0:
                 if start > 0:
                     return 0.0
-                return _poly_root(coefs, 0.0, peak)
+                return _poly_root(coefs, 0.0, peak, start, f_peak)
         return None
 
     def propagate(self, x0, amplitude, *, modes=None):
@@ -449,11 +463,12 @@ class PiecewiseLinearLoop:
             remaining = max(self.horizon - t, 0.0)
             n_full = min(int(remaining // self.step), self.n_steps)
             rest = max(remaining - n_full * self.step, 0.0)
-            found = self._first_switch(mode, y, n_full, rest)
+            to_end = _taylor_eval(mode.taylor, rest) @ mode.powers[n_full]
+            y_end = to_end @ y
+            found = self._first_switch(mode, y, y_end, n_full, rest)
             if found is None:
-                seg = _taylor_eval(mode.taylor, rest) @ mode.powers[n_full]
-                y = seg @ y
-                transition = seg @ transition
+                y = y_end
+                transition = to_end @ transition
                 break
             k, tau, exit_, y_k = found
             partial = _taylor_eval(mode.taylor, tau)

@@ -79,12 +79,50 @@ def test_zero_amplitude_is_the_zero_orbit():
 # saturated orbits against integration
 
 
-def _rhs(model, omega, amplitude):
+def _integrate(model, omega, amplitude, x0, t_end):
+    """DOP853 (rtol 1e-12) on model.evaluate, restarted at every switch.
+
+    The switches are located by solve_ivp's own event detection on the four
+    switching functions, independently of avsat.piecewise; restarting there
+    keeps the integrator off the kinks. Returns a callable x(t).
+    """
+    def signals(t, x):
+        return model.evaluate(amplitude * np.sin(omega * t),
+                              amplitude * omega * np.cos(omega * t), x[0], x[1])
+
     def rhs(t, x):
-        signals = model.evaluate(amplitude * np.sin(omega * t),
-                                 amplitude * omega * np.cos(omega * t), x[0], x[1])
-        return [signals["d_v_tilde"], signals["d_p"]]
-    return rhs
+        s = signals(t, x)
+        return [s["d_v_tilde"], s["d_p"]]
+
+    events = []
+    for sat, signal in ((model.accel_saturation, "a_cmd"),
+                        (model.velocity_saturation, "v_tilde")):
+        for limit in (sat.lower, sat.upper):
+            if math.isfinite(limit):
+                def event(t, x, signal=signal, limit=limit):
+                    return signals(t, x)[signal] - limit
+                event.terminal = True
+                events.append(event)
+    pieces, t, x = [], 0.0, np.asarray(x0, dtype=float)
+    while t < t_end:
+        sol = solve_ivp(rhs, (t, t_end), x, method="DOP853", rtol=1e-12,
+                        atol=1e-12, dense_output=True, events=events)
+        pieces.append((t, sol.t[-1], sol.sol))
+        # Step just past the event so that it does not fire again at once.
+        t_next = min(sol.t[-1] + 1e-12, t_end) if sol.status == 1 else t_end
+        x = sol.sol(t_next) if sol.status == 1 else sol.y[:, -1]
+        t = t_next
+
+    def at(times):
+        out = np.empty((2, len(times)))
+        for i, time_ in enumerate(times):
+            for start, stop, dense in pieces:
+                if start <= time_ <= stop:
+                    out[:, i] = dense(time_)
+                    break
+        return out
+
+    return at
 
 
 SATURATED = [
@@ -106,15 +144,13 @@ def test_saturated_orbit_is_periodic_under_tight_integration(name, model, f_hz,
     orbit = primary_orbit(orbits)
     assert orbit is not None and orbit.stable and len(orbit.switch_times) >= 2
     period = 2 * np.pi / omega
-    sol = solve_ivp(_rhs(model, omega, amplitude), (0, 3 * period),
-                    orbit.initial_state, method="DOP853", rtol=1e-12, atol=1e-12,
-                    dense_output=True)
+    reference = _integrate(model, omega, amplitude, orbit.initial_state, 3 * period)
     times = np.linspace(0, period, 51)
     signals = orbit.trajectory(times)
     for k in range(3):
-        simulated = sol.sol(times + k * period)
-        assert_allclose(simulated[0], signals["v_tilde"], rtol=0, atol=1e-7)
-        assert_allclose(simulated[1], signals["p"], rtol=0, atol=1e-7)
+        simulated = reference(times + k * period)
+        assert_allclose(simulated[0], signals["v_tilde"], rtol=0, atol=1e-9)
+        assert_allclose(simulated[1], signals["p"], rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("name, model, f_hz, amplitude", SATURATED,
