@@ -82,10 +82,12 @@ misjudged truck at 0.02 Hz, R = 189.98 m, is such a case (the "no periodic
 steady state" of NOTES.md section 6), and so are 42 of the 1681 points of the
 seed's both-saturations sensitivity map (0.1-0.11 Hz, R >= 20 m). The DF can
 also miss orbits: at 0.1 Hz, R = 19 m on that map it has one candidate,
-while the loop has two stable orbits and a saddle between them; and with the
-seed's default gains, a in +-5 m/s^2, at 0.02 Hz and R = 162.7 m it has three
-candidates while Newton from a 17 x 17 grid of seeds around them finds only
-the small orbit.
+while the loop has two stable orbits and a saddle between them. And it can
+misplace folds: with the seed's default gains, a in +-5 m/s^2, at 0.02 Hz,
+the large candidate pair (stable and unstable) appears at R = 147.4 m, the
+exact pair of orbits only at R = 181.1 m; in between (e.g. R = 162.7 m,
+three candidates) Newton from the candidates and from a 17 x 17 grid of
+seeds finds only the small orbit.
 
 Actuation delay
 ---------------

@@ -251,6 +251,17 @@ def test_idf_against_floquet_on_three_candidates(name):
     assert abs(saddle.floquet_multipliers[0]) > 1 > abs(saddle.floquet_multipliers[1])
 
 
+@pytest.mark.parametrize("amplitude, n_candidates, n_orbits", [
+    (140.0, 1, 1), (162.7, 3, 1), (200.0, 3, 3)])
+def test_df_misplaces_the_fold(amplitude, n_candidates, n_orbits):
+    """Default gains, a in +-5 m/s^2, 0.02 Hz: the DF's large pair appears at
+    R = 147.4 m, the exact pair of orbits only at R = 181.1 m."""
+    model, omega = default_model(accel=True), HZ * 0.02
+    candidates = oscillation_candidates(model, omega, amplitude)
+    orbits = periodic_orbits(model, omega, amplitude, candidates=candidates)
+    assert (len(candidates), len(orbits)) == (n_candidates, n_orbits)
+
+
 # --------------------------------------------------------------------------
 # the record
 
