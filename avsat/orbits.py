@@ -738,16 +738,34 @@ def _is_stable(shot, tolerance):
     return stable or marginal
 
 
-def primary_orbit(orbits):
+_PRIMARY_RULES = ("rest", "smallest")
+
+
+def primary_orbit(orbits, rule="rest"):
     """The orbit a frequency response reports at one point, or None.
 
-    The orbit reached from rest (seed ``'rest'``) when it is stable or
-    marginal; otherwise the stable orbit of smallest ``|F|``; None when no
-    orbit is stable.
+    Parameters
+    ----------
+    orbits : list of PeriodicOrbit
+        The orbits of one point (`periodic_orbits`).
+    rule : {'rest', 'smallest'}, optional
+        ``'rest'`` (default): the orbit reached from rest (seed ``'rest'``)
+        when it is stable or marginal, otherwise the stable orbit of least
+        ``|F|``. ``'smallest'``: the stable orbit of least ``|F|``, the rule
+        of the ``'idf'`` method's primary value, for like-for-like DF errors.
+
+    Returns
+    -------
+    PeriodicOrbit or None
+        None when no orbit qualifies.
     """
-    for orbit in orbits:
-        if "rest" in orbit.seeds and (orbit.stable or orbit.marginal):
-            return orbit
+    if rule not in _PRIMARY_RULES:
+        raise ValueError(f"primary must be one of {list(_PRIMARY_RULES)}, "
+                         f"got {rule!r}")
+    if rule == "rest":
+        for orbit in orbits:
+            if "rest" in orbit.seeds and (orbit.stable or orbit.marginal):
+                return orbit
     stable = [orbit for orbit in orbits if orbit.stable]
     return min(stable, key=lambda o: o.magnitude) if stable else None
 
@@ -810,8 +828,8 @@ def _orbit_chunk(omegas, amplitudes, model, options):
             for w, r, c in zip(omegas, amplitudes, candidates, strict=True)]
 
 
-def periodic_orbit_response(model, omega, amplitude, *, executor=None,
-                            chunk_size=None, **options):
+def periodic_orbit_response(model, omega, amplitude, *, primary="rest",
+                            executor=None, chunk_size=None, **options):
     """Exact-orbit frequency response on a grid, as a `NonlinearFrequencyResponse`.
 
     Runs `periodic_orbits` at every point of ``amplitude x omega``.
@@ -824,6 +842,8 @@ def periodic_orbit_response(model, omega, amplitude, *, executor=None,
         Frequencies [rad/s], 1-D, > 0.
     amplitude : float or array_like
         Leader amplitudes R [m], scalar or 1-D, >= 0.
+    primary : {'rest', 'smallest'}, optional
+        Which orbit gives the value at a point; see `primary_orbit`.
     executor : concurrent.futures.Executor, optional
         Fan the points out with `avsat.parallel.map_chunks`; results are
         identical to the serial run.
@@ -836,9 +856,9 @@ def periodic_orbit_response(model, omega, amplitude, *, executor=None,
     -------
     NonlinearFrequencyResponse
         ``method='orbit'``. The value at each point is the primary orbit's
-        F (`primary_orbit`: the orbit reached from rest if it is stable or
-        marginal, else the stable orbit of least ``|F|``), NaN where no
-        orbit is stable. ``candidates`` holds every orbit per point (nested
+        F (`primary_orbit`; by default the orbit reached from rest if it is
+        stable or marginal, else the stable orbit of least ``|F|``), NaN
+        where no orbit qualifies. ``candidates`` holds every orbit per point (nested
         lists, shape of the grid), ``multivalued`` marks points with more
         than one stable orbit, ``converged`` points with a primary orbit.
         Extra per-point arrays: ``n_orbits``, ``n_stable``, ``max_multiplier``
@@ -856,6 +876,17 @@ def periodic_orbit_response(model, omega, amplitude, *, executor=None,
     >>> bool(np.allclose(resp.complex[0], model.linear_frequency_response(w),
     ...                  rtol=0, atol=1e-10))
     True
+
+    The error of the DF method against the exact orbits, like for like
+    (both take the stable solution of least ``|F|``; neutral orbits masked):
+
+    >>> from avsat import frequency_response
+    >>> exact = periodic_orbit_response(model, w, [1.0, 20.0], primary='smallest')
+    >>> idf = frequency_response(model, w, [1.0, 20.0], method='idf')
+    >>> error = np.where(exact.marginal, np.nan, idf.complex - exact.complex)
+    >>> np.round(np.abs(error), 3)   # large near the onset of saturation
+    array([[0.   , 0.   ],
+           [0.307, 0.002]])
     """
     unknown = set(options) - {"seeds", "periods", "saddles", "tol", "max_iterations",
                               "transient_periods", "max_transient_periods",
@@ -863,6 +894,9 @@ def periodic_orbit_response(model, omega, amplitude, *, executor=None,
     if unknown:
         raise TypeError(f"periodic_orbit_response() got unexpected keyword(s) "
                         f"{sorted(unknown)}")
+    if primary not in _PRIMARY_RULES:
+        raise ValueError(f"primary must be one of {list(_PRIMARY_RULES)}, "
+                         f"got {primary!r}")
     w = np.atleast_1d(np.asarray(omega, dtype=float))
     if w.ndim != 1 or not np.all(np.isfinite(w)) or np.any(w <= 0):
         raise ValueError("omega must be 1-D, finite and > 0 [rad/s]")
@@ -893,7 +927,7 @@ def periodic_orbit_response(model, omega, amplitude, *, executor=None,
         n_orbits[index] = len(point)
         n_stable[index] = sum(o.stable for o in point)
         flags["multivalued"][index] = n_stable[index] > 1
-        best = primary_orbit(point)
+        best = primary_orbit(point, primary)
         if best is None:
             continue
         response[index] = best.response

@@ -386,6 +386,7 @@ def test_orbit_response_grid():
     (dict(amplitude=[[1.0]]), ValueError, "amplitude must be a scalar or 1-D"),
     (dict(amplitude=-1.0), ValueError, "amplitude must be a scalar or 1-D"),
     (dict(bogus=1), TypeError, "bogus"),
+    (dict(primary="largest"), ValueError, "primary must be one of"),
     (dict(model=default_model(accel=True, actuation_delay=0.3)), NotImplementedError,
      "actuation_delay"),
 ])
