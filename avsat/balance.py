@@ -293,10 +293,16 @@ def _velocity_breakpoints(model, omega, upper):
 
 
 def _scan_points(model, omega, lower, upper, n_scan):
-    """Logarithmic scan of [lower, upper] plus the regime boundaries, sorted."""
+    """Logarithmic scan of [lower, upper] plus the regime boundaries, sorted.
+
+    One more point on each side, outside the proven range, makes the two end
+    intervals interior: an extremum of g (a nearly tangent root pair) just
+    inside an end of the range is then a strict local extremum of the scan.
+    Outside the range g keeps its sign, so no root is found there.
+    """
     lo = lower * (1 - _RANGE_MARGIN)
     hi = upper * (1 + _RANGE_MARGIN)
-    steps = np.linspace(0.0, 1.0, n_scan)
+    steps = np.arange(-1, n_scan + 1) / (n_scan - 1)
     scan = lo[:, None] * (hi / lo)[:, None] ** steps[None, :]
     sat_a = model.accel_saturation
     breaks = [np.full_like(lo, abs(x)) for x in (sat_a.lower, sat_a.upper)
@@ -305,9 +311,10 @@ def _scan_points(model, omega, lower, upper, n_scan):
     if breaks:
         extra = np.stack(breaks, axis=1)
         inside = (extra > lo[:, None]) & (extra < hi[:, None])
-        # Breakpoints outside the range become copies of the last scan point:
-        # equal neighbours make neither a sign change nor a strict extremum.
-        extra = np.where(inside, extra, hi[:, None])
+        # Breakpoints outside the range become copies of the outermost scan
+        # point: equal neighbours at the end make neither a sign change nor
+        # a strict extremum.
+        extra = np.where(inside, extra, scan[:, -1:])
         scan = np.sort(np.concatenate([scan, extra], axis=1), axis=1)
     return scan
 

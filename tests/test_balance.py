@@ -139,10 +139,10 @@ def test_fields_are_consistent():
         assert -np.pi < cand.accel_phase <= np.pi
 
 
-def _dense_root_count(model, w, r, points=400_000):
+def _dense_root_count(model, w, r, points=400_000, top=50.0):
     """Independent count: sign changes of g on a very fine linear grid."""
     c, q = loop_coefficients(model, w)
-    b = np.linspace(1e-6, 50.0, points)
+    b = np.linspace(1e-6, top, points)
     n_a, _, n_v = loop_gains(model, w, b)
     g = b * np.abs(1 - n_a * n_v * c) - r * abs(q)
     return int(np.sum(g[:-1] * g[1:] < 0))
@@ -185,6 +185,20 @@ def test_nearly_tangent_pair_is_not_missed():
         assert balance_residual(model, cand) < 1e-9
     # near the fold the locus of the merging pair touches -1
     assert min(c.locus_distance for c in cands[1:]) < 1e-2
+
+
+def test_pair_at_the_top_of_the_proven_range_is_found():
+    # Found by a randomised comparison with a dense scan: the upper bound is
+    # nearly tight here and both roots of a pair sit in the last scan step.
+    model = CarFollowingModel(0.863, 0.104, 0.527, velocity_limits=(-4.55, 3.53))
+    w, r = 0.0509, 4.62
+    c, q = loop_coefficients(model, w)
+    _, upper, _ = _root_range(model, np.array([w]), np.array([r * abs(q)]),
+                              np.array([c]))
+    cands = oscillation_candidates(model, w, r)
+    assert len(cands) == 3 == _dense_root_count(model, w, r, top=100.0)
+    assert cands[1].accel_amplitude > 0.9 * upper[0]
+    assert [c.stable for c in cands] == [True, False, True]
 
 
 def test_root_count_is_odd_and_roots_lie_in_the_proven_range():
