@@ -121,6 +121,17 @@ class OscillationCandidate:
         Encirclements of -1 by the locus over one period of theta.
     locus_distance : float
         ``min over theta of |1 + T_o(jw; theta)|``.
+
+    Examples
+    --------
+    >>> from avsat.scenarios import misjudged_model
+    >>> low, middle, high = oscillation_candidates(misjudged_model(),
+    ...                                            2 * np.pi * 0.1, 1.8)
+    >>> [c.stable for c in (low, middle, high)]
+    [True, False, True]
+    >>> round(high.accel_amplitude, 3), high.accel_regime, round(high.magnitude, 3)
+    (4.125, 'both', 1.774)
+    >>> v0, p0 = high.initial_state      # on the predicted orbit at t = 0
     """
 
     omega: float

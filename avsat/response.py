@@ -491,6 +491,15 @@ class StringStability:
     tolerance : float
     undefined : int
         Points without a value (NaN), left out of the verdict.
+
+    Examples
+    --------
+    >>> from avsat.scenarios import default_model
+    >>> w = 2 * np.pi * np.linspace(0.01, 0.5, 50)
+    >>> verdict = frequency_response(default_model(), w, 1.0,
+    ...                              method='linear').string_stability()
+    >>> verdict.stable, round(verdict.max_magnitude, 4)
+    (True, 0.9942)
     """
 
     stable: bool
