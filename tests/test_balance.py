@@ -5,7 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from avsat import CarFollowingModel, OscillationCandidate, oscillation_candidates
+from avsat import (
+    CarFollowingModel,
+    OscillationCandidate,
+    delay_margin,
+    oscillation_candidates,
+)
 from avsat.balance import _root_range, loop_coefficients, loop_gains, solve_balance
 from avsat.scenarios import default_model, misjudged_model
 
@@ -199,6 +204,39 @@ def test_pair_at_the_top_of_the_proven_range_is_found():
     assert len(cands) == 3 == _dense_root_count(model, w, r, top=100.0)
     assert cands[1].accel_amplitude > 0.9 * upper[0]
     assert [c.stable for c in cands] == [True, False, True]
+
+
+def _random_model(rng):
+    def limits():
+        lower, upper = -10 ** rng.uniform(-1, 1.3), 10 ** rng.uniform(-1, 1.3)
+        kind = rng.integers(4)  # none, two-sided, upper only, lower only
+        return ((-INF, INF), (lower, upper), (-INF, upper), (lower, INF))[kind]
+    model = CarFollowingModel(10 ** rng.uniform(-1, 0.5), 10 ** rng.uniform(-1, 0.5),
+                              rng.uniform(0, 2), accel_limits=limits(),
+                              velocity_limits=limits())
+    if rng.random() < 0.4:
+        model = model.replace(actuation_delay=rng.uniform(0, 0.95)
+                              * delay_margin(model))
+    return model
+
+
+def test_roots_match_a_dense_scan_on_random_models():
+    """No root missed: compare with 200 000 log-spaced samples of g."""
+    rng = np.random.default_rng(2024)
+    for _ in range(12):
+        model = _random_model(rng)
+        w = 2 * np.pi * 10 ** rng.uniform(-2.3, 0, 8)
+        r = 10 ** rng.uniform(-1, 3, 8)
+        roots, _, tangent = solve_balance(model, w, r)
+        c, q = loop_coefficients(model, w)
+        lower, upper, _ = _root_range(model, w, r * np.abs(q), c)
+        for i in range(w.size):
+            b = np.geomspace(lower[i] * 0.999, upper[i] * 1.001, 200_000)
+            n_a, _, n_v = loop_gains(model, w[i], b)
+            g = b * np.abs(1 - n_a * n_v * c[i]) - r[i] * abs(q[i])
+            dense = int(np.sum(g[:-1] * g[1:] < 0))
+            found = int(np.isfinite(roots[i]).sum())
+            assert found == dense or (found > dense and tangent[i].any())
 
 
 def test_root_count_is_odd_and_roots_lie_in_the_proven_range():
