@@ -20,13 +20,16 @@ matrix, is the product of the mode-wise state-transition matrices. It is
 exact, and Newton converges quadratically (tested).
 
 The Newton step is a least-squares step (``numpy.linalg.lstsq`` with a
-relative cut-off of 1e-12 on the singular values of ``dP - I``), followed by
-backtracking on the residual norm. A multiplier of exactly 1 makes
-``dP - I`` singular; the least-squares step then moves only in the
-directions that change the residual, so Newton still converges (to the
-nearest member of the family of orbits). This is the windup case: while the
-speed is held at a limit, the unsaturated speed state v~ keeps integrating but
-feeds nothing back.
+relative cut-off of 1e-12 on the singular values of ``dP - I``) inside a
+trust region (`_newton`). ``dP - I`` is singular (rank one) when a state
+keeps one saturation active over a whole period: with the speed held at a
+limit v~ feeds nothing back, with the acceleration held v~ only drifts. Such
+states are never on an orbit (p or v~ drifts by the limit times the period),
+but poor seeds land there; the least-squares step still moves in the
+directions that matter, and if Newton stalls the seed is advanced a few
+periods in time and Newton restarts. Orbits with multipliers on the unit
+circle (neutral windup orbits, below) have complex multipliers, so
+``dP - I`` stays regular and Newton converges quadratically there too.
 
 Seeds
 -----
@@ -38,7 +41,7 @@ the one a simulation from rest settles on.
 ``'linear'``: the linear steady state ``p = Im(T(jw) R e^{jwt})``.
 If Newton fails from a seed other than rest, the seed is advanced by
 `transient_periods` periods and Newton runs once more.
-``'candidates'`` (the default): both of these and, for each DF candidate of
+``'candidates'`` (the default): rest and, for each DF candidate of
 `avsat.oscillation_candidates`, its predicted state at ``t = 0``
 (``OscillationCandidate.initial_state``). Orbits reached from several seeds are
 merged; each orbit lists the seeds that reached it.
@@ -69,9 +72,9 @@ seed's truck; a in +-1, v~ in +-10     0.1        1.8     SUS   SUS
 seed's truck; a in +-1, v~ in +-10     0.02       20.6    SUS   SUM
 =====================================  =========  ======  ====  =======
 
-They agree wherever the large orbit keeps the speed out of saturation for
-part of the time the acceleration is linear. They disagree on large orbits
-where the speed is saturated whenever the acceleration is linear. The trace
+They agree on every case whose large orbit visits the fully linear mode
+(both signals inside their limits). They disagree on large orbits where the
+speed is saturated whenever the acceleration is linear. The trace
 of the Jacobian of ``(v_tilde, p)`` is k3 in the fully linear mode and 0 in the
 eight others, so ``det(monodromy) = exp(k3 * time in the fully linear mode)``
 (Liouville; tested); an orbit that never visits that mode has ``det = 1``,
