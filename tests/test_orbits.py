@@ -26,6 +26,7 @@ from avsat.scenarios import (
     default_model,
     jump_resonance,
 )
+from avsat.simulate import simulate_sinusoid, simulated_frequency_response
 
 INF = math.inf
 HZ = 2 * np.pi
@@ -167,6 +168,43 @@ def test_rest_orbit_is_where_the_exact_flow_from_rest_settles(name, model, f_hz,
     assert_allclose(x, orbit.initial_state, rtol=0, atol=1e-9)
 
 
+@pytest.mark.parametrize("name, model, f_hz, amplitude", SATURATED,
+                         ids=[case[0] for case in SATURATED])
+def test_orbits_match_long_fast_simulations(name, model, f_hz, amplitude):
+    """The fast backend from rest settles on the orbit reached from rest (F to
+    1e-6), and started on the orbit it stays there."""
+    omega = HZ * f_hz
+    orbit = primary_orbit(periodic_orbits(model, omega, amplitude))
+    simulated = simulated_frequency_response(model, omega, amplitude, rtol=1e-9,
+                                             max_periods=2000)
+    assert simulated.converged.all()
+    assert_allclose(simulated.complex, orbit.response, rtol=0, atol=1e-6)
+    # Started on the orbit, the fast backend stays on it, period after period.
+    period = 2 * np.pi / omega
+    times = np.linspace(0, 5 * period, 161)
+    run = simulate_sinusoid(model, omega, amplitude, times,
+                            initial_state=orbit.initial_state, steps_per_period=1024)
+    signals = orbit.trajectory(np.mod(times, period))
+    assert_allclose(run.outputs["p"], signals["p"], rtol=0, atol=1e-6)
+    assert_allclose(run.outputs["v_tilde"], signals["v_tilde"], rtol=0, atol=1e-6)
+
+
+def test_stable_orbits_are_the_simulated_steady_states():
+    """Jump resonance of the seed's truck: simulations from rest and from the
+    DF candidates settle on exactly the two stable orbits."""
+    model, omega, amplitude = jump_resonance()
+    orbits = periodic_orbits(model, omega, amplitude)
+    simulated = simulated_frequency_response(
+        model, omega, amplitude, initial_state="candidates", rtol=1e-9,
+        max_periods=2000)
+    steady = sorted(simulated.candidates[0], key=lambda state: abs(state.response))
+    stable = [orbit for orbit in orbits if orbit.stable]
+    assert len(steady) == len(stable) == 2
+    for state, orbit in zip(steady, stable, strict=True):
+        assert_allclose(state.response, orbit.response, rtol=0, atol=1e-6)
+        assert state.from_rest == ("rest" in orbit.seeds)
+
+
 def test_newton_converges_quadratically():
     model = default_model(accel=True, velocity=True)
     for f_hz, amplitude in ((0.2, 20.0), (0.45, 30.0), (0.1, 40.0)):
@@ -201,6 +239,9 @@ def test_windup_orbit_is_neutral_and_never_settles():
         x = loop.propagate(x, amplitude).final_state[:2]
         distances.append(np.linalg.norm(x - orbit.initial_state))
     assert min(distances[100:]) > 0.5      # circles the orbit, never reaches it
+    simulated = simulated_frequency_response(model, omega, amplitude,
+                                             max_periods=100)
+    assert not simulated.converged.any()
 
 
 # --------------------------------------------------------------------------
