@@ -60,6 +60,7 @@ from functools import partial
 import numpy as np
 from scipy.optimize import elementwise
 
+from .didf import PLAIN, describing_rule
 from .stability import MARGINAL_TOLERANCE, candidate_verdicts
 
 __all__ = ["OscillationCandidate", "oscillation_candidates"]
@@ -121,6 +122,22 @@ class OscillationCandidate:
         Encirclements of -1 by the locus over one period of theta.
     locus_distance : float
         ``min over theta of |1 + T_o(jw; theta)|``.
+    describing : str
+        The describing rule of the balance: ``'df'`` (the seed's DF,
+        ``method='idf'``) or ``'bias_aware'`` (``method='didf'``; see
+        `avsat.didf`). For ``'bias_aware'``, `accel_gain` and
+        `velocity_gain` are the bias-aware gains and the regimes are those
+        of the biased sinusoids.
+    accel_bias : float
+        b_a, mean of ``a_cmd`` [m/s^2]: the bias that gives the saturated
+        acceleration zero mean. 0.0 for ``'df'``.
+    velocity_bias : float
+        b_v, mean of ``v~`` [m/s]: the bias that gives the saturated speed
+        zero mean. 0.0 for ``'df'``.
+    position_offset : float
+        Mean of the follower's oscillatory position p [m], ``-b_a / k1``
+        (from ``mean a_cmd = -k1 mean p + k3 mean v`` with ``mean v = 0``).
+        0.0 for ``'df'``.
 
     Examples
     --------
@@ -149,6 +166,10 @@ class OscillationCandidate:
     velocity_gain: float = 1.0
     winding_number: int = 0
     locus_distance: float = field(default=math.inf, compare=False)
+    describing: str = "df"
+    accel_bias: float = 0.0
+    velocity_bias: float = 0.0
+    position_offset: float = 0.0
 
     @property
     def magnitude(self):
@@ -182,10 +203,15 @@ class OscillationCandidate:
         """``(v~(0), p(0))`` on the predicted orbit at ``t = 0`` [m/s, m].
 
         The imaginary parts of `velocity_phasor` and `position_phasor`
-        (``p_lead(0) = 0``). With a limit reached the true orbit is not a
-        sinusoid, so this state is close to it, not on it.
+        (``p_lead(0) = 0``), plus the means `velocity_bias` and
+        `position_offset` (zero for ``'df'``). With a limit reached the true
+        orbit is not a sinusoid, so this state is close to it, not on it.
         """
-        return self.velocity_phasor.imag, self.position_phasor.imag
+        velocity, position = self.velocity_phasor.imag, self.position_phasor.imag
+        if self.velocity_bias or self.position_offset:
+            velocity, position = (velocity + self.velocity_bias,
+                                  position + self.position_offset)
+        return velocity, position
 
 
 # --------------------------------------------------------------------------
@@ -226,33 +252,36 @@ def loop_coefficients(model, omega):
     return c, model.k1 + 1j * w * model.k2
 
 
-def loop_gains(model, omega, accel_amplitude):
-    """``(N_a, B_v, N_v)`` for accel amplitudes B_a [m/s^2] (broadcasting)."""
+def loop_gains(model, omega, accel_amplitude, *, describing="df"):
+    """``(N_a, B_v, N_v)`` for accel amplitudes B_a [m/s^2] (broadcasting).
+
+    `describing` is ``'df'`` (the seed's DF) or ``'bias_aware'`` (the gains
+    at the zero-mean biases, `avsat.didf`), or a rule object from there.
+    """
+    rule = describing_rule(describing)
     accel_amplitude = np.asarray(accel_amplitude, dtype=float)
-    accel_gain = model.accel_saturation.describing_function(accel_amplitude)
+    accel_gain = rule.gain(model.accel_saturation, accel_amplitude)
     velocity_amplitude = accel_amplitude * accel_gain / omega
-    velocity_gain = model.velocity_saturation.describing_function(velocity_amplitude)
+    velocity_gain = rule.gain(model.velocity_saturation, velocity_amplitude)
     return accel_gain, velocity_amplitude, velocity_gain
 
 
-def _residual(model, accel_amplitude, omega, c_real, c_imag, forcing):
+def _residual(model, rule, accel_amplitude, omega, c_real, c_imag, forcing):
     """g(B_a) = B_a |1 - N c| - R|Q|, elementwise (the solvers' callback)."""
-    accel_gain, _, velocity_gain = loop_gains(model, omega, accel_amplitude)
+    accel_gain, _, velocity_gain = loop_gains(model, omega, accel_amplitude,
+                                              describing=rule)
     gain = accel_gain * velocity_gain
     return accel_amplitude * np.hypot(1 - gain * c_real, gain * c_imag) - forcing
 
 
-def _saturation_bounds(sat):
-    """(N_inf, Y): limit of N, and sup of B (N(B) - N_inf), for one Saturation."""
-    finite = [abs(x) for x in (sat.lower, sat.upper) if math.isfinite(x)]
-    n_inf = (2 - len(finite)) / 2
-    return n_inf, 2 * sum(finite) / np.pi
+def _root_range(model, omega, forcing, c, rule=PLAIN):
+    """Proven bounds ``(lower, upper)`` on every root of g; upper may be inf.
 
-
-def _root_range(model, omega, forcing, c):
-    """Proven bounds ``(lower, upper)`` on every root of g; upper may be inf."""
-    na_inf, ya = _saturation_bounds(model.accel_saturation)
-    nv_inf, yv = _saturation_bounds(model.velocity_saturation)
+    Uses the rule's ``(N_inf, Y)`` per saturation: N in [N_inf, 1] and
+    ``B (N(B) - N_inf) <= Y``.
+    """
+    na_inf, ya = rule.bounds(model.accel_saturation)
+    nv_inf, yv = rule.bounds(model.velocity_saturation)
     n_inf = na_inf * nv_inf
     # B (N_a N_v - N_inf) = B N_a (N_v - N_v,inf) + N_v,inf B (N_a - N_a,inf)
     # and B N_a = w B_v, so it is at most w Y_v + N_v,inf Y_a.
@@ -274,10 +303,10 @@ def _root_range(model, omega, forcing, c):
     return lower, upper, delta
 
 
-def _velocity_breakpoints(model, omega, upper):
-    """B_a at which B_v = B_a N_a(B_a)/w reaches each finite speed limit."""
+def _velocity_breakpoints(model, omega, upper, rule=PLAIN):
+    """B_a at which B_v = B_a N_a(B_a)/w reaches each speed regime boundary."""
     sat_a, sat_v = model.accel_saturation, model.velocity_saturation
-    limits = [abs(x) for x in (sat_v.lower, sat_v.upper) if math.isfinite(x)]
+    limits = rule.breakpoints(sat_v)
     if sat_v.lower == -sat_v.upper:
         limits = limits[:1]
     linear_edge = sat_a.linear_amplitude
@@ -290,10 +319,10 @@ def _velocity_breakpoints(model, omega, upper):
             lo = np.full(need.sum(), linear_edge)
             hi = upper[need]
             tgt = target[need]
-            ok = hi * sat_a.describing_function(hi) > tgt
+            ok = hi * rule.gain(sat_a, hi) > tgt
             if ok.any():
                 res = elementwise.find_root(
-                    lambda b, tg: b * sat_a.describing_function(b) - tg,
+                    lambda b, tg: b * rule.gain(sat_a, b) - tg,
                     (lo[ok], hi[ok]), args=(tgt[ok],),
                     tolerances=_ROOT_TOLERANCES)
                 sub = np.full(need.sum(), np.nan)
@@ -303,7 +332,7 @@ def _velocity_breakpoints(model, omega, upper):
     return points
 
 
-def _scan_points(model, omega, lower, upper, n_scan):
+def _scan_points(model, omega, lower, upper, n_scan, rule=PLAIN):
     """Logarithmic scan of [lower, upper] plus the regime boundaries, sorted.
 
     One more point on each side, outside the proven range, makes the two end
@@ -315,10 +344,8 @@ def _scan_points(model, omega, lower, upper, n_scan):
     hi = upper * (1 + _RANGE_MARGIN)
     steps = np.arange(-1, n_scan + 1) / (n_scan - 1)
     scan = lo[:, None] * (hi / lo)[:, None] ** steps[None, :]
-    sat_a = model.accel_saturation
-    breaks = [np.full_like(lo, abs(x)) for x in (sat_a.lower, sat_a.upper)
-              if math.isfinite(x)]
-    breaks += _velocity_breakpoints(model, omega, upper)
+    breaks = [np.full_like(lo, x) for x in rule.breakpoints(model.accel_saturation)]
+    breaks += _velocity_breakpoints(model, omega, upper, rule)
     if breaks:
         extra = np.stack(breaks, axis=1)
         inside = (extra > lo[:, None]) & (extra < hi[:, None])
@@ -330,22 +357,22 @@ def _scan_points(model, omega, lower, upper, n_scan):
     return scan
 
 
-def _refine_roots(model, omega, c, forcing, rows, left, right):
+def _refine_roots(model, rule, omega, c, forcing, rows, left, right):
     """Roots of g in the brackets ``(left, right)`` of grid points ``rows``."""
     if rows.size == 0:
         return np.empty(0)
     res = elementwise.find_root(
-        partial(_residual, model), (left, right),
+        partial(_residual, model, rule), (left, right),
         args=(omega[rows], c.real[rows], c.imag[rows], forcing[rows]),
         tolerances=_ROOT_TOLERANCES)
     return res.x
 
 
-def solve_balance(model, omega, amplitude, *, n_scan=N_SCAN):
+def solve_balance(model, omega, amplitude, *, n_scan=N_SCAN, describing="df"):
     """All roots B_a of the amplitude balance on a flat grid of points.
 
     The one solver behind `oscillation_candidates` and
-    `avsat.frequency_response`.
+    `avsat.frequency_response`, for both describing rules.
 
     Parameters
     ----------
@@ -354,6 +381,10 @@ def solve_balance(model, omega, amplitude, *, n_scan=N_SCAN):
         Aligned 1-D arrays [rad/s], [m] (already validated).
     n_scan : int
         Scan points per grid point.
+    describing : {'df', 'bias_aware'}
+        Which describing function the balance uses (`avsat.didf`): the
+        seed's (``'idf'``) or the gains at the zero-mean biases (``'didf'``).
+        The amplitude equation, its proven range and the scan are the same.
 
     Returns
     -------
@@ -365,17 +396,18 @@ def solve_balance(model, omega, amplitude, *, n_scan=N_SCAN):
     tangent : ndarray of bool, shape like `roots`
         Roots found as a double root (g touches zero without crossing).
     """
+    rule = describing_rule(describing)
     omega = np.asarray(omega, dtype=float)
     amplitude = np.asarray(amplitude, dtype=float)
     c, q = loop_coefficients(model, omega)
     forcing = amplitude * np.abs(q)
-    lower, upper, _ = _root_range(model, omega, forcing, c)
+    lower, upper, _ = _root_range(model, omega, forcing, c, rule)
     unbounded = ~np.isfinite(upper) & (forcing > 0)
     active = np.flatnonzero((forcing > 0) & ~unbounded)
     zero = np.flatnonzero(forcing == 0)
     found = [(zero, np.zeros(zero.size), np.zeros(zero.size, dtype=bool))]
     if active.size:
-        found += _roots_of_active(model, omega, c, forcing, active,
+        found += _roots_of_active(model, rule, omega, c, forcing, active,
                                   lower[active], upper[active], n_scan)
     rows = np.concatenate([f[0] for f in found]).astype(int)
     roots = np.concatenate([f[1] for f in found])
@@ -383,11 +415,11 @@ def solve_balance(model, omega, amplitude, *, n_scan=N_SCAN):
     return _collect(omega.size, rows, roots, tangent, unbounded)
 
 
-def _roots_of_active(model, omega, c, forcing, active, lower, upper, n_scan):
+def _roots_of_active(model, rule, omega, c, forcing, active, lower, upper, n_scan):
     """Scan, bracket and refine; a list of (rows, roots, tangent) triples."""
     w, cc, f = omega[active], c[active], forcing[active]
-    scan = _scan_points(model, w, lower, upper, n_scan)
-    values = _residual(model, scan, w[:, None], cc.real[:, None],
+    scan = _scan_points(model, w, lower, upper, n_scan, rule)
+    values = _residual(model, rule, scan, w[:, None], cc.real[:, None],
                        cc.imag[:, None], f[:, None])
     found = []
     # exact zeros on the scan are roots already
@@ -396,7 +428,7 @@ def _roots_of_active(model, omega, c, forcing, active, lower, upper, n_scan):
     # sign changes
     sr, sc = np.nonzero(values[:, :-1] * values[:, 1:] < 0)
     found.append((active[sr],
-                  _refine_roots(model, omega, c, forcing, active[sr],
+                  _refine_roots(model, rule, omega, c, forcing, active[sr],
                                 scan[sr, sc], scan[sr, sc + 1]),
                   np.zeros(sr.size, dtype=bool)))
     # strict local extrema without a sign change: nearly tangent root pairs
@@ -406,15 +438,15 @@ def _roots_of_active(model, omega, c, forcing, active, lower, upper, n_scan):
     er, ec = np.nonzero(is_min | is_max)
     if er.size:
         found += _split_extrema(
-            model, omega, c, forcing, active[er], scan[er, ec], scan[er, ec + 1],
+            model, rule, omega, c, forcing, active[er], scan[er, ec], scan[er, ec + 1],
             scan[er, ec + 2], np.where(is_min[er, ec], 1.0, -1.0))
     return found
 
 
-def _split_extrema(model, omega, c, forcing, rows, left, middle, right, sign):
+def _split_extrema(model, rule, omega, c, forcing, rows, left, middle, right, sign):
     """Refine extrema of g; where they cross zero, return the two roots."""
     def objective(b, w, cr, ci, f, s):
-        return s * _residual(model, b, w, cr, ci, f)
+        return s * _residual(model, rule, b, w, cr, ci, f)
 
     args = (omega[rows], c.real[rows], c.imag[rows], forcing[rows], sign)
     res = elementwise.find_minimum(objective, (left, middle, right), args=args)
@@ -425,7 +457,7 @@ def _split_extrema(model, omega, c, forcing, rows, left, middle, right, sign):
     if cross.any():
         r = rows[cross]
         for lo, hi in ((left[cross], extreme[cross]), (extreme[cross], right[cross])):
-            found.append((r, _refine_roots(model, omega, c, forcing, r, lo, hi),
+            found.append((r, _refine_roots(model, rule, omega, c, forcing, r, lo, hi),
                           np.zeros(r.size, dtype=bool)))
     return found
 
@@ -460,7 +492,7 @@ def _wrap(phase):
     return np.pi - np.mod(np.pi - phase, 2 * np.pi)
 
 
-def candidate_fields(model, omega, amplitude, accel_amplitude):
+def candidate_fields(model, omega, amplitude, accel_amplitude, *, describing="df"):
     """Every field of the candidates given their B_a, vectorised.
 
     Parameters
@@ -468,16 +500,22 @@ def candidate_fields(model, omega, amplitude, accel_amplitude):
     omega, amplitude : ndarray, shape (n,)
     accel_amplitude : ndarray, shape (n, m)
         Roots B_a, NaN where a point has fewer than m.
+    describing : {'df', 'bias_aware'}
+        The describing rule the roots were found with.
 
     Returns
     -------
     dict of ndarray, shape (n, m)
     """
+    rule = describing_rule(describing)
+    sat_a, sat_v = model.accel_saturation, model.velocity_saturation
     w = omega[:, None]
     b = accel_amplitude
     valid = np.isfinite(b)
     b0 = np.where(valid, b, 0.0)
-    accel_gain, velocity_amplitude, velocity_gain = loop_gains(model, w, b0)
+    accel_gain, accel_bias = rule.gain_and_bias(sat_a, b0)
+    velocity_amplitude = b0 * accel_gain / w
+    velocity_gain, velocity_bias = rule.gain_and_bias(sat_v, velocity_amplitude)
     gain = accel_gain * velocity_gain
     c, q = loop_coefficients(model, omega)
     balance = 1 - gain * c[:, None]
@@ -494,8 +532,12 @@ def candidate_fields(model, omega, amplitude, accel_amplitude):
         response=np.where(valid, response, nan + 0j),
         accel_gain=np.where(valid, accel_gain, nan),
         velocity_gain=np.where(valid, velocity_gain, nan),
-        accel_regime=model.accel_saturation.regime(b0),
-        velocity_regime=model.velocity_saturation.regime(velocity_amplitude),
+        accel_regime=rule.regime(sat_a, b0, accel_bias),
+        velocity_regime=rule.regime(sat_v, velocity_amplitude, velocity_bias),
+        accel_bias=np.where(valid, accel_bias, nan),
+        velocity_bias=np.where(valid, velocity_bias, nan),
+        # mean a_cmd = -k1 mean p + k3 mean v, and mean v = 0
+        position_offset=np.where(valid, -accel_bias / model.k1 + 0.0, nan),
     )
 
 
@@ -510,8 +552,11 @@ def _check_options(n_scan, marginal_tolerance):
 
 
 def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
-                   marginal_tolerance=MARGINAL_TOLERANCE):
+                   marginal_tolerance=MARGINAL_TOLERANCE, describing="df"):
     """Candidates of a flat grid, as arrays (the grid path of the solver).
+
+    `describing` (``'df'`` or ``'bias_aware'``) picks the describing rule of
+    the balance and of the stability verdicts (`avsat.didf`).
 
     Returns
     -------
@@ -521,12 +566,15 @@ def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
     unbounded : ndarray of bool, shape (n,)
     """
     _check_options(n_scan, marginal_tolerance)
-    roots, unbounded, _ = solve_balance(model, omega, amplitude, n_scan=int(n_scan))
-    fields = candidate_fields(model, omega, amplitude, roots)
+    rule = describing_rule(describing)
+    roots, unbounded, _ = solve_balance(model, omega, amplitude, n_scan=int(n_scan),
+                                        describing=rule)
+    fields = candidate_fields(model, omega, amplitude, roots, describing=rule)
     valid = np.isfinite(roots)
     point_omega = np.broadcast_to(omega[:, None], roots.shape)[valid]
     verdicts = candidate_verdicts(model, point_omega, roots[valid],
-                                  marginal_tolerance=marginal_tolerance)
+                                  marginal_tolerance=marginal_tolerance,
+                                  describing=rule)
     for key, value in verdicts.items():
         full = np.zeros(roots.shape, dtype=value.dtype)
         if key == "locus_distance":
@@ -534,39 +582,43 @@ def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
         full[valid] = value
         fields[key] = full
     fields["valid"] = valid
+    fields["describing"] = rule.name
     return fields, unbounded
 
 
 _FIELD_NAMES = ("accel_amplitude", "accel_phase", "velocity_amplitude",
                 "velocity_phase", "response", "stable", "marginal", "accel_regime",
                 "velocity_regime", "accel_gain", "velocity_gain", "winding_number",
-                "locus_distance")
+                "locus_distance", "accel_bias", "velocity_bias", "position_offset")
 
 
 def candidates_from_fields(omega, amplitude, fields):
     """Per grid point, the list of its `OscillationCandidate` objects."""
     columns = {name: fields[name].tolist() for name in _FIELD_NAMES}
     valid = fields["valid"].tolist()
+    describing = fields.get("describing", "df")
     omega, amplitude = np.asarray(omega).tolist(), np.asarray(amplitude).tolist()
     out = []
     for i, row in enumerate(valid):
         out.append([OscillationCandidate(
-            omega=omega[i], amplitude=amplitude[i],
+            omega=omega[i], amplitude=amplitude[i], describing=describing,
             **{name: columns[name][i][j] for name in _FIELD_NAMES})
             for j, ok in enumerate(row) if ok])
     return out
 
 
 def candidate_lists(model, omega, amplitude, *, n_scan=N_SCAN,
-                    marginal_tolerance=MARGINAL_TOLERANCE):
+                    marginal_tolerance=MARGINAL_TOLERANCE, describing="df"):
     """Candidates of a flat grid: ``(list of lists, unbounded flags)``."""
     fields, unbounded = candidate_grid(model, omega, amplitude, n_scan=n_scan,
-                                       marginal_tolerance=marginal_tolerance)
+                                       marginal_tolerance=marginal_tolerance,
+                                       describing=describing)
     return candidates_from_fields(omega, amplitude, fields), unbounded
 
 
 def oscillation_candidates(model, omega, amplitude, *,
-                           marginal_tolerance=MARGINAL_TOLERANCE, n_scan=N_SCAN):
+                           marginal_tolerance=MARGINAL_TOLERANCE, n_scan=N_SCAN,
+                           describing="df"):
     """Every forced-oscillation candidate for the leader ``R sin(wt)``.
 
     Solves the first-harmonic balance (seed Section 4.2, phasor form of
@@ -589,6 +641,13 @@ def oscillation_candidates(model, omega, amplitude, *,
         this distance of -1 (default `avsat.stability.MARGINAL_TOLERANCE`).
     n_scan : int, optional
         Points of the logarithmic scan of B_a (regime boundaries are added).
+    describing : {'df', 'bias_aware'}, optional
+        ``'df'`` (default): the seed's describing function. ``'bias_aware'``:
+        each saturation's input carries the bias that gives its output zero
+        mean, as the integrators demand in a periodic steady state; the
+        candidates then carry `accel_bias`, `velocity_bias` and
+        `position_offset` (`avsat.didf`, ``method='didf'`` of
+        `avsat.frequency_response`). Equal for symmetric limits.
 
     Returns
     -------
@@ -632,7 +691,8 @@ def oscillation_candidates(model, omega, amplitude, *,
                          "use avsat.frequency_response for grids")
     w, r = w.reshape(1), r.reshape(1)
     (candidates,), unbounded = candidate_lists(
-        model, w, r, n_scan=n_scan, marginal_tolerance=marginal_tolerance)
+        model, w, r, n_scan=n_scan, marginal_tolerance=marginal_tolerance,
+        describing=describing)
     if unbounded[0]:
         raise ValueError(
             f"no bounded oscillation at omega={float(w[0])!r} rad/s: the loop's "

@@ -14,6 +14,14 @@ when the amplitude is a scalar.
     The seed's method: all candidates of the harmonic balance
     (`avsat.oscillation_candidates`), each judged by its incremental-DF locus;
     the value at a point is its lowest-amplitude stable candidate.
+``'didf'``
+    The bias-aware harmonic balance (beyond the seed): the same solver and
+    stability test as ``'idf'``, with each saturation's input carrying the
+    bias that gives its output zero mean, as the integrators require in a
+    periodic steady state (dual-input DF; derivation and stability rule in
+    `avsat.didf`). Candidates carry their biases. Equal to ``'idf'`` for
+    symmetric limits; closer to the exact orbits for asymmetric ones (the
+    validation table is in the README and ``tests/test_didf.py``).
 ``'df_approx'``
     This project's reading of the seed's "DF approximation" baseline
     (zhou2023data; ``shared/NOTES.md`` section 5): the saturation is put
@@ -42,7 +50,7 @@ __all__ = [
 ]
 
 #: The methods of `frequency_response`.
-METHODS = ("linear", "idf", "df_approx")
+METHODS = ("linear", "idf", "df_approx", "didf")
 
 
 def _nan_unwrap(phase):
@@ -319,7 +327,7 @@ def _explicit_chunk(omega, amplitude, model, method):
 
 
 def _idf_chunk(omega, amplitude, model, options):
-    """'idf' at the points of one chunk: every candidate of every point."""
+    """'idf' or 'didf' at the points of one chunk: every candidate of every point."""
     lists, unbounded = candidate_lists(model, omega, amplitude, **options)
     return list(zip(lists, unbounded.tolist(), strict=True))
 
@@ -341,17 +349,18 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
         Frequencies [rad/s], 1-D, finite and > 0.
     amplitude : float or array_like
         Leader amplitudes R [m], scalar or 1-D, finite and >= 0.
-    method : {'idf', 'linear', 'df_approx'}
-        See the module docstring. ``'df_approx'`` is this project's reading
-        of the seed's DF-approximation baseline.
+    method : {'idf', 'didf', 'linear', 'df_approx'}
+        See the module docstring. ``'didf'`` is the bias-aware balance for
+        asymmetric limits; ``'df_approx'`` is this project's reading of the
+        seed's DF-approximation baseline.
     executor : concurrent.futures.Executor, optional
         Fan the grid out with `avsat.parallel.map_chunks`; the result is
         identical to the serial run (every point depends only on itself).
     chunk_size : int, optional
         Grid points per chunk (default: all in one without an executor).
     n_scan, marginal_tolerance : optional
-        Passed to the harmonic-balance solver (``'idf'`` only); see
-        `avsat.oscillation_candidates`.
+        Passed to the harmonic-balance solver (``'idf'`` and ``'didf'``);
+        see `avsat.oscillation_candidates`.
 
     Returns
     -------
@@ -366,9 +375,11 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
         methods: ``accel_amplitude`` and ``velocity_amplitude`` (B_a [m/s^2]
         and B_v [m/s] of the value shown; for ``'linear'`` and
         ``'df_approx'`` those of the linear loop) and ``saturated`` (a limit
-        is reached there). ``'idf'`` adds ``n_candidates``, ``n_stable``,
-        ``marginal`` (the value's candidate is marginal), ``no_stable`` and
-        ``unbounded``.
+        is reached there). ``'idf'`` and ``'didf'`` add ``n_candidates``,
+        ``n_stable``, ``marginal`` (the value's candidate is marginal),
+        ``no_stable`` and ``unbounded``; ``'didf'`` also ``accel_bias``
+        [m/s^2], ``velocity_bias`` [m/s] and ``position_offset`` [m] of the
+        value shown (means of a_cmd, v~ and p).
 
     Raises
     ------
@@ -391,6 +402,22 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
     True
     >>> frequency_response(model, w, 20.0, method='linear').shape
     (5,)
+
+    Speeds in [0, 20] m/s at v_e = 18 m/s (v~ in [-18, 2] m/s): the speed
+    is held at 20 m/s most of the time, so the unsaturated speed state v~
+    winds up to a large mean, and the response is far smaller than the
+    seed's DF says (the exact orbit has ``|F| = 0.297``):
+
+    >>> from avsat import CarFollowingModel
+    >>> fast = CarFollowingModel.from_speed_limits(
+    ...     1, 2, 1, speed_limits=(0, 20), equilibrium_speed=18)
+    >>> w = 2 * np.pi * np.array([0.1])
+    >>> idf = frequency_response(fast, w, 20.0, method='idf')
+    >>> didf = frequency_response(fast, w, 20.0, method='didf')
+    >>> round(float(idf.magnitude[0]), 3), round(float(didf.magnitude[0]), 3)
+    (0.842, 0.303)
+    >>> round(float(didf.velocity_bias[0]), 2)    # mean of v~ [m/s]
+    45.87
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(map(repr, METHODS))}; "
@@ -406,11 +433,12 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
     grid_r, grid_w = np.meshgrid(amplitudes, w, indexing="ij")
     shape = grid_r.shape
     flat = [grid_w.ravel(), grid_r.ravel()]
-    if method == "idf":
-        options = dict(n_scan=n_scan, marginal_tolerance=marginal_tolerance)
+    if method in ("idf", "didf"):
+        options = dict(n_scan=n_scan, marginal_tolerance=marginal_tolerance,
+                       describing="df" if method == "idf" else "bias_aware")
         points = map_chunks(_idf_chunk, flat, executor=executor,
                             chunk_size=chunk_size, args=(model, options))
-        fields = _assemble_idf(points, shape)
+        fields = _assemble_idf(points, shape, biases=method == "didf")
     else:
         points = map_chunks(_explicit_chunk, flat, executor=executor,
                             chunk_size=chunk_size, args=(model, method))
@@ -431,9 +459,13 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
         multivalued=multivalued, model=model, label=label, **fields)
 
 
-def _assemble_idf(points, shape):
+_BIAS_FIELDS = ("accel_bias", "velocity_bias", "position_offset")
+
+
+def _assemble_idf(points, shape, *, biases=False):
     """Per-point candidate lists -> primary values and flags (grid arrays)."""
     n = len(points)
+    bias = {name: np.full(n, np.nan) for name in (_BIAS_FIELDS if biases else ())}
     response = np.full(n, np.nan + 0j)
     accel = np.full(n, np.nan)
     velocity = np.full(n, np.nan)
@@ -456,6 +488,8 @@ def _assemble_idf(points, shape):
             accel[i] = best.accel_amplitude
             velocity[i] = best.velocity_amplitude
             marginal[i] = best.marginal
+            for name, values in bias.items():
+                values[i] = getattr(best, name)
             saturated[i] = (best.accel_regime, best.velocity_regime) != ("linear",
                                                                          "linear")
     grid = {name: value.reshape(shape) for name, value in dict(
@@ -463,7 +497,7 @@ def _assemble_idf(points, shape):
         n_candidates=counts, n_stable=stable_counts, marginal=marginal,
         saturated=saturated, unbounded=unbounded,
         no_stable=(stable_counts == 0) & ~unbounded,
-        multivalued=stable_counts > 1).items()}
+        multivalued=stable_counts > 1, **bias).items()}
     grid["candidates"] = candidates.reshape(shape).tolist()
     return grid
 

@@ -63,6 +63,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq, elementwise
 
+from .didf import PLAIN, describing_rule
+
 __all__ = [
     "MARGINAL_TOLERANCE",
     "LimitCycle",
@@ -93,27 +95,25 @@ _SAFETY = 4.0
 # the incremental loop, vectorised
 
 
-def _incremental_parts(model, omega, accel_amplitude):
-    """Per candidate: (N_a, B_a N_a'/2, B_v, N_v, B_v N_v'/2)."""
+def _incremental_parts(model, omega, accel_amplitude, rule=PLAIN):
+    """Per candidate: (N_a, B_a N_a'/2, B_v, N_v, B_v N_v'/2).
+
+    N and N' come from the describing rule (`avsat.didf`); for the
+    bias-aware rule N' is the total derivative along the zero-mean bias.
+    """
     b_a = np.asarray(accel_amplitude, dtype=float)
     sat_a, sat_v = model.accel_saturation, model.velocity_saturation
-    n_a = sat_a.describing_function(b_a)
-    swing_a = 0.5 * b_a * sat_a.describing_function_derivative(b_a)
+    n_a = rule.gain(sat_a, b_a)
+    swing_a = 0.5 * b_a * rule.gain_derivative(sat_a, b_a)
     b_v = b_a * n_a / omega
-    n_v = sat_v.describing_function(b_v)
-    swing_v = 0.5 * b_v * sat_v.describing_function_derivative(b_v)
+    n_v = rule.gain(sat_v, b_v)
+    swing_v = 0.5 * b_v * rule.gain_derivative(sat_v, b_v)
     return n_a, swing_a, b_v, n_v, swing_v
 
 
-def incremental_gain(model, omega, accel_amplitude, theta):
-    """``Ninc = N_a,inc(B_a, theta) N_v,inc(B_v, theta_v) exp(-jwd)``.
-
-    ``theta_v = theta + angle N_a,inc`` (see the module docstring). Arrays
-    broadcast; omega [rad/s], accel_amplitude B_a [m/s^2], theta [rad].
-    """
-    omega = np.asarray(omega, dtype=float)
-    n_a, swing_a, _, n_v, swing_v = _incremental_parts(model, omega,
-                                                       accel_amplitude)
+def _gain_from_parts(model, omega, parts, theta):
+    """``Ninc`` from the parts of `_incremental_parts` (see `incremental_gain`)."""
+    n_a, swing_a, _, n_v, swing_v = parts
     rotation = np.exp(-2j * np.asarray(theta, dtype=float))
     accel_inc = n_a + swing_a * (1 + rotation)
     # exp(-2j theta_v) = exp(-2j theta) exp(-2j angle N_a,inc); N_a,inc is
@@ -123,6 +123,20 @@ def incremental_gain(model, omega, accel_amplitude, theta):
     return accel_inc * velocity_inc * np.exp(-1j * omega * model.actuation_delay)
 
 
+def incremental_gain(model, omega, accel_amplitude, theta, *, describing="df"):
+    """``Ninc = N_a,inc(B_a, theta) N_v,inc(B_v, theta_v) exp(-jwd)``.
+
+    ``theta_v = theta + angle N_a,inc`` (see the module docstring). Arrays
+    broadcast; omega [rad/s], accel_amplitude B_a [m/s^2], theta [rad].
+    `describing` picks the describing rule, ``'df'`` or ``'bias_aware'``
+    (`avsat.didf`).
+    """
+    omega = np.asarray(omega, dtype=float)
+    parts = _incremental_parts(model, omega, accel_amplitude,
+                               describing_rule(describing))
+    return _gain_from_parts(model, omega, parts, theta)
+
+
 def open_loop(model, omega, gain):
     """``T_o(jw) = (k1 + k2 jw) H / (jw)``, ``H = Ninc / (jw - (k3 + k2) Ninc)``."""
     s = 1j * np.asarray(omega, dtype=float)
@@ -130,9 +144,8 @@ def open_loop(model, omega, gain):
     return (model.k1 + model.k2 * s) * gain / (s * (s - inner * gain))
 
 
-def _locus(model, omega, accel_amplitude, theta):
-    return open_loop(model, omega,
-                     incremental_gain(model, omega, accel_amplitude, theta))
+def _locus(model, omega, parts, theta):
+    return open_loop(model, omega, _gain_from_parts(model, omega, parts, theta))
 
 
 def incremental_locus(model, candidate, theta=None):
@@ -147,7 +160,8 @@ def incremental_locus(model, candidate, theta=None):
     model : CarFollowingModel
     candidate : OscillationCandidate
         Uses its ``omega`` [rad/s] and ``accel_amplitude`` B_a [m/s^2] (B_v
-        follows from them).
+        follows from them), and its ``describing`` rule (``'df'`` or, for
+        ``method='didf'`` candidates, ``'bias_aware'``).
     theta : array_like, optional
         Phases of the perturbation at the acceleration saturation's input
         relative to the main signal [rad]. Default: 361 points over one
@@ -172,8 +186,10 @@ def incremental_locus(model, candidate, theta=None):
     """
     if theta is None:
         theta = np.linspace(0.0, np.pi, 361)
-    return _locus(model, candidate.omega, candidate.accel_amplitude,
-                  np.asarray(theta, dtype=float))
+    rule = describing_rule(getattr(candidate, "describing", "df"))
+    omega = np.asarray(candidate.omega, dtype=float)
+    parts = _incremental_parts(model, omega, candidate.accel_amplitude, rule)
+    return _locus(model, omega, parts, np.asarray(theta, dtype=float))
 
 
 def winding_number(curve, point=0.0):
@@ -207,18 +223,18 @@ def winding_number(curve, point=0.0):
     return int(out) if out.ndim == 0 else out
 
 
-def _closest_distance(model, omega, accel_amplitude, theta, distance):
+def _closest_distance(model, omega, parts, theta, distance):
     """Refine ``min |1 + T_o|`` around the closest sample (a minimiser call)."""
     k = np.argmin(distance, axis=1)
     step = theta[1] - theta[0]
     middle = theta[k]
 
-    def objective(t, w, b):
-        return np.abs(1 + _locus(model, w, b, t))
+    def objective(t, w, *point_parts):
+        return np.abs(1 + _locus(model, w, point_parts, t))
 
     res = elementwise.find_minimum(
         objective, (middle - step, middle, middle + step),
-        args=(omega, accel_amplitude))
+        args=(omega, *parts))
     sampled = distance[np.arange(distance.shape[0]), k]
     refined = np.where(np.isfinite(res.f_x), res.f_x, sampled)
     return np.minimum(refined, sampled)
@@ -247,7 +263,7 @@ def delay_margin(model):
 
 
 def candidate_verdicts(model, omega, accel_amplitude, *,
-                       marginal_tolerance=MARGINAL_TOLERANCE):
+                       marginal_tolerance=MARGINAL_TOLERANCE, describing="df"):
     """Stability verdicts of many candidates at once.
 
     Parameters
@@ -257,6 +273,8 @@ def candidate_verdicts(model, omega, accel_amplitude, *,
         Frequencies [rad/s] and B_a [m/s^2] of the candidates.
     marginal_tolerance : float
         See `MARGINAL_TOLERANCE`.
+    describing : {'df', 'bias_aware'}
+        The describing rule of the candidates (`avsat.didf`).
 
     Returns
     -------
@@ -267,6 +285,8 @@ def candidate_verdicts(model, omega, accel_amplitude, *,
     """
     omega = np.asarray(omega, dtype=float)
     b = np.asarray(accel_amplitude, dtype=float)
+    # The gains depend on B_a only, not on theta: computed once.
+    parts = _incremental_parts(model, omega, b, describing_rule(describing))
     m = b.size
     winding = np.zeros(m, dtype=int)
     distance = np.full(m, np.inf)
@@ -278,10 +298,13 @@ def candidate_verdicts(model, omega, accel_amplitude, *,
             break
         # vertices at even indices, chord midpoints at odd ones
         theta = np.arange(2 * samples) * (np.pi / (2 * samples))
-        z = 1 + _locus(model, omega[todo, None], b[todo, None], theta[None, :])
+        sub = tuple(part[todo, None] for part in parts)
+        z = 1 + _locus(model, omega[todo, None], sub, theta[None, :])
         vertices, mids = z[:, 0::2], z[:, 1::2]
         bulge = np.abs(mids - 0.5 * (vertices + np.roll(vertices, -1, axis=1)))
-        dist = _closest_distance(model, omega[todo], b[todo], theta, np.abs(z))
+        dist = _closest_distance(model, omega[todo],
+                                 tuple(part[todo] for part in parts), theta,
+                                 np.abs(z))
         ok = dist > _SAFETY * bulge.max(axis=1)
         winding[todo] = winding_number(vertices)
         distance[todo] = dist
@@ -293,7 +316,7 @@ def candidate_verdicts(model, omega, accel_amplitude, *,
     # In the linear regime of both saturations the incremental loop is the
     # linear loop, whose stability the delay margin decides exactly; the
     # one-frequency locus (a single point) cannot show a delay instability.
-    _, swing_a, _, _, swing_v = _incremental_parts(model, omega, b)
+    _, swing_a, _, _, swing_v = parts
     linear = (swing_a == 0) & (swing_v == 0)
     stable = np.where(linear, model.actuation_delay < delay_margin(model), stable)
     return dict(stable=stable, marginal=marginal, winding_number=winding,

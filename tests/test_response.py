@@ -65,7 +65,7 @@ def test_shapes_and_fields(method):
     squeezed = frequency_response(model, OMEGA, 10.0, method=method)
     assert squeezed.shape == (OMEGA.size,)
     np.testing.assert_array_equal(squeezed.complex, resp.complex[1])
-    if method == "idf":
+    if method in ("idf", "didf"):
         assert len(resp.candidates) == 3 and len(resp.candidates[0]) == OMEGA.size
         cand = resp.candidates[2][7][0]
         assert isinstance(cand, OscillationCandidate)

@@ -1,0 +1,363 @@
+"""Describing-function rules of the harmonic balance: plain and bias-aware.
+
+The harmonic balance (`avsat.balance`) and the incremental-DF stability test
+(`avsat.stability`) see each saturation only through a *rule*: its gain
+N(A), the total derivative dN/dA, the DC bias of its input, bounds of N for
+the proof of the root range, and the amplitudes at which N changes regime.
+Two rules exist, picked by ``describing=``:
+
+``'df'``
+    The seed's describing function `Saturation.describing_function`: the
+    input is ``A sin(wt)`` with zero mean (``method='idf'``).
+``'bias_aware'``
+    The input is ``b + A sin(wt)`` with the bias b that makes the saturated
+    output's mean zero (`zero_mean_bias`), and N is the first-harmonic gain
+    of the dual-input DF there (`Saturation.dual_input_describing_function`;
+    ``method='didf'``). For symmetric limits this rule *is* the plain rule,
+    so both methods agree bit for bit.
+
+Why the biases are the zero-mean ones
+-------------------------------------
+In a periodic steady state both integrators return to their start after a
+period, so their inputs have zero mean::
+
+    mean a = mean sat_a(a_cmd) = 0        (dv~/dt = a)
+    mean v = mean sat_v(v~)    = 0        (dp/dt = v)
+
+The integration constants are free: v~ and p may carry any mean. So the
+input of the acceleration saturation is ``a_cmd = b_a + B_a sin(...) + ...``
+with ``b_a`` fixed by ``mean sat_a = 0``, and the input of the speed
+saturation is ``v~ = b_v + B_v sin(...) + ...`` with ``b_v`` fixed by
+``mean sat_v = 0``. Neglecting the higher harmonics (the DF hypothesis),
+``b_a = zero_mean_bias(sat_a, B_a)`` and ``b_v = zero_mean_bias(sat_v,
+B_v)``. The controller's mean, ``mean a_cmd = -k1 mean p + k3 mean v
+(+ 0 from the leader)``, with ``mean v = 0`` gives the spacing offset
+``mean p = -b_a / k1`` (the delay does not change means). The first
+harmonics pass each saturation with the gain at its bias, so the
+first-harmonic balance is the one of `avsat.balance` with
+``N_a(B_a) -> N_a^b(B_a)``, ``B_v = B_a N_a^b(B_a) / w``,
+``N_v(B_v) -> N_v^b(B_v)``: the same amplitude equation, the same solver.
+
+Checked on exact periodic orbits (`avsat.periodic_orbits`; the table is in
+``tests/test_didf.py``): the means of a and v vanish to 1e-8, ``mean a_cmd
+= -k1 mean p`` to rounding, the measured biases of a_cmd and v~ are within a
+few per cent of the zero-mean biases at the orbit's first-harmonic
+amplitudes, and the measured first-harmonic gains of the saturations match
+the bias-aware gains (e.g. 0.0772 vs 0.0784 for the speed saturation v~ in
+[-18, 2] m/s, where the plain DF says 0.258; 0.0688 vs 0.0689 for a truck
+with a in [-4, 1] m/s^2, plain DF 0.117).
+
+Stability of bias-aware candidates
+----------------------------------
+The incremental DF keeps its form ``N_inc = N + (B/2) N'(B) (1 +
+exp(-2j theta))``, with N' the *total* derivative of the bias-aware gain
+along the zero-mean bias, ``dN/dB = dN/dB|_b + dN/db|_B db/dB`` (see
+`BIAS_AWARE.gain_derivative`). Derivation: a perturbation at the forcing
+frequency shifts the amplitude by ``eps cos(theta)`` and the phase by
+``eps sin(theta) / B``; the output's first harmonic then moves by
+``d(B N)/dB eps cos(theta)`` in phase and ``N eps sin(theta)`` in
+quadrature. The amplitude shift also changes the output's mean, which the
+integrators turn into a drift of the input's bias until the mean is zero
+again (the DC loop ``s^2 - k3 N0 s + k1 N0``, N0 the fraction of time
+unsaturated, is stable). So in the perturbed steady state that the
+one-frequency test looks at, the bias has followed the amplitude: the
+derivative is the total one. Holding the bias instead would describe a state
+whose output mean is not zero, i.e. not a periodic state. The verdicts are
+compared with Floquet multipliers in ``tests/test_didf.py``.
+"""
+
+import functools
+import math
+
+import numpy as np
+from scipy.optimize import brentq
+
+from .nonlinear import Saturation, _half_gain, _mean_excess
+
+__all__ = ["BIAS_AWARE", "DESCRIBING", "PLAIN", "describing_rule", "zero_mean_bias"]
+
+#: Values of the ``describing=`` option.
+DESCRIBING = ("df", "bias_aware")
+
+# The zero-mean bias: table points per decade of amplitude, and decades
+# above the linear amplitude covered by the table (beyond it b/A is held at
+# its last value as the first guess), Newton polishing steps, and the
+# tolerance on the output mean (relative to A + |b|) below which a polished
+# bias is accepted; the rest go to the bracketing solver.
+_TABLE_PER_DECADE = 400
+_TABLE_DECADES = 12
+_NEWTON_STEPS = 3
+_MEAN_TOLERANCE = 1e-13
+
+
+def _clipped_mean(lower, upper, bias, A):
+    """Mean of clip(bias + A sin t, lower, upper) over a period (A > 0)."""
+    return bias - _mean_excess(upper - bias, A) + _mean_excess(bias - lower, A)
+
+
+def _ratios(lower, upper, bias, A):
+    """(upper - bias)/A and (bias - lower)/A, clipped to [-1, 1] (A > 0)."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        upper_ratio = np.clip((upper - bias) / A, -1.0, 1.0)
+        lower_ratio = np.clip((bias - lower) / A, -1.0, 1.0)
+    return upper_ratio, lower_ratio
+
+
+def _linear_fraction(lower, upper, bias, A):
+    """Fraction of the period inside the limits: d(mean)/d(bias) (A > 0)."""
+    upper_ratio, lower_ratio = _ratios(lower, upper, bias, A)
+    return (np.arcsin(upper_ratio) + np.arcsin(lower_ratio)) / np.pi
+
+
+@functools.lru_cache(maxsize=64)
+def _bias_table(lower, upper):
+    """(log A, b/A) on a logarithmic grid above the linear amplitude."""
+    sat = Saturation(lower, upper)
+    n = _TABLE_PER_DECADE * _TABLE_DECADES + 1
+    amplitude = sat.linear_amplitude * np.logspace(0, _TABLE_DECADES, n)
+    bias = np.asarray(sat.zero_mean_bias(amplitude))
+    return np.log(amplitude), bias / amplitude
+
+
+def zero_mean_bias(sat, A):
+    """Input bias b for which ``sat(b + A sin(wt))`` has zero mean, vectorised.
+
+    The same value as `Saturation.zero_mean_bias` (to rounding), at a cost
+    fit for grids: a first guess interpolated from a per-saturation table of
+    ``b/A`` (built once with `Saturation.zero_mean_bias`), polished by
+    Newton steps on the closed-form mean, whose derivative in b is the
+    fraction of the period spent inside the limits. Points that do not meet
+    the tolerance after polishing go to `Saturation.zero_mean_bias`. Zero
+    (exactly) for symmetric limits and for ``A <= sat.linear_amplitude``.
+
+    Parameters
+    ----------
+    sat : Saturation
+    A : float or array_like
+        Amplitude of the sinusoid at the input, ``A >= 0`` (not validated:
+        the balance solver passes valid amplitudes).
+
+    Returns
+    -------
+    ndarray
+        Same shape as `A`, in the units of the signal.
+
+    Examples
+    --------
+    >>> sat = Saturation(-4, 1)
+    >>> b = zero_mean_bias(sat, np.array([0.5, 3.0]))
+    >>> bool(abs(b[1] - sat.zero_mean_bias(3.0)) < 1e-12), float(b[0])
+    (True, 0.0)
+    """
+    A = np.asarray(A, dtype=float)
+    bias = np.zeros_like(A)
+    if sat.is_symmetric:
+        return bias
+    todo = A > sat.linear_amplitude
+    if not todo.any():
+        return bias
+    amp = A[todo]
+    log_amplitude, table = _bias_table(sat.lower, sat.upper)
+    b = amp * np.interp(np.log(amp), log_amplitude, table)
+    lower, upper = sat.lower, sat.upper
+    for _ in range(_NEWTON_STEPS):
+        mean = _clipped_mean(lower, upper, b, amp)
+        slope = _linear_fraction(lower, upper, b, amp)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            b = np.where(slope > 0, b - mean / slope, b)
+    mean = _clipped_mean(lower, upper, b, amp)
+    bad = ~(np.abs(mean) <= _MEAN_TOLERANCE * (amp + np.abs(b)))
+    if bad.any():
+        b[bad] = sat.zero_mean_bias(amp[bad])
+    bias[todo] = b
+    return bias
+
+
+def _gain_at(sat, bias, A):
+    """First-harmonic gain of the dual-input DF at (bias, A), A > 0."""
+    upper_ratio, lower_ratio = _ratios(sat.lower, sat.upper, bias, A)
+    return (_half_gain(upper_ratio) + _half_gain(lower_ratio)) / 2
+
+
+class _PlainRule:
+    """The seed's describing function (zero-mean input, no bias)."""
+
+    name = "df"
+
+    def gain(self, sat, A):
+        """N(A) [-] (`Saturation.describing_function`)."""
+        return sat.describing_function(A)
+
+    def gain_and_bias(self, sat, A):
+        """(N(A), 0)."""
+        gain = sat.describing_function(A)
+        return gain, np.zeros_like(np.asarray(gain, dtype=float))
+
+    def gain_derivative(self, sat, A):
+        """dN/dA [1/unit of A] (`Saturation.describing_function_derivative`)."""
+        return sat.describing_function_derivative(A)
+
+    def bounds(self, sat):
+        """(N_inf, Y): the large-amplitude limit of N and sup of A (N - N_inf).
+
+        Each finite limit L adds at most ``2 |L| / pi`` to the clipped
+        part's first harmonic.
+        """
+        finite = [abs(x) for x in (sat.lower, sat.upper) if math.isfinite(x)]
+        return (2 - len(finite)) / 2, 2 * sum(finite) / np.pi
+
+    def breakpoints(self, sat):
+        """Amplitudes at which a limit starts to be reached (regime changes)."""
+        return [abs(x) for x in (sat.lower, sat.upper) if math.isfinite(x)]
+
+    def regime(self, sat, A, bias):
+        """'linear', 'lower', 'upper' or 'both' (`Saturation.regime`)."""
+        return sat.regime(A)
+
+
+class _BiasAwareRule(_PlainRule):
+    """Bias-aware DF: the input carries the bias that zeroes the output mean.
+
+    Symmetric saturations delegate to the plain rule (their zero-mean bias is
+    0, so the two coincide).
+    """
+
+    name = "bias_aware"
+
+    def gain_and_bias(self, sat, A):
+        """(N^b(A), b(A)): gain at the zero-mean bias, and that bias."""
+        if sat.is_symmetric:
+            return super().gain_and_bias(sat, A)
+        A = np.asarray(A, dtype=float)
+        bias = zero_mean_bias(sat, A)
+        gain = np.ones_like(A)
+        clipped = A > sat.linear_amplitude
+        gain[clipped] = _gain_at(sat, bias[clipped], A[clipped])
+        return gain, bias
+
+    def gain(self, sat, A):
+        """N^b(A) [-]."""
+        return self.gain_and_bias(sat, A)[0]
+
+    def gain_derivative(self, sat, A):
+        """Total derivative dN^b/dA along the zero-mean bias [1/unit of A].
+
+        ``dN/dA|_b + dN/db|_A db/dA`` with ``db/dA = -(dm/dA) / (dm/db)``,
+        m the output mean, ``dm/db`` the fraction of the period inside the
+        limits. In closed form, with ``x_u = (upper - b)/A``,
+        ``x_l = (b - lower)/A`` (clipped to [-1, 1]) and
+        ``f'(x) = (4/pi) sqrt(1 - x^2)``::
+
+            dN/dA|_b = -(x_u f'(x_u) + x_l f'(x_l)) / (2A)
+            dN/db|_A = (f'(x_l) - f'(x_u)) / (2A)
+            dm/dA    = (sqrt(1 - x_l^2) - sqrt(1 - x_u^2)) / pi
+            dm/db    = (asin x_u + asin x_l) / pi
+        """
+        if sat.is_symmetric:
+            return super().gain_derivative(sat, A)
+        A = np.asarray(A, dtype=float)
+        out = np.zeros_like(A)
+        clipped = A > sat.linear_amplitude
+        if clipped.any():
+            amp = A[clipped]
+            bias = zero_mean_bias(sat, amp)
+            x_u, x_l = _ratios(sat.lower, sat.upper, bias, amp)
+            root_u, root_l = np.sqrt(1 - x_u**2), np.sqrt(1 - x_l**2)
+            slope_u, slope_l = (4 / np.pi) * root_u, (4 / np.pi) * root_l
+            partial_amplitude = -(x_u * slope_u + x_l * slope_l) / (2 * amp)
+            partial_bias = (slope_l - slope_u) / (2 * amp)
+            mean_amplitude = (root_l - root_u) / np.pi
+            mean_bias = (np.arcsin(x_u) + np.arcsin(x_l)) / np.pi
+            out[clipped] = partial_amplitude - partial_bias * mean_amplitude / mean_bias
+        return out
+
+    def bounds(self, sat):
+        """(N_inf, Y) for the bias-aware gain.
+
+        N^b lies in (0, 1] and tends to 0 when any limit is finite. Its
+        first harmonic ``A N^b`` is that of a zero-mean output y: with a
+        finite limit L, ``|Y1| = |mean((y - L) 2 exp(-jt))| <= 2 mean|y - L|
+        = 2 |L|`` (y - L has one sign and mean -L); with both finite also
+        ``<= 2 (upper - lower) / pi`` (y is bounded by them).
+        """
+        if sat.is_symmetric:
+            return super().bounds(sat)
+        finite = [abs(x) for x in (sat.lower, sat.upper) if math.isfinite(x)]
+        if not finite:
+            return 1.0, 0.0
+        bound = 2 * min(finite)
+        if len(finite) == 2:
+            bound = min(bound, 2 * sum(finite) / np.pi)
+        return 0.0, bound
+
+    def breakpoints(self, sat):
+        """Where the biased sinusoid starts to reach the near, then the far limit."""
+        if sat.is_symmetric:
+            return super().breakpoints(sat)
+        return list(_bias_aware_breakpoints(sat.lower, sat.upper))
+
+    def regime(self, sat, A, bias):
+        """Which limits ``bias + A sin(wt)`` reaches (strictly)."""
+        if sat.is_symmetric:
+            return super().regime(sat, A, bias)
+        A, bias = np.broadcast_arrays(np.asarray(A, float), np.asarray(bias, float))
+        index = ((bias - A < sat.lower).astype(int)
+                 + 2 * (bias + A > sat.upper).astype(int))
+        names = np.asarray(("linear", "lower", "upper", "both"))[index]
+        return str(names) if names.ndim == 0 else names
+
+
+@functools.lru_cache(maxsize=64)
+def _bias_aware_breakpoints(lower, upper):
+    """(A_1,) or (A_1, A_2): the amplitudes where the biased input first reaches
+    the nearer limit (A_1 = the linear amplitude) and then the other one."""
+    sat = Saturation(lower, upper)
+    first = sat.linear_amplitude
+    if not (math.isfinite(lower) and math.isfinite(upper)):
+        return (first,) if math.isfinite(first) else ()
+    # The nearer limit clips first and the bias moves the sinusoid towards
+    # it; the far limit is reached when the far extreme of b + A sin sits on
+    # it, i.e. at the root of the mean with b = far_limit -+ A.
+    if upper <= -lower:
+        def mean_at_touch(a):
+            return _clipped_mean(lower, upper, lower + a, a)
+    else:
+        def mean_at_touch(a):
+            return -_clipped_mean(lower, upper, upper - a, a)
+    high = 2 * first
+    while mean_at_touch(high) <= 0:
+        high *= 2
+    second = brentq(mean_at_touch, first, high, xtol=1e-14 * first,
+                    rtol=4 * np.finfo(float).eps)
+    return first, second
+
+
+#: The seed's describing function (``describing='df'``).
+PLAIN = _PlainRule()
+#: The bias-aware describing function (``describing='bias_aware'``).
+BIAS_AWARE = _BiasAwareRule()
+
+_RULES = {rule.name: rule for rule in (PLAIN, BIAS_AWARE)}
+
+
+def describing_rule(describing):
+    """The rule object for ``describing='df'|'bias_aware'`` (or a rule itself).
+
+    Raises
+    ------
+    ValueError
+        For any other value; the message lists the valid ones.
+
+    Examples
+    --------
+    >>> describing_rule('bias_aware').name
+    'bias_aware'
+    """
+    if isinstance(describing, _PlainRule):
+        return describing
+    try:
+        return _RULES[describing]
+    except (KeyError, TypeError):
+        raise ValueError(f"describing must be one of "
+                         f"{', '.join(map(repr, DESCRIBING))}; got {describing!r}"
+                         ) from None
