@@ -115,7 +115,10 @@ def _bias_table(lower, upper):
     sat = Saturation(lower, upper)
     n = _TABLE_PER_DECADE * _TABLE_DECADES + 1
     amplitude = sat.linear_amplitude * np.logspace(0, _TABLE_DECADES, n)
-    bias = np.asarray(sat.zero_mean_bias(amplitude))
+    # scipy's Chandrupatla step takes sqrt of a negative number in its
+    # interpolation test for nearly symmetric limits and discards the NaN.
+    with np.errstate(invalid="ignore"):
+        bias = np.asarray(sat.zero_mean_bias(amplitude))
     return np.log(amplitude), bias / amplitude
 
 
