@@ -38,14 +38,14 @@ first-harmonic balance is the one of `avsat.balance` with
 ``N_a(B_a) -> N_a^b(B_a)``, ``B_v = B_a N_a^b(B_a) / w``,
 ``N_v(B_v) -> N_v^b(B_v)``: the same amplitude equation, the same solver.
 
-Checked on exact periodic orbits (`avsat.periodic_orbits`; the table is in
+Checked on exact periodic orbits (`avsat.periodic_orbits`,
 ``tests/test_didf.py``): the means of a and v vanish to 1e-8, ``mean a_cmd
-= -k1 mean p`` to rounding, the measured biases of a_cmd and v~ are within a
-few per cent of the zero-mean biases at the orbit's first-harmonic
-amplitudes, and the measured first-harmonic gains of the saturations match
-the bias-aware gains (e.g. 0.0772 vs 0.0784 for the speed saturation v~ in
-[-18, 2] m/s, where the plain DF says 0.258; 0.0688 vs 0.0689 for a truck
-with a in [-4, 1] m/s^2, plain DF 0.117).
+= -k1 mean p`` to rounding, the measured means of a_cmd and v~ are within
+7 % of the zero-mean biases at the orbit's first-harmonic amplitudes (the
+rest is the waveform's higher harmonics), and the measured first-harmonic
+gains of the saturations match the bias-aware gains (0.0772 vs 0.0784 for
+the speed saturation v~ in [-18, 2] m/s, where the plain DF says 0.258;
+0.0688 vs 0.0689 for a truck with a in [-4, 1] m/s^2, plain DF 0.117).
 
 Stability of bias-aware candidates
 ----------------------------------
@@ -62,8 +62,33 @@ again (the DC loop ``s^2 - k3 N0 s + k1 N0``, N0 the fraction of time
 unsaturated, is stable). So in the perturbed steady state that the
 one-frequency test looks at, the bias has followed the amplitude: the
 derivative is the total one. Holding the bias instead would describe a state
-whose output mean is not zero, i.e. not a periodic state. The verdicts are
-compared with Floquet multipliers in ``tests/test_didf.py``.
+whose output mean is not zero, i.e. not a periodic state. On five
+jump-resonance cases with asymmetric limits (``tests/test_didf.py``) the
+verdicts are stable, unstable, stable, as the Floquet multipliers of the
+exact orbits say; with the bias held fixed (the partial derivative) one of
+them (kd = 1, kv = 0.4, tau = 0.4, a in [-4, 1] m/s^2, 0.04 Hz, R = 16.7 m)
+comes out stable, stable, unstable.
+
+Accuracy, and what it cannot see
+--------------------------------
+Against exact orbits (README section "Bias-aware describing function", and
+``tests/test_didf.py``): with the speed limits [0, 20] m/s at v_e = 18 m/s,
+a in [-4, 1] m/s^2, or both, over 0.1-0.5 Hz and R = 2-40 m, the error
+``|F - F_exact|`` of the bias-aware balance is smaller than that of the
+seed's DF at 349 of 351 points, its median 11 to 13 times smaller. The seed's
+DF overstates ``|F|`` by a median 70 % (a) to 230 % (v): it centres the
+sinusoid between limits that are not centred. The bias-aware ``|F|`` is off
+by a median 0.4 % or less. Its phase is not better: a real DF cannot show the
+phase lead that the saturation's distorted input gives its fundamental, and
+the bias-aware phase lags the exact one by a median 3 to 9 degrees (seed's
+DF: 1 to 8). At low frequency (0.05 Hz) near the onset of saturation, the
+commanded acceleration is far from a biased sinusoid, its bias is
+overestimated (26 vs 6 m/s^2 at R = 20 m), and the seed's DF is closer.
+Neither verdict sees period doubling: with asymmetric limits the harmonic
+orbit can lose stability through a multiplier at -1 (e.g. a in [-4, 1]
+m/s^2 with the default gains at 0.1 Hz, R = 20 m, or with the truck's gains
+from 0.1 to 0.2 Hz at R = 2-10 m), which a test at the forcing frequency
+cannot detect.
 """
 
 import functools
