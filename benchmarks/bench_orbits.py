@@ -166,17 +166,22 @@ def fast_backend(model, resp, serial, n):
         print("## Fast backend: avsat.simulate not available in this tree\n")
         return
     f_hz = np.linspace(*SENSITIVITY_FREQUENCY_HZ, n)
-    amplitude = np.linspace(*SENSITIVITY_RATIO, n) * ACCEL_BOUND
-    print("## Fast backend: simulated_frequency_response(backend='fast') on the grid")
+    # The simulated response needs R > 0: the R = 0 row is left out.
+    amplitude = (np.linspace(*SENSITIVITY_RATIO, n) * ACCEL_BOUND)[1:]
+    print("## Fast backend: simulated_frequency_response(backend='fast'), "
+          f"default settings (rtol 1e-5, at most 400 periods), R > 0: {n - 1} x {n}")
     start = time.perf_counter()
     sim = simulated_frequency_response(model, 2 * np.pi * f_hz, amplitude)
     elapsed = time.perf_counter() - start
-    both = sim.converged & resp.converged & ~resp.marginal
-    error = np.abs(sim.complex - resp.complex)[both]
-    print(f"{elapsed:.2f} s ({elapsed / serial:.2f} x the exact orbits); "
-          f"converged at {sim.converged.sum()} of {n * n} points; "
-          f"max |F_sim - F_orbit| over {both.sum()} settled points: "
-          f"{error.max() if error.size else math.nan:.1e}\n")
+    exact, neutral = resp.complex[1:], resp.marginal[1:]
+    both = sim.converged & ~neutral
+    error = np.abs(sim.complex - exact)[both]
+    print(f"{elapsed:.2f} s ({elapsed / serial:.1f} x the exact orbits' whole grid); "
+          f"settled at {sim.converged.sum()} of {sim.converged.size} points; "
+          f"max |F_sim - F_orbit| over them: "
+          f"{error.max() if error.size else math.nan:.1e}; neutral orbits: "
+          f"{neutral.sum()}, of which the simulation settled at "
+          f"{(sim.converged & neutral).sum()}\n")
 
 
 def main():
