@@ -23,7 +23,8 @@ incremental_locus, locus_plot, winding_number, delay_margin
 limit_cycles, LimitCycle
     Self-sustained oscillations of the unforced loop (with delay).
 frequency_response, string_stability, StringStability
-    F = p / p_lead by the 'linear', 'idf' and 'df_approx' methods on an
+    F = p / p_lead by the 'linear', 'idf', 'didf' (bias-aware, for
+    asymmetric limits; `avsat.didf`) and 'df_approx' methods on an
     (R, omega) grid, and the verdict max |F| <= 1.
 periodic_orbits, PeriodicOrbit, periodic_orbit_response, primary_orbit,
 match_candidates

@@ -86,9 +86,10 @@ commanded acceleration is far from a biased sinusoid, its bias is
 overestimated (26 vs 6 m/s^2 at R = 20 m), and the seed's DF is closer.
 Neither verdict sees period doubling: with asymmetric limits the harmonic
 orbit can lose stability through a multiplier at -1 (e.g. a in [-4, 1]
-m/s^2 with the default gains at 0.1 Hz, R = 20 m, or with the truck's gains
-from 0.1 to 0.2 Hz at R = 2-10 m), which a test at the forcing frequency
-cannot detect.
+m/s^2 with the default gains at 0.1 Hz, R = 20 m, where a stable orbit of
+two periods takes over; or with the truck's gains kd = 1, kv = 0.4,
+tau = 0.4 at 0.1-0.2 Hz for R of a few metres), which a test at the forcing
+frequency cannot detect.
 """
 
 import functools
