@@ -44,7 +44,8 @@ def _df_command(args, out):
 def _reproduce_command(args, out):
     from .reproduce import reproduce
 
-    summary = reproduce(args.out, quick=args.quick, only=args.only, pdf=args.pdf)
+    summary = reproduce(args.out, quick=args.quick, only=args.only, pdf=args.pdf,
+                        jobs=args.jobs)
     print(f"wrote {len(summary['figures'])} figure(s), summary.json and summary.md "
           f"to {args.out} in {summary['seconds']:.1f} s", file=out)
     return 0
@@ -106,6 +107,8 @@ def build_parser():
     rep.add_argument("--only", nargs="+", metavar="NAME", choices=list(FIGURES),
                      help="make only these figures")
     rep.add_argument("--pdf", action="store_true", help="also write PDF files")
+    rep.add_argument("--jobs", type=int, default=None,
+                     help="worker processes (default: all CPUs; 1: none)")
     rep.set_defaults(handler=_reproduce_command)
     return parser
 

@@ -8,8 +8,10 @@ The settings come from `avsat.scenarios`; ``quick=True`` uses coarser grids.
 """
 
 import json
+import os
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -67,6 +69,98 @@ def _jsonable(value):
     return value
 
 
+# -- shared pieces -------------------------------------------------------------
+
+def _wrapped_degrees(values):
+    return (np.degrees(values) + 180.0) % 360.0 - 180.0
+
+
+def errors_against(reference, responses):
+    """Max and median error of each response against a reference response.
+
+    Parameters
+    ----------
+    reference : NonlinearFrequencyResponse
+        Simulation or exact orbits; points without a value (NaN, or not
+        converged) are left out.
+    responses : dict of str to NonlinearFrequencyResponse
+        On the same grid.
+
+    Returns
+    -------
+    dict
+        Per method: ``magnitude_max``, ``magnitude_median`` (absolute error of
+        ``|F|``), ``phase_max_deg``, ``phase_median_deg`` (wrapped phase
+        error) and ``points`` (how many were compared).
+    """
+    ref = reference.complex
+    valid = np.isfinite(ref)
+    if reference.converged is not None:
+        valid &= reference.converged
+    out = {}
+    for name, resp in responses.items():
+        ok = valid & np.isfinite(resp.complex)
+        mag = np.abs(np.abs(resp.complex[ok]) - np.abs(ref[ok]))
+        phase = np.abs(_wrapped_degrees(np.angle(resp.complex[ok] / ref[ok])))
+        out[name] = {"points": int(ok.sum())}
+        if ok.any():
+            out[name].update(magnitude_max=float(mag.max()),
+                             magnitude_median=float(np.median(mag)),
+                             phase_max_deg=float(phase.max()),
+                             phase_median_deg=float(np.median(phase)))
+    return out
+
+
+_LABELS = {"linear": "linear", "idf": "IDF", "didf": "bias-aware DF"}
+
+
+def _simulate(ctx, model, omega, amplitude, **options):
+    from .simulate import simulated_frequency_response
+
+    options.setdefault("max_periods", 100 if ctx.quick else 400)
+    return simulated_frequency_response(model, omega, amplitude,
+                                        executor=ctx.executor, **options)
+
+
+def _panel_figure(ctx, model, amplitudes, labels, *, methods, title):
+    """Four panels (magnitude over phase) of one saturation case."""
+    import matplotlib.pyplot as plt
+
+    from .response import frequency_response, response_plot
+
+    n_theory, n_sim = (40, 5) if ctx.quick else (99, 13)
+    theory_w = 2 * np.pi * np.linspace(0.01, 0.5, n_theory)
+    sim_w = 2 * np.pi * np.linspace(0.01, 0.5, n_sim)
+    amplitudes = np.asarray(amplitudes, dtype=float)
+    curves = {m: frequency_response(model, theory_w, amplitudes, method=m)
+              for m in methods}
+    at_sim = {m: frequency_response(model, sim_w, amplitudes, method=m)
+              for m in methods}
+    sim = _simulate(ctx, model, sim_w, amplitudes)
+    for method, curve in curves.items():
+        curve.label = _LABELS.get(method, curve.label)
+    fig, axes = plt.subplots(2, len(amplitudes), figsize=(4.2 * len(amplitudes), 6.4),
+                             sharex=True, constrained_layout=True)
+    for j, label in enumerate(labels):
+        response_plot([curves[m] for m in methods] + [sim], amplitude_index=j,
+                      axes=[axes[0, j], axes[1, j]], threshold=False)
+        axes[0, j].set_title(f"({'abcd'[j]}) {label}, R = {amplitudes[j]:g} m")
+        if j:
+            axes[0, j].get_legend().remove()
+            axes[0, j].set_ylabel("")
+            axes[1, j].set_ylabel("")
+    fig.suptitle(title)
+    entry = {"settings": {"model": repr(model), "R": amplitudes,
+                          "panels": list(labels),
+                          "frequency_hz": [0.01, 0.5, n_theory],
+                          "simulation_frequency_hz": [0.01, 0.5, n_sim]},
+             "errors": errors_against(sim, at_sim),
+             "nonconverged_points": int((~sim.converged).sum()),
+             "multivalued_frequencies": int(np.any(
+                 at_sim["idf"].multivalued, axis=0).sum()) if "idf" in at_sim else 0}
+    return fig, entry
+
+
 # -- figures ------------------------------------------------------------------
 
 @_figure("df_curves", "DF of symmetric acceleration saturation (seed Section 3.2)")
@@ -77,6 +171,43 @@ def _df_curves(ctx):
     cplt = df_curves_plot(bounds, num=200 if ctx.quick else 600,
                           title="Seed Fig. DF: symmetric acceleration saturation")
     return cplt.figure, {"settings": {"a_max": list(bounds)}}
+
+
+@_figure("control_saturation", "Control saturation only, four amplitudes "
+                               "(seed Section 6.1)")
+def _control_saturation(ctx):
+    ratios = scenarios.ACCEL_RATIOS
+    return _panel_figure(
+        ctx, scenarios.default_model(accel=True),
+        [r * scenarios.ACCEL_BOUND for r in ratios],
+        [f"R/a_bound = {r:g}" for r in ratios],
+        methods=("linear", "idf", "df_approx"),
+        title="Acceleration saturation only (|a| <= 5 m/s²), default controller: "
+              "linear, IDF, DF approximation and simulation")
+
+
+@_figure("state_saturation", "State (speed) saturation only, four amplitudes "
+                             "(seed Section 6.1)")
+def _state_saturation(ctx):
+    ratios = scenarios.VELOCITY_RATIOS
+    return _panel_figure(
+        ctx, scenarios.default_model(velocity=True),
+        [r * scenarios.VELOCITY_BOUND for r in ratios],
+        [f"R/v~_bound = {r:g}" for r in ratios],
+        methods=("linear", "idf", "df_approx"),
+        title="Speed saturation only (v in [0, 20] m/s at v_e = 10 m/s), default "
+              "controller: linear, IDF, DF approximation and simulation")
+
+
+@_figure("both_saturations", "Both saturations, four amplitudes (seed Section 6.3)")
+def _both_saturations(ctx):
+    ratios = scenarios.BOTH_RATIOS
+    return _panel_figure(
+        ctx, scenarios.default_model(accel=True, velocity=True),
+        [a * scenarios.ACCEL_BOUND for a, _ in ratios],
+        [f"R/a_bound = {a:g}, R/v~_bound = {v:g}" for a, v in ratios],
+        methods=("linear", "idf"),
+        title="Both saturations, default controller: linear, IDF and simulation")
 
 
 def _sensitivity_grid(ctx):
@@ -140,6 +271,69 @@ def _difference_maps(ctx):
     return cplt.figure, entry
 
 
+@_figure("misjudged_string_stability", "Misjudged string stability of the linear "
+                                       "method (seed Section 6.5)")
+def _misjudged(ctx):
+    from .response import frequency_response, response_plot
+
+    model, amplitude = scenarios.misjudged_model(), scenarios.misjudged_amplitude()
+    n_theory, n_sim = (40, 5) if ctx.quick else (99, 13)
+    theory_w = 2 * np.pi * np.linspace(0.01, 0.5, n_theory)
+    sim_w = 2 * np.pi * np.linspace(0.02, 0.5, n_sim)
+    methods = ("linear", "idf")
+    curves = {m: frequency_response(model, theory_w, amplitude, method=m)
+              for m in methods}
+    at_sim = {m: frequency_response(model, sim_w, amplitude, method=m)
+              for m in methods}
+    # The seed draws a DF approximation too, although the truck has both
+    # limits; our reading of that baseline is undefined with two saturations,
+    # so it is drawn for the speed limit alone (the one reached everywhere).
+    speed_only = model.replace(accel_limits=(-np.inf, np.inf))
+    df_curve = frequency_response(speed_only, theory_w, amplitude,
+                                  method="df_approx")
+    df_curve.label = "DF approx. (speed limit only)"
+    sim = _simulate(ctx, model, sim_w, amplitude,
+                    max_periods=100 if ctx.quick else 300)
+    from .orbits import periodic_orbit_response
+
+    exact = periodic_orbit_response(model, sim_w, amplitude, executor=ctx.executor)
+    exact.label = "exact periodic orbit"
+    curves["idf"].label = "IDF"
+    cplt = response_plot([curves["linear"], curves["idf"], df_curve, sim, exact])
+    cplt.axes[0, 0].set_yscale("log")
+    cplt.figure.set_size_inches(10, 6.4)
+    cplt.axes[0, 0].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0),
+                           fontsize="small")
+    slow = exact.max_multiplier[np.isfinite(exact.max_multiplier)]
+    if slow.size:
+        cplt.axes[1, 0].annotate(
+            f"Simulation from rest: not periodic within the budget.\n"
+            f"The exact orbits attract only with Floquet multipliers\n"
+            f"|mu| = {slow.min():.3f} ... {slow.max():.4f} per period (1: neutral;\n"
+            f"speed windup), too slowly to settle.",
+            xy=(1.02, 0.5), xycoords="axes fraction", fontsize="small",
+            va="center")
+    cplt.figure.suptitle(
+        "Linearly string-unstable truck (tau = 0.4 s, kd = 1, kv = 0.4; |a| <= 1 "
+        f"m/s², v~ in [-10, 10] m/s)\nleader R = {amplitude:.2f} m at every "
+        "frequency; line: |F| = 1")
+    linear_unstable = curves["linear"].magnitude > 1
+    entry = {"settings": {"model": repr(model), "R": amplitude,
+                          "simulation_frequency_hz": [0.02, 0.5, n_sim]},
+             "errors": errors_against(sim, at_sim),
+             "errors_against_exact_orbits": errors_against(exact, at_sim),
+             "exact_orbit_max_multiplier": exact.max_multiplier,
+             "nonconverged_points": int((~sim.converged).sum()),
+             "nonconverged_frequencies_hz": (sim_w[~sim.converged]
+                                             / (2 * np.pi)).round(4).tolist(),
+             "linear_string_unstable_up_to_hz": float(
+                 theory_w[linear_unstable].max() / (2 * np.pi))
+             if linear_unstable.any() else None,
+             "idf_max_magnitude": float(np.nanmax(curves["idf"].magnitude)),
+             "exact_orbit_max_magnitude": float(np.nanmax(exact.magnitude))}
+    return cplt.figure, entry
+
+
 @_figure("locus_examples", "Incremental loci: a stable and an unstable candidate "
                            "(seed Section 5.3)")
 def _locus_examples(ctx):
@@ -167,6 +361,56 @@ def _locus_examples(ctx):
                              "stable": c.stable, "marginal": c.marginal,
                              "winding_number": c.winding_number,
                              "magnitude": abs(c.response)} for c in candidates]}
+    return fig, entry
+
+
+@_figure("idf_error_map", "Beyond the seed: where the IDF method can be trusted "
+                          "(error against simulation)", beyond_seed=True)
+def _idf_error_map(ctx):
+    import matplotlib.pyplot as plt
+
+    from .plots import _heatmap, saturation_onset
+    from .response import frequency_response
+
+    model = scenarios.default_model(accel=True, velocity=True)
+    n_freq, n_ratio = (5, 5) if ctx.quick else (17, 17)
+    freq = np.linspace(*scenarios.SENSITIVITY_FREQUENCY_HZ, n_freq)
+    ratio = np.linspace(0.5, scenarios.SENSITIVITY_RATIO[1], n_ratio)
+    omega, amplitude = 2 * np.pi * freq, ratio * scenarios.ACCEL_BOUND
+    idf = frequency_response(model, omega, amplitude, method="idf")
+    sim = _simulate(ctx, model, omega, amplitude)
+    magnitude = np.where(sim.converged, idf.magnitude - sim.magnitude, np.nan)
+    with np.errstate(invalid="ignore"):
+        phase = np.where(sim.converged,
+                         _wrapped_degrees(np.angle(idf.complex / sim.complex)), np.nan)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.3), constrained_layout=True)
+    onset = saturation_onset(model, omega) / scenarios.ACCEL_BOUND
+    from matplotlib.colors import TwoSlopeNorm
+    for ax, values, name in ((axes[0], magnitude, "|F|_IDF - |F|_sim  [-]"),
+                             (axes[1], phase, "angle F_IDF - angle F_sim  [deg]")):
+        finite = values[np.isfinite(values)]
+        span = max(float(np.abs(finite).max()) if finite.size else 1.0, 1e-9)
+        _heatmap(ax, freq, ratio, values, label=name, cmap="RdBu_r",
+                 norm=TwoSlopeNorm(0, -span, span))
+        ax.plot(freq, onset, color="red", linewidth=1.5,
+                label="limits start to be reached")
+        bad = ~sim.converged
+        if bad.any():
+            rows, cols = np.nonzero(bad)
+            ax.plot(freq[cols], ratio[rows], "kx", markersize=5,
+                    label="simulation not periodic")
+        ax.set_ylim(ratio[0] - (ratio[1] - ratio[0]) / 2,
+                    ratio[-1] + (ratio[1] - ratio[0]) / 2)
+        ax.set_xlabel("frequency  [Hz]")
+        ax.set_ylabel("R / a_bound  [-]")
+        ax.set_title(name.split("  ")[0])
+    axes[0].legend(loc="upper right", fontsize="small")
+    fig.suptitle("Error of the IDF method against simulation, both saturations, "
+                 "default controller")
+    entry = {"settings": _map_settings(model, omega, ratio),
+             "errors": errors_against(sim, {"idf": idf}),
+             "nonconverged_points": int((~sim.converged).sum()),
+             "multivalued_frequencies": int(np.any(idf.multivalued, axis=0).sum())}
     return fig, entry
 
 
@@ -199,7 +443,8 @@ def _markdown(summary):
     return "\n".join(lines)
 
 
-def reproduce(out, *, quick=False, only=None, pdf=False, log=None, executor=None):
+def reproduce(out, *, quick=False, only=None, pdf=False, log=None, executor=None,
+              jobs=None):
     """Make the figures of the seed's study under `out`.
 
     Parameters
@@ -215,7 +460,12 @@ def reproduce(out, *, quick=False, only=None, pdf=False, log=None, executor=None
     log : callable, optional
         Progress messages; default prints to stderr.
     executor : concurrent.futures.Executor, optional
-        Fan grid computations out.
+        Fan grid computations out. By default a process pool of `jobs`
+        workers is used for the run.
+    jobs : int, optional
+        Worker processes when no executor is given (default: the number of
+        CPUs; 1 runs everything in this process). Results do not depend on
+        it.
 
     Returns
     -------
@@ -231,8 +481,6 @@ def reproduce(out, *, quick=False, only=None, pdf=False, log=None, executor=None
     [df_curves] ...
     ['df_curves.png', 'summary.json', 'summary.md']
     """
-    import matplotlib.pyplot as plt
-
     log = log or (lambda message: print(message, file=sys.stderr, flush=True))
     names = list(FIGURES) if only is None else list(only)
     unknown = [n for n in names if n not in FIGURES]
@@ -240,6 +488,15 @@ def reproduce(out, *, quick=False, only=None, pdf=False, log=None, executor=None
         raise ValueError(f"unknown figure(s) {unknown}; choose from {list(FIGURES)}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if executor is None and (jobs or os.cpu_count() or 1) > 1:
+        with ProcessPoolExecutor(jobs or os.cpu_count()) as pool:
+            return _run(out, names, quick, pdf, log, pool)
+    return _run(out, names, quick, pdf, log, executor)
+
+
+def _run(out, names, quick, pdf, log, executor):
+    import matplotlib.pyplot as plt
+
     ctx = Context(quick=quick, log=log, executor=executor)
     summary = {"version": __version__, "quick": quick, "figures": {}}
     start = time.perf_counter()
