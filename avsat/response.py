@@ -6,7 +6,7 @@ it (``'linear'``, ``'idf'``, ``'df_approx'``, ``'simulation'``, ...).
 Arrays are shaped ``(n_amplitude, n_omega)``, squeezed to ``(n_omega,)``
 when the amplitude is a scalar.
 
-`frequency_response` computes the three describing-function-era methods:
+`frequency_response` computes the describing-function methods and the linear one:
 
 ``'linear'``
     ``T(jw)`` with the exact delay (`CarFollowingModel.linear_frequency_response`).

@@ -39,6 +39,11 @@ section 4), each checked here:
   with the correction the middle one is unstable (tested, and confirmed by
   simulation).
 
+For the bias-aware balance (``describing='bias_aware'``, ``method='didf'``)
+N and N' in ``N_inc`` are the bias-aware gain and its total derivative along
+the zero-mean bias; `avsat.didf` derives this and compares it with Floquet
+multipliers.
+
 The candidate is stable when the closed locus ``T_o(jw; theta)``, theta over
 one period, does not encircle -1 (seed Section 5.3). The winding number is
 computed robustly by `winding_number`. The criterion only tests
