@@ -39,10 +39,11 @@ first-harmonic balance is the one of `avsat.balance` with
 ``N_v(B_v) -> N_v^b(B_v)``: the same amplitude equation, the same solver.
 
 Checked on exact periodic orbits (`avsat.periodic_orbits`,
-``tests/test_didf.py``): the means of a and v vanish to 1e-8, ``mean a_cmd
-= -k1 mean p`` to rounding, the measured means of a_cmd and v~ are within
-7 % of the zero-mean biases at the orbit's first-harmonic amplitudes (the
-rest is the waveform's higher harmonics), and the measured first-harmonic
+``tests/test_didf.py``): the means of a and v vanish to 1e-7, ``mean a_cmd
+= -k1 mean p`` to 1e-7, the measured means of a_cmd and v~ are within 7 % of
+the zero-mean biases at the orbit's first-harmonic amplitudes (of the
+amplitude where that bias is 0; the rest is the waveform's higher
+harmonics), and the measured first-harmonic
 gains of the saturations match the bias-aware gains (0.0772 vs 0.0784 for
 the speed saturation v~ in [-18, 2] m/s, where the plain DF says 0.258;
 0.0688 vs 0.0689 for a truck with a in [-4, 1] m/s^2, plain DF 0.117).
