@@ -43,10 +43,10 @@ Checked on exact periodic orbits (`avsat.periodic_orbits`,
 = -k1 mean p`` to 1e-7, the measured means of a_cmd and v~ are within 7 % of
 the zero-mean biases at the orbit's first-harmonic amplitudes (of the
 amplitude where that bias is 0; the rest is the waveform's higher
-harmonics), and the measured first-harmonic
-gains of the saturations match the bias-aware gains (0.0772 vs 0.0784 for
-the speed saturation v~ in [-18, 2] m/s, where the plain DF says 0.258;
-0.0688 vs 0.0689 for a truck with a in [-4, 1] m/s^2, plain DF 0.117).
+harmonics), and the measured first-harmonic gains of the saturations match
+the bias-aware gains (0.0772 vs 0.0784 for the speed saturation v~ in
+[-18, 2] m/s, where the plain DF says 0.258; 0.0688 vs 0.0689 for a truck
+with a in [-4, 1] m/s^2, plain DF 0.117).
 
 Stability of bias-aware candidates
 ----------------------------------
