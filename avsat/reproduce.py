@@ -414,6 +414,134 @@ def _idf_error_map(ctx):
     return fig, entry
 
 
+@_figure("idf_error_map_exact", "Beyond the seed: IDF error against exact periodic "
+                                "orbits, sensitivity grid", beyond_seed=True)
+def _idf_error_map_exact(ctx):
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import TwoSlopeNorm
+
+    from .orbits import periodic_orbit_response
+    from .plots import _heatmap, saturation_onset
+    from .response import frequency_response
+
+    model = scenarios.default_model(accel=True, velocity=True)
+    n = 11 if ctx.quick else 41
+    freq = np.linspace(*scenarios.SENSITIVITY_FREQUENCY_HZ, n)
+    ratio = np.linspace(*scenarios.SENSITIVITY_RATIO, n)
+    omega, amplitude = 2 * np.pi * freq, ratio * scenarios.ACCEL_BOUND
+    idf = frequency_response(model, omega, amplitude, method="idf")
+    # like for like: both take their stable solution of least |F|
+    exact = periodic_orbit_response(model, omega, amplitude, primary="smallest",
+                                    executor=ctx.executor)
+    trusted = np.isfinite(exact.complex) & ~exact.marginal
+    magnitude = np.where(trusted, idf.magnitude - exact.magnitude, np.nan)
+    with np.errstate(invalid="ignore"):
+        phase = np.where(trusted, _wrapped_degrees(np.angle(idf.complex
+                                                            / exact.complex)), np.nan)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.3), constrained_layout=True)
+    onset = saturation_onset(model, omega) / scenarios.ACCEL_BOUND
+    for ax, values, name in ((axes[0], magnitude, "|F|_IDF - |F|_exact  [-]"),
+                             (axes[1], phase, "angle F_IDF - angle F_exact  [deg]")):
+        finite = values[np.isfinite(values)]
+        span = max(float(np.abs(finite).max()) if finite.size else 1.0, 1e-9)
+        _heatmap(ax, freq, ratio, values, label=name, cmap="RdBu_r",
+                 norm=TwoSlopeNorm(0, -span, span))
+        ax.plot(freq, onset, color="red", linewidth=1.5,
+                label="limits start to be reached")
+        rows, cols = np.nonzero(~trusted)
+        ax.plot(freq[cols], ratio[rows], "k.", markersize=2,
+                label="no Floquet-stable orbit, only neutral ones\n"
+                      "(|mu| = 1, speed windup): not compared")
+        rows, cols = np.nonzero(exact.multivalued)
+        ax.plot(freq[cols], ratio[rows], "o", mfc="none", color="black",
+                markersize=5, label="two stable orbits")
+        ax.set_ylim(ratio[0], ratio[-1])
+        ax.set_xlabel("frequency  [Hz]")
+        ax.set_ylabel("R / a_bound  [-]")
+        ax.set_title(name.split("  ")[0])
+    axes[0].legend(loc="upper right", fontsize="small")
+    fig.suptitle("Error of the IDF method against the exact periodic orbits "
+                 "(Floquet-stable, least |F|), both saturations")
+    entry = {"settings": _map_settings(model, omega, ratio),
+             "errors": errors_against(_masked(exact, trusted), {"idf": idf}),
+             "neutral_points": int((~trusted).sum()),
+             "points_with_two_stable_orbits": int(exact.multivalued.sum()),
+             "idf_multivalued_points": int(idf.multivalued.sum())}
+    return fig, entry
+
+
+def _masked(response, keep):
+    """A copy of `response` whose points outside `keep` count as not converged."""
+    from .response import NonlinearFrequencyResponse
+
+    return NonlinearFrequencyResponse(
+        response.omega, response.amplitude, np.where(keep, response.complex, np.nan),
+        method=response.method, converged=keep)
+
+
+@_figure("candidates_vs_orbits", "Beyond the seed: DF candidates against exact "
+                                 "orbits at a jump resonance", beyond_seed=True)
+def _candidates_vs_orbits(ctx):
+    import matplotlib.pyplot as plt
+
+    from .balance import oscillation_candidates
+    from .orbits import match_candidates, periodic_orbits
+
+    model, omega, amplitude = scenarios.jump_resonance()
+    candidates = oscillation_candidates(model, omega, amplitude)
+    orbits = periodic_orbits(model, omega, amplitude, candidates=candidates)
+    pairs = match_candidates(candidates, orbits)
+    period = 2 * np.pi / omega
+    t = np.linspace(0, period, 200 if ctx.quick else 400)
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.4), constrained_layout=True)
+    colours = ("tab:blue", "tab:red", "tab:green")
+    entry_pairs = []
+    for (cand, orbit), colour in zip(pairs, colours, strict=False):
+        verdict = "stable" if cand.stable else "unstable"
+        predicted_p = np.imag(cand.position_phasor * np.exp(1j * omega * t))
+        predicted_a = cand.accel_amplitude * np.sin(omega * t + cand.accel_phase)
+        label = f"DF: B_a = {cand.accel_amplitude:.2f} m/s², {verdict}"
+        axes[0].plot(t, predicted_p, "--", color=colour, label=label)
+        axes[1].plot(t, predicted_a, "--", color=colour)
+        axes[2].plot(cand.response.real, cand.response.imag, "o", mfc="none",
+                     color=colour, markersize=9, label=label)
+        record = {"accel_amplitude": cand.accel_amplitude, "idf_stable": cand.stable,
+                  "F_candidate": [cand.response.real, cand.response.imag]}
+        if orbit is not None:
+            sig = orbit.trajectory(t)
+            floquet = ("Floquet-stable" if orbit.stable else
+                       "neutral" if orbit.marginal else "Floquet-unstable")
+            olabel = f"exact: max|mu| = {orbit.max_multiplier:.3f}, {floquet}"
+            axes[0].plot(t, sig["p"], "-", color=colour, label=olabel)
+            axes[1].plot(t, sig["a_cmd"], "-", color=colour)
+            axes[2].plot(orbit.response.real, orbit.response.imag, "x",
+                         color=colour, markersize=9, label=olabel)
+            record.update(floquet_stable=orbit.stable, marginal=orbit.marginal,
+                          max_multiplier=orbit.max_multiplier,
+                          F_orbit=[orbit.response.real, orbit.response.imag])
+        entry_pairs.append(record)
+    for limit in (model.accel_saturation.lower, model.accel_saturation.upper):
+        axes[1].axhline(limit, color="0.5", linewidth=0.8, linestyle=":")
+    axes[0].set_ylabel("follower position p  [m]")
+    axes[1].set_ylabel("commanded acceleration a_cmd  [m/s²]")
+    for ax in axes[:2]:
+        ax.set_xlabel("time in the leader's period  [s]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize="x-small", loc="lower left")
+    axes[2].set_xlabel("Re F")
+    axes[2].set_ylabel("Im F")
+    axes[2].grid(alpha=0.3)
+    axes[2].set_title("F = p / p_lead (first harmonic)")
+    axes[0].set_title("position: DF (dashed) vs exact orbit (solid)")
+    axes[1].set_title("a_cmd; dotted: the limits ±1 m/s²")
+    fig.suptitle(f"Jump resonance of the misjudged truck at {omega / (2 * np.pi):g} Hz,"
+                 f" R = {amplitude} m: three DF candidates and the exact periodic "
+                 "orbits")
+    entry = {"settings": {"model": repr(model), "frequency_hz": omega / (2 * np.pi),
+                          "R": amplitude}, "pairs": entry_pairs}
+    return fig, entry
+
+
 # -- driver -------------------------------------------------------------------
 
 def _markdown(summary):
