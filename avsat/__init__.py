@@ -30,6 +30,10 @@ periodic_orbits, PeriodicOrbit, periodic_orbit_response, primary_orbit,
 match_candidates
     Exact periodic orbits of the saturated loop (shooting on the exact
     piecewise-linear flow) with Floquet multipliers; their grid response.
+Platoon, PlatoonResponse, PlatoonBranch, PlatoonStringStability
+    Strings of heterogeneous AVs: chained InterconnectedSystem, linear
+    products, the DF cascade with its branches, whole-platoon simulation,
+    amplitude profiles and their string-stability verdict.
 """
 
 __version__ = "0.1.0"
@@ -44,6 +48,8 @@ from .orbits import (
     periodic_orbits,
     primary_orbit,
 )
+from .platoon import Platoon
+from .platoon_response import PlatoonBranch, PlatoonResponse, PlatoonStringStability
 from .response import (
     NonlinearFrequencyResponse,
     StringStability,
@@ -68,6 +74,10 @@ __all__ = [
     "NonlinearFrequencyResponse",
     "OscillationCandidate",
     "PeriodicOrbit",
+    "Platoon",
+    "PlatoonBranch",
+    "PlatoonResponse",
+    "PlatoonStringStability",
     "Saturation",
     "StringStability",
     "__version__",

@@ -160,3 +160,168 @@ def jump_resonance():
     (0.6283, 1.8)
     """
     return misjudged_model(), 2 * np.pi * JUMP_FREQUENCY_HZ, JUMP_AMPLITUDE
+
+
+# --------------------------------------------------------------------------
+# Platoons (`avsat.Platoon`, notebook 06, ``avsat platoon``)
+
+__all__ += [
+    "CAR_ACCEL_AMPLITUDE",
+    "PLATOON_FREQUENCY_HZ",
+    "UNSTABLE_AMPLITUDE",
+    "UNSTABLE_FREQUENCY_HZ",
+    "automated_truck",
+    "mixed_platoon",
+    "platoon_scenario",
+    "string_unstable_platoon",
+    "truck_behind_car",
+]
+
+#: Acceleration amplitude [m/s^2] of the passenger car that leads scenarios
+#: (a) and (c): at frequency w its position amplitude is R = 3 / w^2.
+CAR_ACCEL_AMPLITUDE = 3.0
+#: Frequencies [Hz] of scenarios (a) and (c). They start at 0.05 Hz, where the
+#: car's speed amplitude 3 / w = 9.5 m/s still fits the speed range [0, 20] m/s
+#: around v_e = 10 m/s; below it the car itself could not oscillate so.
+PLATOON_FREQUENCY_HZ = (0.05, 0.5)
+#: Frequencies [Hz] and leader amplitude R [m] of scenario (b).
+UNSTABLE_FREQUENCY_HZ = (0.02, 0.5)
+UNSTABLE_AMPLITUDE = 1.0
+
+
+def _speed_limits():
+    return (-VELOCITY_BOUND, VELOCITY_BOUND)
+
+
+def automated_truck(**kwargs):
+    """The automated truck of the seed's introduction: |a| <= 1 m/s^2.
+
+    It runs the seed's default, linearly string-stable controller (tau = 1 s,
+    kd = 1 s^-2, kv = 2 s^-1, so ``|T| <= 1``), with speeds in [0, 20] m/s
+    around v_e = 10 m/s. Behind the 3 m/s^2 car its linear command would be
+    ``3 |T(jw)|``: 2.7 m/s^2 at 0.05 Hz, 2 m/s^2 at 0.2 Hz, 1.5 m/s^2 at
+    0.5 Hz, all beyond its 1 m/s^2 (the seed: "an acceleration command
+    ranging from -2 to 2 m/s^2 ... still surpasses the acceleration limits").
+
+    Examples
+    --------
+    >>> automated_truck()  # doctest: +NORMALIZE_WHITESPACE
+    CarFollowingModel(kd=1.0, kv=2.0, time_gap=1.0, accel_limits=(-1.0, 1.0),
+                      velocity_limits=(-10.0, 10.0))
+    """
+    kwargs.setdefault("name", "truck")
+    return CarFollowingModel(1.0, 2.0, 1.0, accel_limits=(-1.0, 1.0),
+                             velocity_limits=_speed_limits(), **kwargs)
+
+
+def _omega(band, num):
+    if not (isinstance(num, (int, np.integer)) and num >= 1):
+        raise ValueError(f"num must be an integer >= 1, got {num!r}")
+    return 2 * np.pi * np.linspace(*band, num)
+
+
+def truck_behind_car(num=46):
+    """Scenario (a): ``(platoon, omega, amplitude)``, the truck behind the car.
+
+    `automated_truck` follows a passenger car oscillating with 3 m/s^2 of
+    acceleration amplitude, so R = 3 / w^2 [m] at each of `num` frequencies
+    over `PLATOON_FREQUENCY_HZ`. Linearly string stable, and saturated at
+    every frequency.
+
+    Examples
+    --------
+    >>> platoon, omega, amplitude = truck_behind_car(num=3)
+    >>> platoon.n_vehicles, np.round(amplitude, 2)
+    (1, array([30.4,  1. ,  0.3]))
+    """
+    from .platoon import Platoon
+
+    omega = _omega(PLATOON_FREQUENCY_HZ, num)
+    return (Platoon([automated_truck()], name="truck_behind_car"), omega,
+            CAR_ACCEL_AMPLITUDE / omega**2)
+
+
+def string_unstable_platoon(n_vehicles=10, num=49):
+    """Scenario (b): ``(platoon, omega, amplitude)``, ten misjudged trucks.
+
+    `misjudged_model` (linearly string unstable below 0.196 Hz, ``max |T| =
+    1.435`` at 0.13 Hz) `n_vehicles` times behind a leader of amplitude
+    `UNSTABLE_AMPLITUDE` = 1 m at `num` frequencies over
+    `UNSTABLE_FREQUENCY_HZ`. Linear theory multiplies the amplitude by
+    ``|T|`` per vehicle (22 m at the tenth at 0.11 Hz); the limits bound it
+    (2.65 m there, by the IDF cascade).
+
+    Examples
+    --------
+    >>> platoon, omega, amplitude = string_unstable_platoon(num=2)
+    >>> platoon.n_vehicles, amplitude
+    (10, 1.0)
+    """
+    from .platoon import Platoon
+
+    return (Platoon([misjudged_model()] * n_vehicles, name="string_unstable"),
+            _omega(UNSTABLE_FREQUENCY_HZ, num), UNSTABLE_AMPLITUDE)
+
+
+def mixed_platoon(num=46):
+    """Scenario (c): ``(platoon, omega, amplitude)``, a mixed string.
+
+    Behind the 3 m/s^2 car of scenario (a) (R = 3 / w^2 over
+    `PLATOON_FREQUENCY_HZ`), with speeds in [0, 20] m/s around 10 m/s for all:
+
+    1. a car AV, the seed's default gains, ``|a| <= 3`` m/s^2;
+    2. a loaded truck, default gains with tau = 1.5 s, a in [-2, 1] m/s^2
+       (brakes harder than it accelerates: asymmetric limits);
+    3. a car AV with 0.2 s actuation delay, kd = 0.8, kv = 1.6, tau = 1 s,
+       a in [-3, 2.5] m/s^2;
+    4. a bus, kd = 0.6, kv = 1.2, tau = 1.2 s, ``|a| <= 1.5`` m/s^2;
+    5. an aggressive car AV, kd = 1, kv = 0.6, tau = 0.6 s (linearly string
+       unstable, ``max |T| = 1.105`` at 0.1 Hz), ``|a| <= 3`` m/s^2.
+
+    The truck's asymmetric limits give its command a bias that the seed's DF
+    ignores; the bias-aware ``'didf'`` cascade accounts for it.
+
+    Examples
+    --------
+    >>> platoon, omega, amplitude = mixed_platoon(num=2)
+    >>> [m.name for m in platoon.models]
+    ['car', 'truck', 'car_delay', 'bus', 'car_aggressive']
+    """
+    from .platoon import Platoon
+
+    limits = _speed_limits()
+    models = [
+        CarFollowingModel(1.0, 2.0, 1.0, accel_limits=(-3.0, 3.0),
+                          velocity_limits=limits, name="car"),
+        CarFollowingModel(1.0, 2.0, 1.5, accel_limits=(-2.0, 1.0),
+                          velocity_limits=limits, name="truck"),
+        CarFollowingModel(0.8, 1.6, 1.0, accel_limits=(-3.0, 2.5),
+                          velocity_limits=limits, actuation_delay=0.2,
+                          name="car_delay"),
+        CarFollowingModel(0.6, 1.2, 1.2, accel_limits=(-1.5, 1.5),
+                          velocity_limits=limits, name="bus"),
+        CarFollowingModel(1.0, 0.6, 0.6, accel_limits=(-3.0, 3.0),
+                          velocity_limits=limits, name="car_aggressive"),
+    ]
+    omega = _omega(PLATOON_FREQUENCY_HZ, num)
+    return Platoon(models, name="mixed"), omega, CAR_ACCEL_AMPLITUDE / omega**2
+
+
+#: The platoon scenarios by name (the CLI's and notebook 06's choices).
+PLATOON_SCENARIOS = {"truck": truck_behind_car, "unstable": string_unstable_platoon,
+                     "mixed": mixed_platoon}
+
+
+def platoon_scenario(name, num=None):
+    """``(platoon, omega, amplitude)`` of scenario 'truck', 'unstable' or 'mixed'.
+
+    Examples
+    --------
+    >>> platoon_scenario('truck', num=2)[0].n_vehicles
+    1
+    """
+    if name not in PLATOON_SCENARIOS:
+        raise ValueError(f"scenario must be one of {sorted(PLATOON_SCENARIOS)}, "
+                         f"got {name!r}")
+    function = PLATOON_SCENARIOS[name]
+    return function() if num is None else function(num=num)
