@@ -51,6 +51,42 @@ def _reproduce_command(args, out):
     return 0
 
 
+def _platoon_command(args, out):
+    from concurrent.futures import ProcessPoolExecutor
+
+    from .platoon_response import profile_plot, profile_table
+
+    quick = {"truck": 6, "unstable": 5, "mixed": 6}
+    num = args.frequencies or (quick[args.scenario] if args.quick else None)
+    platoon, omega, amplitude = scenarios.platoon_scenario(args.scenario, num=num)
+    print(f"# avsat {__version__}: platoon scenario {args.scenario!r}, "
+          f"{platoon.n_vehicles} vehicle(s), {omega.size} frequencies", file=out)
+    for k, model in enumerate(platoon.models, start=1):
+        print(f"vehicle {k}: {model!r}", file=out)
+    sim_options = {"max_periods": args.max_periods}
+    if args.quick:
+        sim_options.update(steps_per_period=64, rtol=1e-4)
+    pool = ProcessPoolExecutor(args.jobs) if args.jobs and args.jobs > 1 else None
+    try:
+        profiles = [platoon.amplitude_profile(
+            omega, amplitude, method=method, executor=pool,
+            **(sim_options if method == "simulation" else {}))
+            for method in args.methods]
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    print("", file=out)
+    print(profile_table(profiles), file=out)
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        cplt = profile_plot(profiles, title=f"platoon scenario {args.scenario!r}")
+        cplt.figure.savefig(args.plot, dpi=120)
+        print(f"\nwrote {args.plot}", file=out)
+    return 0
+
+
 def _positive_float(text):
     value = float(text)
     if not value > 0:
@@ -110,6 +146,35 @@ def build_parser():
     rep.add_argument("--jobs", type=int, default=None,
                      help="worker processes (default: all CPUs; 1: none)")
     rep.set_defaults(handler=_reproduce_command)
+
+    from .response import METHODS
+
+    plat = sub.add_parser(
+        "platoon", help="amplitude along a platoon: DF cascade and simulation",
+        description="Each vehicle's oscillation amplitude in one of the platoon "
+                    "scenarios, by the methods asked: 'truck' (the seed's "
+                    "automated truck, |a| <= 1 m/s^2, behind a car oscillating "
+                    "with 3 m/s^2), 'unstable' (ten linearly string-unstable "
+                    "trucks behind a 1 m leader) or 'mixed' (cars, a truck, a "
+                    "bus, heterogeneous limits and a delay). Prints the last "
+                    "vehicle's amplitude against frequency, the string-stability "
+                    "verdicts and the profile along the string where the first "
+                    "method amplifies most.")
+    plat.add_argument("scenario", choices=sorted(scenarios.PLATOON_SCENARIOS))
+    plat.add_argument("--methods", nargs="+", default=["linear", "idf"],
+                      choices=[*METHODS, "simulation"],
+                      help="methods to compare (default: linear idf)")
+    plat.add_argument("--frequencies", type=_count, default=None,
+                      help="number of frequencies (default: the scenario's)")
+    plat.add_argument("--quick", action="store_true",
+                      help="few frequencies, coarser simulation (64 steps per "
+                           "period, rtol 1e-4)")
+    plat.add_argument("--max-periods", type=int, default=200,
+                      help="simulation: period budget per frequency (default 200)")
+    plat.add_argument("--jobs", type=int, default=None,
+                      help="worker processes (default: none)")
+    plat.add_argument("--plot", metavar="FILE", help="also save the profile plot")
+    plat.set_defaults(handler=_platoon_command)
     return parser
 
 

@@ -12,7 +12,8 @@ from control import ControlPlot
 
 from .response import _STYLES
 
-__all__ = ["PlatoonBranch", "PlatoonResponse", "PlatoonStringStability", "profile_plot"]
+__all__ = ["PlatoonBranch", "PlatoonResponse", "PlatoonStringStability", "profile_plot",
+           "profile_table"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,7 +90,7 @@ class PlatoonStringStability:
     method : str
     branch : tuple or None
         The cascade branch's `PlatoonBranch.choice` (None for simulation
-        and single-valued results).
+        and where the cascade has a single branch everywhere).
     tolerance : float
     undefined : int
         Vehicle-frequency pairs without a value (NaN), left out.
@@ -295,7 +296,9 @@ class PlatoonResponse:
             stable=best <= 1 + tol, max_amplification=best,
             worst_vehicle=int(where[0]) + 1, worst_omega=float(self.omega[where[1]]),
             leader_amplitude=float(self.leader_amplitude[where[1]]),
-            method=self.method, branch=branch if self.branches is not None else None,
+            method=self.method,
+            branch=branch if self.branches is not None and self.multivalued.any()
+            else None,
             tolerance=tol, undefined=int((~finite).sum()))
 
     def plot(self, *others, **kwargs):
@@ -449,3 +452,73 @@ def profile_plot(profiles, *, vehicles=None, frequencies=None, hz=True, axes=Non
         fig.suptitle(title)
     fig.tight_layout()
     return ControlPlot(lines, axes.reshape(2, 1), fig, legend=legend)
+
+
+def _cell(value, converged=True, multivalued=False):
+    if not converged:
+        return f"{'n/c':>11}"
+    if not np.isfinite(value):
+        return f"{'-':>11}"
+    return f"{value:10.4g}{'*' if multivalued else ' '}"
+
+
+def profile_table(profiles, *, frequency=None, hz=True):
+    """The profiles as text: last vehicle against frequency, verdicts, one profile.
+
+    Parameters
+    ----------
+    profiles : list of PlatoonResponse
+        On the same frequencies (e.g. one per method).
+    frequency : float, optional
+        Frequency of the along-the-string table, Hz if `hz` (default: where
+        the first profile amplifies most).
+    hz : bool, optional
+
+    Returns
+    -------
+    str
+        ``*`` marks a value with other stable branches, ``n/c`` a simulation
+        that did not reach a periodic steady state, ``-`` no value.
+
+    Examples
+    --------
+    >>> from avsat import Platoon
+    >>> from avsat.scenarios import misjudged_model
+    >>> platoon = Platoon([misjudged_model()] * 3)
+    >>> w = 2 * np.pi * np.array([0.1, 0.2])
+    >>> text = profile_table([platoon.amplitude_profile(w, 1.0, method=m)
+    ...                       for m in ('linear', 'idf')])
+    >>> print(text.splitlines()[2].rstrip())
+      f [Hz]      R [m]     linear        idf
+    """
+    first = profiles[0]
+    names = [p.label for p in profiles]
+    lines = [f"## Amplitude of vehicle {first.n_vehicles} (the last) [m]", ""]
+    header = "".join(f"{n:>10.10} " for n in names)
+    lines.append(f"{'f [Hz]':>8} {'R [m]':>10} " + header)
+    for i, (f, r) in enumerate(zip(first.frequency_hz, first.leader_amplitude,
+                                   strict=True)):
+        cells = [_cell(p.amplitude[-1, i],
+                       True if p.converged is None else p.converged[-1, i],
+                       p.multivalued[-1, i]) for p in profiles]
+        lines.append(f"{f:8.4f} {r:10.4g} " + "".join(cells))
+    lines += ["", "## String stability (max |F_k| over vehicles and frequencies)", ""]
+    for p in profiles:
+        lines.append(f"{p.label:>24}: {p.string_stability()!r}")
+    scale = 1.0 if hz else 2 * np.pi
+    if frequency is None:
+        frequency = first.string_stability().worst_frequency_hz * scale
+    grid = first.frequency_hz * scale
+    i = int(np.argmin(np.abs(grid - frequency)))
+    lines += ["", f"## Amplitude along the string at {grid[i]:.4g} "
+                  f"{'Hz' if hz else 'rad/s'} [m]", ""]
+    lines.append(f"{'vehicle':>8} " + header)
+    lines.append(f"{'leader':>8} " + "".join(_cell(p.leader_amplitude[i])
+                                              for p in profiles))
+    for k in range(first.n_vehicles):
+        cells = [_cell(p.amplitude[k, i],
+                       True if p.converged is None else p.converged[k, i],
+                       p.multivalued[k, i]) for p in profiles]
+        lines.append(f"{k + 1:>8} " + "".join(cells))
+    lines += ["", "* other stable branches exist; n/c: simulation not converged"]
+    return "\n".join(lines)

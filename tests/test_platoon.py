@@ -292,3 +292,33 @@ def test_bad_profile_arguments(kwargs, error, message):
 def test_bad_vehicle_index(vehicle):
     with pytest.raises(ValueError, match=r"vehicle must be an integer in \[1, 2\]"):
         Platoon([default_model()] * 2).transfer_function(vehicle)
+
+
+# --------------------------------------------------------------------------
+# command line
+
+
+def test_cli_platoon_prints_tables_and_plot(tmp_path):
+    import io
+
+    from avsat.cli import main
+
+    out = io.StringIO()
+    plot = tmp_path / "profile.png"
+    assert main(["platoon", "unstable", "--quick", "--methods", "linear", "idf",
+                 "--plot", str(plot)], out=out) == 0
+    text = out.getvalue()
+    assert "platoon scenario 'unstable', 10 vehicle(s), 5 frequencies" in text
+    assert "string UNSTABLE" in text and "## Amplitude along the string" in text
+    assert plot.stat().st_size > 0
+    rows = [line.split() for line in text.splitlines() if line.startswith("      10")]
+    linear, idf = (float(v.rstrip("*")) for v in rows[0][1:3])
+    assert linear > 20 and idf < 3
+
+
+def test_cli_platoon_rejects_unknown_scenario(capsys):
+    from avsat.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["platoon", "convoy"])
+    assert "invalid choice" in capsys.readouterr().err
