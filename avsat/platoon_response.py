@@ -340,7 +340,8 @@ def profile_plot(profiles, *, vehicles=None, frequencies=None, hz=True, axes=Non
     axes : array of 2 matplotlib Axes, optional
     title : str, optional
     log : bool, optional
-        Logarithmic amplitude axes (default), to show linear growth.
+        Logarithmic amplitude axes (default), to show linear growth; the
+        bottom axis only when its values span more than a factor of 20.
     branches : bool, optional
         Cascade profiles: draw the other stable branches' amplitudes of the
         top panel's vehicles as hollow markers.
@@ -398,13 +399,13 @@ def profile_plot(profiles, *, vehicles=None, frequencies=None, hz=True, axes=Non
     for profile in profiles:
         x = profile.frequency_hz if hz else profile.omega
         style = _style(profile.method)
+        branch_label = f"{profile.label}: other stable"
         for count, k in enumerate(shown):
-            label = (profile.label if len(shown) == 1
-                     else f"{profile.label}, vehicle {k}")
             row_style = dict(style)
             if count:
-                row_style["alpha"] = max(0.35, 1 - 0.25 * count)
-            lines[0, 0] += top.plot(x, profile.amplitude[k - 1], label=label,
+                row_style["alpha"] = max(0.4, 1 - 0.3 * count)
+            lines[0, 0] += top.plot(x, profile.amplitude[k - 1],
+                                    label=profile.label if count == 0 else None,
                                     **row_style)
             missing = ~np.isfinite(profile.amplitude[k - 1])
             if missing.any():
@@ -422,7 +423,18 @@ def profile_plot(profiles, *, vehicles=None, frequencies=None, hz=True, axes=Non
                     lines[0, 0] += top.plot(
                         x[j], value, linestyle="none", marker="o", markersize=4,
                         markerfacecolor="none", color=style.get("color"),
-                        label=f"{profile.label}: other stable" if count == 0 else None)
+                        label=branch_label)
+                    branch_label = None
+    if len(shown) > 1:
+        # name the vehicles' curves once, at the first profile's last value
+        x = first.frequency_hz if hz else first.omega
+        for k in shown:
+            finite = np.flatnonzero(np.isfinite(first.amplitude[k - 1]))
+            if finite.size:
+                top.annotate(f"vehicle {k}", (x[finite[-1]], first.amplitude[k - 1,
+                                                                          finite[-1]]),
+                             xytext=(-4, 4), textcoords="offset points", ha="right",
+                             fontsize="small")
     positions = np.arange(n_vehicles + 1)
     for index, frequency in enumerate(frequencies):
         marker = _MARKERS[index % len(_MARKERS)]
@@ -438,7 +450,12 @@ def profile_plot(profiles, *, vehicles=None, frequencies=None, hz=True, axes=Non
                                        label=f"{profile.label}, {grid[i]:.3g} {unit}")
     if log:
         top.set_yscale("log")
-        bottom.set_yscale("log")
+        values = np.concatenate([np.asarray(line.get_ydata(), float)
+                                 for line in lines[1, 0]])
+        values = values[np.isfinite(values) & (values > 0)]
+        # a log scale only where the profile spans a range worth it
+        if values.size and values.max() > 20 * values.min():
+            bottom.set_yscale("log")
     top.set_xlabel("frequency  [Hz]" if hz else "frequency  [rad/s]")
     top.set_ylabel("amplitude  [m]")
     bottom.set_xlabel("vehicle (0 = leader)")

@@ -250,7 +250,9 @@ def test_plot_overlays_methods():
     assert isinstance(cplt, ct.ControlPlot)
     assert cplt.axes.shape == (2, 1)
     labels = [t.get_text() for t in cplt.legend.get_texts()]
-    assert "idf, vehicle 4" in labels and "linear, vehicle 2" in labels
+    assert labels == ["leader R", "idf", "idf: other stable", "linear"]
+    notes = [t.get_text() for t in cplt.axes[0, 0].texts]
+    assert notes == ["vehicle 2", "vehicle 4"]
     # bottom panel: leader + 4 vehicles per line
     assert all(len(line.get_xdata()) == 5 for line in cplt.lines[1, 0])
     assert len(cplt.lines[1, 0]) == 4
