@@ -30,6 +30,11 @@ periodic_orbits, PeriodicOrbit, periodic_orbit_response, primary_orbit,
 match_candidates
     Exact periodic orbits of the saturated loop (shooting on the exact
     piecewise-linear flow) with Floquet multipliers; their grid response.
+simulate_sinusoid, simulated_frequency_response, frequency_sweep,
+SimulatedSteadyState
+    Nonlinear simulation of the same block table (batched fast RK4 with
+    switch-split steps and the exact delay, or control.input_output_response),
+    run to a detected periodic steady state; coexisting states; sweeps.
 Platoon, PlatoonResponse, PlatoonBranch, PlatoonStringStability
     Strings of heterogeneous AVs: chained InterconnectedSystem, linear
     products, the DF cascade with its branches, whole-platoon simulation,
@@ -56,6 +61,12 @@ from .response import (
     frequency_response,
     string_stability,
 )
+from .simulate import (
+    SimulatedSteadyState,
+    frequency_sweep,
+    simulate_sinusoid,
+    simulated_frequency_response,
+)
 from .stability import (
     LimitCycle,
     delay_margin,
@@ -79,10 +90,12 @@ __all__ = [
     "PlatoonResponse",
     "PlatoonStringStability",
     "Saturation",
+    "SimulatedSteadyState",
     "StringStability",
     "__version__",
     "delay_margin",
     "frequency_response",
+    "frequency_sweep",
     "incremental_locus",
     "limit_cycles",
     "locus_plot",
@@ -91,6 +104,8 @@ __all__ = [
     "periodic_orbit_response",
     "periodic_orbits",
     "primary_orbit",
+    "simulate_sinusoid",
+    "simulated_frequency_response",
     "string_stability",
     "winding_number",
 ]

@@ -1,0 +1,523 @@
+"""Batched fixed-step integrator of the car-following loop under a sinusoidal leader.
+
+This is the engine of ``simulate_sinusoid(..., backend='fast')`` and of the
+simulated frequency response. It advances many cases (omega, R, initial state)
+at once with the classical fourth-order Runge-Kutta method, and its right-hand
+side is `CarFollowingModel.evaluate`: the block table that
+`CarFollowingModel.nonlinear_system` is built from, with the same controller
+function and the same `Saturation` objects. It holds no copy of the equations.
+
+Time grid
+    All cases of one `BatchIntegrator` take the same number ``N`` of steps per
+    leader period, so case i steps with ``h_i = 2 pi / (omega_i N)`` and the
+    leader's phase at step k, ``2 pi k / N``, is the same for every case. The
+    leader's values at the Runge-Kutta stage times come from one table of
+    ``sin(pi j / N)``, ``cos(pi j / N)`` that depends on N only. Every
+    operation on a case is elementwise, so a case's trajectory is the same,
+    bit for bit, whatever other cases share its batch.
+
+Accuracy
+    RK4 is fourth order where the vector field is smooth. The saturations make
+    it only piecewise smooth (continuous, with kinks); a step across a kink
+    commits an O(h^2) local error, so with a bounded number of switchings per
+    period the periodic steady state is accurate to O(h^2) (measured, see
+    ``benchmarks/README.md`` and the tests).
+
+Actuation delay
+    The exact delay is simulated with a history buffer of ``a_cmd`` on the
+    time grid. The delayed command at a stage time is the cubic Lagrange
+    interpolant of the four nearest grid values (fourth order where ``a_cmd``
+    is smooth). This needs ``h <= delay / 3`` (so that the interpolation never
+    reaches the step being taken), which `steps_per_period` enforces. Before
+    ``t = 0`` the command is the sinusoid ``Im(H exp(j omega t))`` of the
+    history phasor H (0, i.e. rest, by default), evaluated exactly. The
+    command generally jumps at ``t = 0`` (the leader's speed starts there),
+    so no interpolation reaches across it: delayed times before 0 use the
+    history, those in the first step after 0 the quadratic through grid
+    points 0, 1, 2; and the step in which the jump arrives, ``t = delay``,
+    is split there like a switching time.
+"""
+
+import math
+
+import numpy as np
+
+from .nonlinear import Saturation
+
+__all__ = ["BatchIntegrator", "phase_table", "steps_per_period"]
+
+#: Smallest number of steps per leader period (default of `steps_per_period`).
+DEFAULT_STEPS_PER_PERIOD = 256
+#: Default largest step, as a fraction of the fastest linear time constant.
+DEFAULT_STEP_FRACTION = 0.2
+#: Largest step over the actuation delay: the interpolation must not reach ahead.
+DELAY_STEPS = 3
+
+
+def phase_table(n_steps):
+    """``sin`` and ``cos`` of ``pi j / n_steps`` for ``j = 0 .. 2 n_steps - 1``.
+
+    The leader's phase at half steps. Depends on `n_steps` only.
+    """
+    angle = np.pi * np.arange(2 * n_steps) / n_steps
+    return np.sin(angle), np.cos(angle)
+
+
+def default_max_step(model):
+    """Default largest step [s]: 5 % of the fastest time constant of the linear loop.
+
+    The linear loop ``s^2 - k3 s + k1`` (its fastest pole, magnitude
+    ``lambda``) is the stiffest regime of the saturated loop, since a
+    saturated block opens the loop. ``0.05 / lambda`` keeps RK4's error per
+    step there near 1e-8 of the state.
+    """
+    poles = np.roots([1.0, -model.k3, model.k1])
+    return DEFAULT_STEP_FRACTION / float(np.max(np.abs(poles)))
+
+
+def _ladder(count):
+    """Round step counts up to ~2^(1/4) spaced values (multiples of 8).
+
+    Fewer distinct step counts means fewer batches; the rounding depends on
+    the count only, never on the other cases.
+    """
+    count = np.maximum(np.asarray(count, dtype=float), 8.0)
+    level = np.ceil(4 * np.log2(count / 8) - 1e-9) / 4
+    return (8 * np.ceil(2.0**level - 1e-9)).astype(np.int64)
+
+
+def steps_per_period(model, omega, *, minimum=None, max_step=None):
+    """Steps per leader period for each frequency, as used by the fast backend.
+
+    ``N = max(minimum, T / max_step, DELAY_STEPS T / delay)`` with
+    ``T = 2 pi / omega``, rounded up onto a fixed ladder of values.
+
+    Parameters
+    ----------
+    model : CarFollowingModel
+    omega : array_like
+        Leader frequencies [rad/s], > 0.
+    minimum : int, optional
+        Smallest number of steps per period; default 256.
+    max_step : float, optional
+        Largest step [s]; default `default_max_step` of the model.
+
+    Returns
+    -------
+    ndarray of int64
+        With the shape of `omega`.
+
+    Examples
+    --------
+    >>> from avsat.scenarios import default_model
+    >>> steps_per_period(default_model(), [0.1, 1.0, 3.0]).tolist()
+    [864, 256, 256]
+    """
+    omega = np.asarray(omega, dtype=float)
+    minimum = DEFAULT_STEPS_PER_PERIOD if minimum is None else int(minimum)
+    max_step = default_max_step(model) if max_step is None else float(max_step)
+    period = 2 * np.pi / omega
+    need = np.maximum(minimum, np.ceil(period / max_step - 1e-9))
+    if model.actuation_delay > 0:
+        need = np.maximum(need, np.ceil(DELAY_STEPS * period / model.actuation_delay))
+    return _ladder(need)
+
+
+def _lagrange_weights(theta):
+    """Cubic Lagrange weights on nodes -1, 0, 1, 2 at ``theta`` in [0, 1)."""
+    return np.stack([
+        -theta * (theta - 1) * (theta - 2) / 6,
+        (theta + 1) * (theta - 1) * (theta - 2) / 2,
+        -(theta + 1) * theta * (theta - 2) / 2,
+        (theta + 1) * theta * (theta - 1) / 6,
+    ], axis=-1)
+
+
+#: Monomial coefficients of the cubic through values at theta = 0, 1/3, 2/3, 1.
+_CUBIC_FROM_THIRDS = np.linalg.inv(np.vander([0.0, 1 / 3, 2 / 3, 1.0], 4,
+                                             increasing=True))
+#: Crossings closer than this to a grid point (in steps) are not split off.
+_MIN_PIECE = 1e-9
+
+
+def _cubic_root(values):
+    """Root in [0, 1] of the cubic through ``values`` at theta = 0, 1/3, 2/3, 1.
+
+    ``values[:, 0]`` and ``values[:, 3]`` have opposite signs. Newton's
+    method from the secant estimate, kept inside the bracket.
+    """
+    coef = [sum(_CUBIC_FROM_THIRDS[i, j] * values[:, j] for j in range(4))
+            for i in range(4)]
+    theta = values[:, 0] / (values[:, 0] - values[:, 3])
+    for _ in range(6):
+        poly = coef[0] + theta * (coef[1] + theta * (coef[2] + theta * coef[3]))
+        slope = coef[1] + theta * (2 * coef[2] + theta * 3 * coef[3])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            candidate = theta - poly / slope
+        theta = np.where(np.isfinite(candidate), np.clip(candidate, 0.0, 1.0), theta)
+    return theta
+
+
+class BatchIntegrator:
+    """RK4 on a batch of cases that share the number of steps per period.
+
+    Each step is first taken whole. Where a saturation switches during the
+    step (an input crosses a finite limit between the two grid points), that
+    case's step is taken again in pieces split at the crossing times, which
+    are located on the cubic through the switching signal at ``theta = 0,
+    1/3, 2/3, 1`` (the inner values from the Hermite dense output). Each
+    piece then has its kink at an end, so RK4 keeps its order; a switch
+    missed entirely within one step (a graze) costs O(h^2) of its tiny
+    excursion.
+
+    Parameters
+    ----------
+    model : CarFollowingModel
+    omega, amplitude : array_like
+        Leader frequency [rad/s] and amplitude R [m] per case (1-D, same
+        length).
+    n_steps : int
+        Steps per leader period, shared by the batch.
+    v_tilde, p : array_like, optional
+        Initial unsaturated speed [m/s] and position [m]; 0 by default.
+    accel_history : array_like of complex, optional
+        Phasor H of ``a_cmd(t) = Im(H exp(j omega t))`` [m/s^2] for ``t < 0``;
+        used only with an actuation delay. 0 by default.
+
+    Attributes
+    ----------
+    step_index : int
+        Steps taken; case i is at time ``step_index * step[i]``.
+    step : ndarray
+        Step size per case [s].
+    v_tilde, p : ndarray
+        Current state.
+    splits : int
+        Number of case-steps that were split at a switching time.
+
+    Examples
+    --------
+    One period of the unsaturated loop from rest:
+
+    >>> from avsat.scenarios import default_model
+    >>> run = BatchIntegrator(default_model(), [1.0], [2.0], 64)
+    >>> for _ in range(64):
+    ...     run.advance()
+    >>> run.time.round(6).tolist()
+    [6.283185]
+    """
+
+    def __init__(self, model, omega, amplitude, n_steps, *, v_tilde=None, p=None,
+                 accel_history=None):
+        self.model = model
+        self.omega = np.asarray(omega, dtype=float).ravel()
+        self.amplitude = self._per_case(amplitude, 0.0)
+        self.n_steps = int(n_steps)
+        self.step = 2 * np.pi / (self.omega * self.n_steps)
+        self._sin, self._cos = phase_table(self.n_steps)
+        self.v_tilde = self._per_case(v_tilde, 0.0)
+        self.p = self._per_case(p, 0.0)
+        self.step_index = 0
+        self.splits = 0
+        self._sample = None
+        self._switches = [
+            (block.inputs[0], bound)
+            for block in model.blocks if isinstance(block.function, Saturation)
+            for bound in (block.function.lower, block.function.upper)
+            if math.isfinite(bound)]
+        self.delay = float(model.actuation_delay)
+        if self.delay > 0:
+            history = self._per_case(accel_history, 0.0, dtype=complex)
+            self._init_delay(history)
+
+    def _per_case(self, value, default, dtype=float):
+        n = self.omega.size
+        if value is None:
+            return np.full(n, default, dtype=dtype)
+        return np.broadcast_to(np.asarray(value, dtype=dtype), (n,)).copy()
+
+    @property
+    def size(self):
+        """Number of cases."""
+        return self.omega.size
+
+    @property
+    def time(self):
+        """Current time of each case [s]."""
+        return self.step_index * self.step
+
+    # -- delay history -----------------------------------------------------
+    def _init_delay(self, history):
+        self._lag = self.delay / self.step
+        if np.any(self._lag < DELAY_STEPS):
+            raise ValueError(
+                f"n_steps={self.n_steps} is too few for actuation_delay="
+                f"{self.delay!r} s: the step must be <= delay / {DELAY_STEPS} "
+                "(see steps_per_period)")
+        # Node offsets (relative to the current step k) and weights of the
+        # interpolation for the stages at k, k + 1/2 and k + 1.
+        self._delay_base, self._delay_weights = [], []
+        for stage in (0.0, 0.5, 1.0):
+            shift = stage - self._lag
+            base = np.floor(shift)
+            self._delay_base.append(base.astype(np.int64))
+            self._delay_weights.append(_lagrange_weights(shift - base))
+        # The jump of a_cmd at t = 0 arrives at t = delay, inside this step.
+        self._onset_step = np.floor(self._lag).astype(np.int64)
+        self._onset_theta = self._lag - self._onset_step
+        self._history = history
+        self._ring = int(np.max(np.ceil(self._lag))) + DELAY_STEPS + 1
+        self._rows = np.arange(self.size)
+        self._buffer = np.empty((self.size, self._ring))
+        # The history before t = 0, at grid indices -ring+1 .. -1.
+        for index in range(-self._ring + 1, 0):
+            j = (2 * index) % (2 * self.n_steps)
+            value = history.imag * self._cos[j] + history.real * self._sin[j]
+            self._buffer[:, index % self._ring] = value
+
+    def _interpolate_history(self, rows, base, weights):
+        total = 0.0
+        for node in range(4):
+            column = (base + node - 1) % self._ring
+            total = total + weights[..., node] * self._buffer[rows, column]
+        return total
+
+    def _near_start(self, rows, position, value):
+        """Replace `value` where `position` (in steps) is below 1 (see the notes)."""
+        if not np.any(position < 1):
+            return value
+
+        def fetch(node):
+            return self._buffer[rows, node % self._ring]
+
+        return _one_sided(position, value, self._history[rows], self.n_steps, fetch)
+
+    def _delayed_stage(self, stage, k):
+        value = self._interpolate_history(
+            self._rows, k + self._delay_base[stage], self._delay_weights[stage])
+        return self._near_start(self._rows, k + stage / 2 - self._lag, value)
+
+    def _delayed_at(self, rows, k, theta, side=None):
+        position = (k + theta) - self._lag[rows]
+        if side is not None:
+            # A piece ending or starting at the delay onset sees only its own
+            # side of the jump, whatever the rounding of its end points.
+            position = np.where(side < 0, np.minimum(position, -1e-300),
+                                np.where(side > 0, np.maximum(position, 0.0), position))
+        base = np.floor(position)
+        value = self._interpolate_history(rows, base.astype(np.int64),
+                                          _lagrange_weights(position - base))
+        return self._near_start(rows, position, value)
+
+    # -- right-hand side -----------------------------------------------------
+    def _evaluate_grid(self, half_step, v_tilde, p, delayed):
+        """model.evaluate for all cases at a half-step of the phase table."""
+        j = half_step % (2 * self.n_steps)
+        return self.model.evaluate(self.amplitude * self._sin[j],
+                                   self.amplitude * self.omega * self._cos[j],
+                                   v_tilde, p, a_cmd_delayed=delayed)
+
+    def _evaluate_rows(self, rows, k, theta, v_tilde, p, side=None):
+        """model.evaluate for some cases at ``t = (k + theta) step``."""
+        angle = (2 * np.pi / self.n_steps) * ((k % self.n_steps) + theta)
+        amplitude = self.amplitude[rows]
+        delayed = self._delayed_at(rows, k, theta, side) if self.delay > 0 else None
+        return self.model.evaluate(amplitude * np.sin(angle),
+                                   amplitude * self.omega[rows] * np.cos(angle),
+                                   v_tilde, p, a_cmd_delayed=delayed)
+
+    def sample(self):
+        """Loop signals at the current grid point (the ``model.evaluate`` dict).
+
+        The dict is also the first Runge-Kutta stage of the next step, so
+        sampling costs nothing extra.
+        """
+        if self._sample is None:
+            k = self.step_index
+            delayed = self._delayed_stage(0, k) if self.delay > 0 else None
+            self._sample = self._evaluate_grid(2 * k, self.v_tilde, self.p, delayed)
+            if self.delay > 0:
+                self._buffer[:, k % self._ring] = self._sample["a_cmd"]
+        return self._sample
+
+    def advance(self):
+        """Take one step for every case, split at switching times where needed."""
+        first = self.sample()
+        k = self.step_index
+        h = self.step
+        half = 0.5 * h
+        mid_delay = end_delay = None
+        if self.delay > 0:
+            mid_delay, end_delay = self._delayed_stage(1, k), self._delayed_stage(2, k)
+        v0, p0 = self.v_tilde, self.p
+        dv1, dp1 = first["d_v_tilde"], first["d_p"]
+        s2 = self._evaluate_grid(2 * k + 1, v0 + half * dv1, p0 + half * dp1, mid_delay)
+        dv2, dp2 = s2["d_v_tilde"], s2["d_p"]
+        s3 = self._evaluate_grid(2 * k + 1, v0 + half * dv2, p0 + half * dp2, mid_delay)
+        dv3, dp3 = s3["d_v_tilde"], s3["d_p"]
+        s4 = self._evaluate_grid(2 * k + 2, v0 + h * dv3, p0 + h * dp3, end_delay)
+        sixth = h / 6
+        self.v_tilde = v0 + sixth * (dv1 + 2 * dv2 + 2 * dv3 + s4["d_v_tilde"])
+        self.p = p0 + sixth * (dp1 + 2 * dp2 + 2 * dp3 + s4["d_p"])
+        self.step_index = k + 1
+        self._sample = None
+        if self._switches or self.delay > 0:
+            self._split_at_switches(k, first, v0, p0)
+
+    # -- switching -------------------------------------------------------------
+    def _split_at_switches(self, k, first, v0, p0):
+        last = self.sample()
+        crossed = [(first[name] > bound) != (last[name] > bound)
+                   for name, bound in self._switches]
+        onset = np.zeros(self.size, dtype=bool)
+        if self.delay > 0:
+            onset = ((self._onset_step == k) & (self._onset_theta > _MIN_PIECE)
+                     & (self._onset_theta < 1 - _MIN_PIECE))
+        rows = np.flatnonzero(np.logical_or.reduce([onset, *crossed]))
+        if rows.size == 0:
+            return
+        self.splits += rows.size
+        h = self.step[rows]
+        ends = [(v0[rows], last["v_tilde"][rows], first["d_v_tilde"][rows],
+                 last["d_v_tilde"][rows]),
+                (p0[rows], last["p"][rows], first["d_p"][rows], last["d_p"][rows])]
+        inner = []
+        for theta in (1 / 3, 2 / 3):
+            v, p = (hermite(theta, h, *end) for end in ends)
+            inner.append(self._evaluate_rows(rows, k, theta, v, p))
+        cuts = np.ones((rows.size, len(self._switches) + 1))
+        for column, ((name, bound), mask) in enumerate(
+                zip(self._switches, crossed, strict=True)):
+            values = np.stack([first[name][rows], inner[0][name], inner[1][name],
+                               last[name][rows]], axis=1) - bound
+            theta = _cubic_root(values)
+            usable = mask[rows] & (theta > _MIN_PIECE) & (theta < 1 - _MIN_PIECE)
+            cuts[:, column] = np.where(usable, theta, 1.0)
+        if self.delay > 0:
+            cuts[:, -1] = np.where(onset[rows], self._onset_theta[rows], 1.0)
+        cuts = np.sort(cuts, axis=1)
+        edge = np.ones((rows.size, 1))
+        pieces = np.concatenate([0 * edge, cuts, edge], axis=1)
+        used = int(np.max(np.sum(cuts < 1.0, axis=1))) + 1
+        v, p = v0[rows], p0[rows]
+        for i in range(used):
+            v, p = self._substep(rows, k, pieces[:, i], pieces[:, i + 1] - pieces[:, i],
+                                 v, p)
+        self.v_tilde[rows], self.p[rows] = v, p
+        self._resample(rows)
+
+    def _substep(self, rows, k, start, length, v, p):
+        """RK4 over ``[start, start + length]`` steps of step k, for some cases."""
+        h = length * self.step[rows]
+        half = 0.5 * h
+        mid = start + 0.5 * length
+        side = np.sign(k + mid - self._lag[rows]) if self.delay > 0 else None
+        s1 = self._evaluate_rows(rows, k, start, v, p, side)
+        dv1, dp1 = s1["d_v_tilde"], s1["d_p"]
+        s2 = self._evaluate_rows(rows, k, mid, v + half * dv1, p + half * dp1, side)
+        dv2, dp2 = s2["d_v_tilde"], s2["d_p"]
+        s3 = self._evaluate_rows(rows, k, mid, v + half * dv2, p + half * dp2, side)
+        dv3, dp3 = s3["d_v_tilde"], s3["d_p"]
+        s4 = self._evaluate_rows(rows, k, start + length, v + h * dv3, p + h * dp3,
+                                 side)
+        sixth = h / 6
+        return (v + sixth * (dv1 + 2 * dv2 + 2 * dv3 + s4["d_v_tilde"]),
+                p + sixth * (dp1 + 2 * dp2 + 2 * dp3 + s4["d_p"]))
+
+    def _resample(self, rows):
+        """Recompute the grid sample of some cases after their step was redone."""
+        k = self.step_index
+        delayed = None
+        if self.delay > 0:
+            delayed = self._interpolate_history(
+                rows, k + self._delay_base[0][rows], self._delay_weights[0][rows])
+            delayed = self._near_start(rows, k - self._lag[rows], delayed)
+        j = (2 * k) % (2 * self.n_steps)
+        amplitude = self.amplitude[rows]
+        fresh = self.model.evaluate(amplitude * self._sin[j],
+                                    amplitude * self.omega[rows] * self._cos[j],
+                                    self.v_tilde[rows], self.p[rows],
+                                    a_cmd_delayed=delayed)
+        for key, value in fresh.items():
+            updated = np.array(self._sample[key], dtype=float)   # never alias the state
+            updated[rows] = value
+            self._sample[key] = updated
+        if self.delay > 0:
+            self._buffer[rows, k % self._ring] = fresh["a_cmd"]
+
+    def select(self, keep):
+        """Drop every case not in `keep` (an index array or boolean mask)."""
+        keep = np.arange(self.size)[keep]
+        self.omega, self.amplitude = self.omega[keep], self.amplitude[keep]
+        self.step = self.step[keep]
+        self.v_tilde, self.p = self.v_tilde[keep], self.p[keep]
+        if self._sample is not None:
+            self._sample = {key: value[keep] for key, value in self._sample.items()}
+        if self.delay > 0:
+            self._lag = self._lag[keep]
+            self._onset_step = self._onset_step[keep]
+            self._onset_theta = self._onset_theta[keep]
+            self._history = self._history[keep]
+            self._delay_base = [base[keep] for base in self._delay_base]
+            self._delay_weights = [w[keep] for w in self._delay_weights]
+            self._buffer = self._buffer[keep]
+            self._rows = np.arange(keep.size)
+
+    def delayed_command(self, times, a_cmd_grid):
+        """``a_cmd(t - delay)`` interpolated as the integrator does (for output).
+
+        Parameters
+        ----------
+        times : ndarray, shape (n, m)
+            Output times per case [s].
+        a_cmd_grid : ndarray, shape (n, K + 1)
+            ``a_cmd`` at grid points 0..K.
+        """
+        position = (times - self.delay) / self.step[:, None]
+        base = np.floor(position)
+        weights = _lagrange_weights(position - base)
+        base = base.astype(np.int64)
+        last = a_cmd_grid.shape[1] - 1
+        rows = np.arange(self.size)[:, None]
+
+        def fetch(node):
+            return a_cmd_grid[rows, np.clip(node, 0, last)]
+
+        total = 0.0
+        for node in range(4):
+            total = total + weights[..., node] * fetch(base + node - 1)
+        return _one_sided(position, total, self._history[:, None], self.n_steps,
+                          fetch)
+
+
+def _one_sided(position, value, history, n_steps, fetch):
+    """Delayed command near the jump at t = 0 (position in steps from t = 0).
+
+    Before 0: the history sinusoid, exactly. In [0, 1): the quadratic
+    through grid points 0, 1, 2 (`fetch(index)` returns their values).
+    Elsewhere: `value` unchanged.
+    """
+    angle = (2 * np.pi / n_steps) * np.minimum(position, 0.0)
+    before = history.imag * np.cos(angle) + history.real * np.sin(angle)
+    x = np.clip(position, 0.0, 1.0)
+    zero = np.zeros(np.shape(position), dtype=np.int64)
+    first = (fetch(zero) * (x - 1) * (x - 2) / 2 - fetch(zero + 1) * x * (x - 2)
+             + fetch(zero + 2) * x * (x - 1) / 2)
+    return np.where(position < 0, before, np.where(position < 1, first, value))
+
+
+def hermite(theta, step, x0, x1, f0, f1):
+    """Cubic Hermite interpolant between two grid points (the RK4 dense output).
+
+    ``theta`` in [0, 1] is the position within the step of length `step`.
+    """
+    t2 = theta * theta
+    t3 = t2 * theta
+    return ((2 * t3 - 3 * t2 + 1) * x0 + (t3 - 2 * t2 + theta) * step * f0
+            + (-2 * t3 + 3 * t2) * x1 + (t3 - t2) * step * f1)
+
+
+def is_finite_step_count(value):
+    """True for a usable `steps_per_period` minimum (an int >= 8)."""
+    return (isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+            and value >= 8 and math.isfinite(value))

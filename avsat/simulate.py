@@ -1,0 +1,991 @@
+"""Nonlinear time-domain simulation of the loop under a sinusoidal leader.
+
+The leader is ``p_lead = R sin(omega t)``, ``v_lead = R omega cos(omega t)``
+from ``t = 0``. Two backends run the same model definition:
+
+``'fast'``
+    `avsat.fastsim.BatchIntegrator`: a batched RK4 in numpy whose right-hand
+    side is `CarFollowingModel.evaluate` (the block table behind
+    `CarFollowingModel.nonlinear_system`), with steps split at the
+    saturations' switching times and the exact actuation delay on a history
+    buffer. Each case takes a fixed number N of steps per period of its own
+    leader, ``N = max(steps_per_period, T / max_step, 3 T / delay)`` rounded
+    up onto a fixed ladder, so a case's result never depends on the other
+    cases of its batch.
+``'control'``
+    `control.input_output_response` on `CarFollowingModel.nonlinear_system`
+    (the delay as its Padé block of order `pade_order`), one case at a time.
+    The solver settings are `CONTROL_SOLVER` unless `solver_options` says
+    otherwise: ``method='LSODA'``, ``rtol=1e-10``, ``atol=1e-10`` (error
+    control rejects the steps that straddle a saturation switch, which is
+    what resolves it) and ``max_step = T / 64``. LSODA was the fastest of
+    RK45, DOP853, Radau and LSODA at these tolerances and agrees with DOP853
+    at ``rtol = 1e-12`` to 1e-9. python-control interpolates
+    the input linearly between time points, so the leader is given on
+    ``input_points_per_period = 8192`` points per period (interpolation error
+    ``(2 pi / 8192)^2 / 8 = 7e-8`` of R).
+
+`simulated_frequency_response` runs each case to its periodic steady state
+and reports ``F = p / p_lead`` from the first harmonic of p over one period;
+`avsat.steady_state` says how a steady state is recognised, and how
+subharmonic, unsettled and diverging responses are told apart.
+"""
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import control as ct
+import numpy as np
+
+from . import steady_state as ss
+from .fastsim import BatchIntegrator, hermite, steps_per_period
+from .parallel import map_chunks
+from .response import NonlinearFrequencyResponse
+
+__all__ = [
+    "BACKENDS",
+    "CONTROL_SOLVER",
+    "SimulatedSteadyState",
+    "frequency_sweep",
+    "simulate_sinusoid",
+    "simulated_frequency_response",
+]
+
+BACKENDS = ("fast", "control")
+
+#: Default settings of the control backend (see the module notes).
+CONTROL_SOLVER = {"method": "LSODA", "rtol": 1e-10, "atol": 1e-10,
+                  "input_points_per_period": 8192}
+#: Default ``max_step`` of the control backend, as a fraction of the period.
+CONTROL_MAX_STEP_PER_PERIOD = 1 / 64
+#: Periods per call of `control.input_output_response` in a steady-state run.
+CONTROL_WINDOW_PERIODS = 4
+#: Default Padé order of the delay in the control backend.
+DEFAULT_PADE_ORDER = 6
+#: Default period budget of `simulated_frequency_response`.
+DEFAULT_MAX_PERIODS = 400
+#: Default output samples per period of the fastest leader (simulate_sinusoid).
+DEFAULT_OUTPUT_POINTS = 128
+#: Two steady states are one when their F and mean of p differ by less than
+#: this many rtol (relative to |F|).
+SAME_STEADY_STATE = 100.0
+
+
+# --------------------------------------------------------------------------
+# validation
+
+
+def _frequencies(omega, name="omega"):
+    try:
+        w = np.asarray(omega, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be real numbers [rad/s]") from None
+    if w.size == 0:
+        raise ValueError(f"{name} must not be empty")
+    if not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise ValueError(f"{name} must be finite and > 0 [rad/s]")
+    return w
+
+
+def _amplitudes(amplitude, *, strict):
+    try:
+        r = np.asarray(amplitude, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError("amplitude must be real numbers [m]") from None
+    if r.size == 0:
+        raise ValueError("amplitude must not be empty")
+    bad = (r <= 0) if strict else (r < 0)
+    if not np.all(np.isfinite(r)) or np.any(bad):
+        raise ValueError(f"amplitude must be finite and {'> 0' if strict else '>= 0'}"
+                         " [m]")
+    return r
+
+
+def _backend(backend):
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    return backend
+
+
+def _options(model, backend, *, steps_per_period_, max_step, solver_options,
+             pade_order):
+    """Validated integration options as a plain (picklable) dict."""
+    if steps_per_period_ is not None:
+        if (not isinstance(steps_per_period_, (int, np.integer))
+                or isinstance(steps_per_period_, bool) or steps_per_period_ < 8):
+            raise ValueError(
+                f"steps_per_period must be an integer >= 8, got {steps_per_period_!r}")
+        steps_per_period_ = int(steps_per_period_)
+    if max_step is not None:
+        max_step = float(max_step)
+        if not (math.isfinite(max_step) and max_step > 0):
+            raise ValueError(f"max_step must be finite and > 0 [s], got {max_step!r}")
+    solver = dict(CONTROL_SOLVER)
+    if solver_options is not None:
+        if backend != "control":
+            raise ValueError("solver_options applies to backend='control' only")
+        unknown = set(solver_options) - set(CONTROL_SOLVER)
+        if unknown:
+            raise TypeError(f"solver_options: unexpected key(s) {sorted(unknown)}; "
+                            f"known: {sorted(CONTROL_SOLVER)}")
+        solver.update(solver_options)
+        if int(solver["input_points_per_period"]) < 16:
+            raise ValueError("solver_options['input_points_per_period'] must be >= 16")
+    if not (isinstance(pade_order, (int, np.integer)) and pade_order >= 1):
+        raise ValueError(f"pade_order must be an integer >= 1, got {pade_order!r}")
+    return {"backend": backend, "steps_per_period": steps_per_period_,
+            "max_step": max_step, "solver": solver, "pade_order": int(pade_order)}
+
+
+def _initial_arrays(initial_state, accel_history, shape):
+    """Broadcast (v_tilde, p) and the history phasor to `shape`."""
+    if initial_state is None or (isinstance(initial_state, str)
+                                 and initial_state == "rest"):
+        state = np.zeros((*shape, 2))
+    elif isinstance(initial_state, str):
+        raise ValueError(f"initial_state must be None, 'rest' or an array of "
+                         f"(v_tilde, p) pairs, got {initial_state!r}")
+    else:
+        state = np.asarray(initial_state, dtype=float)
+        if state.ndim == 0 or state.shape[-1] != 2:
+            raise ValueError("initial_state must have a last axis of length 2: "
+                             "(v_tilde [m/s], p [m])")
+        if not np.all(np.isfinite(state)):
+            raise ValueError("initial_state must be finite")
+        try:
+            state = np.broadcast_to(state, (*shape, 2))
+        except ValueError:
+            raise ValueError(f"initial_state of shape {state.shape} does not "
+                             f"broadcast to the batch shape {shape}") from None
+    history = np.zeros(shape, dtype=complex) if accel_history is None else (
+        np.asarray(accel_history, dtype=complex))
+    if not np.all(np.isfinite(history)):
+        raise ValueError("accel_history must be finite")
+    try:
+        history = np.broadcast_to(history, shape)
+    except ValueError:
+        raise ValueError(f"accel_history of shape {history.shape} does not "
+                         f"broadcast to the batch shape {shape}") from None
+    return state[..., 0].ravel(), state[..., 1].ravel(), history.ravel()
+
+
+# --------------------------------------------------------------------------
+# the control backend
+
+
+def _pade_state(system, omega, history):
+    """Delay states on the periodic response to ``Im(H exp(j w t))``, at t = 0."""
+    delay = next((s for s in system.syslist if s.name == "delay"), None)
+    if delay is None:
+        return np.zeros(0)
+    n = delay.nstates
+    phasor = np.linalg.solve(1j * omega * np.eye(n) - delay.A,
+                             delay.B[:, 0] * history)
+    return phasor.imag
+
+
+def _control_run(model, system, omega, amplitude, v_tilde, p, history, t_eval,
+                 options, state=None):
+    """One `control.input_output_response` call from ``t_eval[0]``."""
+    solver = options["solver"]
+    period = 2 * np.pi / omega
+    start, stop = float(t_eval[0]), float(t_eval[-1])
+    points = int(solver["input_points_per_period"])
+    count = max(2, math.ceil((stop - start) / period * points) + 1)
+    times = np.linspace(start, stop, count)
+    inputs = [amplitude * np.sin(omega * times),
+              amplitude * omega * np.cos(omega * times)]
+    if state is None:
+        state = np.concatenate([[v_tilde, p], _pade_state(system, omega, history)])
+    max_step = options["max_step"] or CONTROL_MAX_STEP_PER_PERIOD * period
+    return ct.input_output_response(
+        system, times, inputs, state, t_eval=t_eval,
+        solve_ivp_method=solver["method"],
+        solve_ivp_kwargs={"rtol": solver["rtol"], "atol": solver["atol"],
+                          "max_step": max_step})
+
+
+# --------------------------------------------------------------------------
+# simulate_sinusoid
+
+
+def _default_timepts(omega, periods):
+    if not (isinstance(periods, (int, float, np.integer, np.floating))
+            and math.isfinite(periods) and periods > 0):
+        raise ValueError(f"periods must be finite and > 0, got {periods!r}")
+    longest, shortest = 2 * np.pi / np.min(omega), 2 * np.pi / np.max(omega)
+    duration = periods * longest
+    count = math.ceil(duration / shortest * DEFAULT_OUTPUT_POINTS) + 1
+    count = min(100_001, count)
+    return np.linspace(0.0, duration, count)
+
+
+def _timepts(timepts):
+    t = np.asarray(timepts, dtype=float)
+    if t.ndim != 1 or t.size < 1:
+        raise ValueError("timepts must be a non-empty 1-D array [s]")
+    if not np.all(np.isfinite(t)) or t[0] < 0:
+        raise ValueError("timepts must be finite and >= 0 [s] (the leader starts at 0)")
+    if np.any(np.diff(t) <= 0):
+        raise ValueError("timepts must be strictly increasing")
+    return t
+
+
+def _fast_trajectories(model, omega, amplitude, v_tilde, p, history, timepts,
+                       options):
+    """Signals of every case at `timepts` (dict of (n, n_t) arrays)."""
+    n = omega.size
+    out = {name: np.empty((n, timepts.size)) for name in model.outputs}
+    counts = steps_per_period(model, omega, minimum=options["steps_per_period"],
+                              max_step=options["max_step"])
+    for count in np.unique(counts):
+        rows = np.flatnonzero(counts == count)
+        run = BatchIntegrator(model, omega[rows], amplitude[rows], count,
+                              v_tilde=v_tilde[rows], p=p[rows],
+                              accel_history=history[rows])
+        last = math.ceil(float(np.max(timepts[-1] / run.step))) + 1
+        record = np.empty((5, rows.size, last + 1))
+        for k in range(last + 1):
+            sample = run.sample()
+            for i, key in enumerate(("v_tilde", "p", "d_v_tilde", "d_p", "a_cmd")):
+                record[i, :, k] = sample[key]
+            if k < last:
+                run.advance()
+        position = timepts[None, :] / run.step[:, None]
+        base = np.clip(np.floor(position).astype(np.int64), 0, last - 1)
+        theta = position - base
+        step = run.step[:, None]
+        at = np.arange(rows.size)[:, None]
+
+        def dense(value, slope, base=base, theta=theta, step=step, at=at):
+            return hermite(theta, step, value[at, base], value[at, base + 1],
+                           slope[at, base], slope[at, base + 1])
+
+        v_now = dense(record[0], record[2])
+        p_now = dense(record[1], record[3])
+        delayed = None
+        if model.actuation_delay > 0:
+            times = np.broadcast_to(timepts, (rows.size, timepts.size))
+            delayed = run.delayed_command(times, record[4])
+        w = omega[rows, None]
+        r = amplitude[rows, None]
+        signals = model.evaluate(r * np.sin(w * timepts), r * w * np.cos(w * timepts),
+                                 v_now, p_now, a_cmd_delayed=delayed)
+        for name in model.outputs:
+            out[name][rows] = signals[name]
+    return out
+
+
+def _control_trajectories(model, omega, amplitude, v_tilde, p, history, timepts,
+                          options):
+    system = model.nonlinear_system(pade_order=options["pade_order"])
+    n = omega.size
+    out = {name: np.empty((n, timepts.size)) for name in model.outputs}
+    states = np.empty((system.nstates, n, timepts.size))
+    t_eval = timepts if timepts[0] == 0 else np.concatenate([[0.0], timepts])
+    for i in range(n):
+        resp = _control_run(model, system, omega[i], amplitude[i], v_tilde[i], p[i],
+                            history[i], t_eval, options)
+        if not resp.success:
+            raise RuntimeError(f"control backend failed at omega={omega[i]!r}, "
+                               f"R={amplitude[i]!r}: {resp.message}")
+        skip = t_eval.size - timepts.size
+        for name in model.outputs:
+            out[name][i] = resp.outputs[system.output_labels.index(name)][skip:]
+        states[:, i] = resp.states[:, skip:]
+    return out, states, list(system.state_labels)
+
+
+def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
+                      initial_state=None, accel_history=None, periods=10,
+                      steps_per_period=None, max_step=None, solver_options=None,
+                      pade_order=DEFAULT_PADE_ORDER):
+    """Time response of the loop to the leader ``p_lead = R sin(omega t)``.
+
+    Parameters
+    ----------
+    model : CarFollowingModel
+    omega : float or array_like
+        Leader frequency [rad/s], > 0.
+    amplitude : float or array_like
+        Leader amplitude R [m], >= 0.
+    timepts : array_like, optional
+        Output times [s], strictly increasing, >= 0 (the run starts at 0
+        whatever the first output time). Default: `periods` periods of the
+        lowest frequency, 128 points per period of the highest (at most
+        100001 points).
+    backend : {'fast', 'control'}
+        See the module notes.
+    initial_state : array_like, optional
+        ``(v_tilde(0) [m/s], p(0) [m])`` along the last axis; broadcasts
+        with `omega` and `amplitude`. Default (None or ``'rest'``): zeros.
+    accel_history : complex or array_like, optional
+        With an actuation delay: ``a_cmd(t) = Im(H exp(j omega t))`` [m/s^2]
+        for ``t < 0`` (``H = B_a exp(j phi_a)`` puts the history on a
+        sinusoidal orbit). Default 0. The control backend starts its Padé
+        states on that sinusoid's periodic response.
+    periods : float, optional
+        Length of the default `timepts`, in periods of the lowest frequency.
+    steps_per_period : int, optional
+        Fast backend: least RK4 steps per period (default 256).
+    max_step : float, optional
+        Largest step [s]. Fast: default ``0.2 / |fastest linear pole|``;
+        control: default ``T / 64`` (passed to `scipy.integrate.solve_ivp`).
+    solver_options : dict, optional
+        Control backend: keys of `CONTROL_SOLVER` (``method``, ``rtol``,
+        ``atol``, ``input_points_per_period``).
+    pade_order : int, optional
+        Control backend with delay: order of the Padé approximant (default 6).
+
+    Returns
+    -------
+    control.TimeResponseData
+        Outputs ``p`` [m], ``v`` [m/s] (saturated oscillatory speed),
+        ``a_cmd``, ``a`` [m/s^2] (commanded and saturated acceleration),
+        ``v_tilde`` [m/s]; inputs ``p_lead`` [m], ``v_lead`` [m/s]; states
+        ``v_tilde``, ``p`` (the control backend adds its Padé states). For a
+        single case the arrays are ``(n_signals, n_t)``. For a batch the
+        cases broadcast to ``batch_shape`` and are the traces, in C order:
+        ``(n_signals, n_traces, n_t)``. Extra attributes: ``batch_shape``,
+        ``omega`` and ``amplitude`` (per trace), ``backend``.
+
+    Raises
+    ------
+    ValueError
+        For invalid input, naming the parameter.
+
+    Notes
+    -----
+    Between its grid points the fast backend interpolates the state with the
+    cubic Hermite dense output of RK4 (fourth order, second order inside a
+    step that contains a switch) and evaluates the signals from it with
+    `CarFollowingModel.evaluate`, so the saturated outputs never leave their
+    limits.
+
+    Examples
+    --------
+    >>> from avsat.scenarios import default_model
+    >>> model = default_model(accel=True)
+    >>> resp = simulate_sinusoid(model, 2 * np.pi * 0.2, 20.0, periods=3)
+    >>> resp.output_labels
+    ['p', 'v', 'a_cmd', 'a', 'v_tilde']
+    >>> bool(np.max(np.abs(resp.outputs['a'])) <= 5.0)
+    True
+
+    A batch over frequencies and amplitudes broadcasts:
+
+    >>> resp = simulate_sinusoid(model, [[0.5], [1.0]], [5.0, 10.0, 20.0],
+    ...                          np.linspace(0, 20, 201))
+    >>> resp.batch_shape, resp.outputs.shape
+    ((2, 3), (5, 6, 201))
+    """
+    _backend(backend)
+    w = _frequencies(omega)
+    r = _amplitudes(amplitude, strict=False)
+    state = None if initial_state is None or isinstance(initial_state, str) else (
+        np.asarray(initial_state, dtype=float))
+    try:
+        shape = np.broadcast_shapes(w.shape, r.shape,
+                                    () if state is None or state.ndim == 0
+                                    else state.shape[:-1])
+    except ValueError:
+        raise ValueError(f"omega {w.shape}, amplitude {r.shape} and initial_state "
+                         "do not broadcast together") from None
+    options = _options(model, backend, steps_per_period_=steps_per_period,
+                       max_step=max_step, solver_options=solver_options,
+                       pade_order=pade_order)
+    v0, p0, history = _initial_arrays(initial_state, accel_history, shape)
+    w_all = np.broadcast_to(w, shape).ravel()
+    r_all = np.broadcast_to(r, shape).ravel()
+    t = _default_timepts(w_all, periods) if timepts is None else _timepts(timepts)
+    if backend == "fast":
+        out = _fast_trajectories(model, w_all, r_all, v0, p0, history, t, options)
+        states = np.stack([out["v_tilde"], out["p"]])
+        state_labels = ["v_tilde", "p"]
+    else:
+        out, states, state_labels = _control_trajectories(
+            model, w_all, r_all, v0, p0, history, t, options)
+    phase = w_all[:, None] * t
+    inputs = np.stack([r_all[:, None] * np.sin(phase),
+                       (r_all * w_all)[:, None] * np.cos(phase)])
+    outputs = np.stack([out[name] for name in model.outputs])
+    if shape == ():
+        outputs, inputs, states = outputs[:, 0], inputs[:, 0], states[:, 0]
+        trace_labels = None
+    else:
+        trace_labels = [f"omega={wi:.6g} rad/s, R={ri:.6g} m"
+                        for wi, ri in zip(w_all, r_all, strict=True)]
+    resp = ct.TimeResponseData(
+        t, outputs, states, inputs, issiso=False,
+        output_labels=list(model.outputs), state_labels=state_labels,
+        input_labels=list(model.inputs), multi_trace=shape != (),
+        trace_labels=trace_labels, sysname=model.name,
+        title=f"Sinusoidal-leader response of {model.name} ({backend} backend)")
+    resp.batch_shape = shape
+    resp.omega, resp.amplitude, resp.backend = w_all, r_all, backend
+    return resp
+
+
+# --------------------------------------------------------------------------
+# steady states
+
+
+def _empty_results(n):
+    return {"response": np.full(n, np.nan, dtype=complex),
+            "status": np.zeros(n, dtype=np.int8),
+            "order": np.zeros(n, dtype=np.int64),
+            "thd": np.full(n, np.nan), "periods": np.zeros(n, dtype=np.int64),
+            "dc_offset": np.full(n, np.nan), "change": np.full(n, np.inf),
+            "v_tilde_end": np.full(n, np.nan), "p_end": np.full(n, np.nan),
+            "accel_history": np.full(n, np.nan, dtype=complex)}
+
+
+def _store(results, rows, monitor, summary, amplitude, v_tilde, p, picked):
+    """Write the decided cases `picked` (indices into the batch) at `rows`."""
+    index = rows[picked]
+    response, thd = ss.response_from_sums(
+        {key: value[picked] for key, value in summary.items()}, amplitude[picked])
+    status = monitor.status[picked]
+    periodic = status == ss.PERIODIC
+    results["response"][index] = np.where(periodic, response, np.nan)
+    results["thd"][index] = np.where(periodic, thd, np.nan)
+    results["dc_offset"][index] = np.where(periodic, summary["p_mean"][picked], np.nan)
+    results["status"][index] = status
+    results["order"][index] = monitor.order[picked]
+    results["periods"][index] = monitor.periods
+    results["change"][index] = monitor.change[picked]
+    results["v_tilde_end"][index] = v_tilde[picked]
+    results["p_end"][index] = p[picked]
+    results["accel_history"][index] = summary["a_harmonic"][picked]
+
+
+def _fast_steady_states(model, omega, amplitude, v_tilde, p, history, settings,
+                        progress):
+    n = omega.size
+    results = _empty_results(n)
+    counts = steps_per_period(model, omega, minimum=settings["steps_per_period"],
+                              max_step=settings["max_step"])
+    for count in np.unique(counts):
+        rows = np.flatnonzero(counts == count)
+        run = BatchIntegrator(model, omega[rows], amplitude[rows], count,
+                              v_tilde=v_tilde[rows], p=p[rows],
+                              accel_history=history[rows])
+        monitor = ss.SteadyStateMonitor(omega[rows], amplitude[rows],
+                                        rtol=settings["rtol"],
+                                        max_order=settings["max_order"])
+        sums = ss.PeriodSums(rows.size, count)
+        for period in range(settings["max_periods"]):
+            sums.reset(rows.size)
+            for j in range(count):
+                sample = run.sample()
+                sums.add(j, sample["p"], sample["v_tilde"], sample["a_cmd"])
+                run.advance()
+            summary = sums.summary()
+            decided = monitor.update(summary)
+            if period == settings["max_periods"] - 1:
+                monitor.give_up()
+                decided = np.ones(rows.size, dtype=bool)
+            if decided.any():
+                picked = np.flatnonzero(decided)
+                _store(results, rows, monitor, summary, run.amplitude, run.v_tilde,
+                       run.p, picked)
+                if progress is not None:
+                    progress(picked.size)
+                keep = ~decided
+                rows = rows[keep]
+                if rows.size == 0:
+                    break
+                run.select(keep)
+                monitor.select(keep)
+    return results
+
+
+def _control_steady_states(model, omega, amplitude, v_tilde, p, history, settings,
+                           progress):
+    system = model.nonlinear_system(pade_order=settings["pade_order"])
+    labels = system.output_labels
+    n = omega.size
+    results = _empty_results(n)
+    samples = settings["steps_per_period"] or 256
+    for i in range(n):
+        w, r = omega[i], amplitude[i]
+        period = 2 * np.pi / w
+        monitor = ss.SteadyStateMonitor(omega[i:i + 1], amplitude[i:i + 1],
+                                        rtol=settings["rtol"],
+                                        max_order=settings["max_order"])
+        sums = ss.PeriodSums(1, samples)
+        state, done = None, 0
+        while True:
+            window = min(CONTROL_WINDOW_PERIODS, settings["max_periods"] - done)
+            t_eval = period * (done + np.arange(window * samples + 1) / samples)
+            resp = _control_run(model, system, w, r, v_tilde[i], p[i], history[i],
+                                t_eval, settings, state=state)
+            if not resp.success:
+                raise RuntimeError(f"control backend failed at omega={w!r}, "
+                                   f"R={r!r}: {resp.message}")
+            y = resp.outputs
+            for k in range(window):
+                sums.reset(1)
+                for j in range(samples):
+                    at = k * samples + j
+                    sums.add(j, y[labels.index("p"), at:at + 1],
+                             y[labels.index("v_tilde"), at:at + 1],
+                             y[labels.index("a_cmd"), at:at + 1])
+                summary = sums.summary()
+                decided = monitor.update(summary)
+                done += 1
+                if done == settings["max_periods"] and not decided[0]:
+                    monitor.give_up()
+                    decided[0] = True
+                if decided[0]:
+                    end = resp.states[:, (k + 1) * samples]
+                    _store(results, np.array([i]), monitor, summary,
+                           np.array([r]), end[:1], end[1:2], np.array([0]))
+                    break
+            if decided[0]:
+                break
+            state = resp.states[:, -1]
+        if progress is not None:
+            progress(1)
+    return results
+
+
+def _steady_state_chunk(omega, amplitude, v_tilde, p, history, model, settings,
+                        progress=None):
+    """Top-level chunk function for `avsat.parallel.map_chunks`."""
+    engine = (_fast_steady_states if settings["backend"] == "fast"
+              else _control_steady_states)
+    real = [np.asarray(a, dtype=float) for a in (omega, amplitude, v_tilde, p)]
+    results = engine(model, *real, np.asarray(history, dtype=complex), settings,
+                     progress)
+    keys = sorted(results)
+    return [tuple(results[key][i] for key in keys) for i in range(omega.size)]
+
+
+def _unpack(points):
+    keys = sorted(_empty_results(0))
+    columns = list(zip(*points, strict=True)) if points else [[] for _ in keys]
+    template = _empty_results(0)
+    return {key: np.asarray(column, dtype=template[key].dtype)
+            for key, column in zip(keys, columns, strict=True)}
+
+
+class _Progress:
+    """Count of cases done, printed to stderr (at most every half second)."""
+
+    def __init__(self, total, label="simulated"):
+        self.total, self.done, self.label = int(total), 0, label
+        self._last = -math.inf
+
+    def __call__(self, count):
+        self.done += int(count)
+        now = time.monotonic()
+        if self.done >= self.total or now - self._last >= 0.5:
+            self._last = now
+            print(f"avsat: {self.label} {self.done}/{self.total} cases",
+                  file=sys.stderr, flush=True)
+
+
+class _CountingExecutor:
+    """Wraps an executor so that each finished chunk reports its size."""
+
+    def __init__(self, executor, progress):
+        self._executor, self._progress = executor, progress
+        self._max_workers = getattr(executor, "_max_workers", None)
+
+    def submit(self, function, *args, **kwargs):
+        future = self._executor.submit(function, *args, **kwargs)
+        size = len(args[0])
+        future.add_done_callback(lambda _future, size=size: self._progress(size))
+        return future
+
+
+def _run_cases(model, omega, amplitude, v_tilde, p, history, settings, *, executor,
+               chunk_size, progress):
+    """Steady states of flat arrays of cases (fanned out when asked)."""
+    n = omega.size
+    reporter = _Progress(n) if progress else None
+    arrays = [omega, amplitude, v_tilde, p, history]
+    if executor is None:
+        points = map_chunks(_steady_state_chunk, arrays, chunk_size=chunk_size,
+                            args=(model, settings, reporter))
+    else:
+        pool = _CountingExecutor(executor, reporter) if reporter else executor
+        points = map_chunks(_steady_state_chunk, arrays, executor=pool,
+                            chunk_size=chunk_size, args=(model, settings))
+    return _unpack(points)
+
+
+def _settings(model, backend, *, rtol, max_periods, max_order, steps_per_period_,
+              max_step, solver_options, pade_order):
+    settings = _options(model, backend, steps_per_period_=steps_per_period_,
+                        max_step=max_step, solver_options=solver_options,
+                        pade_order=pade_order)
+    rtol = float(rtol)
+    if not (0 < rtol < 1):
+        raise ValueError(f"rtol must be in (0, 1), got {rtol!r}")
+    if not (isinstance(max_periods, (int, np.integer)) and max_periods >= 8):
+        raise ValueError(f"max_periods must be an integer >= 8, got {max_periods!r}")
+    if not (isinstance(max_order, (int, np.integer)) and max_order >= 1):
+        raise ValueError(f"max_order must be an integer >= 1, got {max_order!r}")
+    settings.update(rtol=rtol, max_periods=int(max_periods), max_order=int(max_order))
+    return settings
+
+
+# --------------------------------------------------------------------------
+# simulated_frequency_response
+
+
+@dataclass(frozen=True)
+class SimulatedSteadyState:
+    """One distinct steady state reached by simulation at one grid point.
+
+    Attributes
+    ----------
+    response : complex
+        ``F = p / p_lead`` (first harmonic of p over one period, relative to
+        ``R sin(wt)``); NaN for a subharmonic steady state.
+    kind : str
+        ``'periodic'`` or ``'subharmonic'``.
+    order : int
+        Periods per repetition (1 for periodic).
+    from_rest : bool
+        Reached by the simulation from rest.
+    candidates : tuple of int
+        Indices (into ``oscillation_candidates(model, omega, R)``) of the IDF
+        candidates whose predicted orbit led here.
+    thd : float
+        Total harmonic distortion of p [-].
+    dc_offset : float
+        Mean of p over the period [m].
+    periods : int
+        Periods simulated from the start that reached it first.
+    """
+
+    response: complex
+    kind: str
+    order: int
+    from_rest: bool
+    candidates: tuple = field(default=())
+    thd: float = math.nan
+    dc_offset: float = math.nan
+    periods: int = 0
+
+    @property
+    def magnitude(self):
+        """``|F|`` [-]."""
+        return abs(self.response)
+
+    @property
+    def phase(self):
+        """``angle F`` [rad]."""
+        return math.atan2(self.response.imag, self.response.real)
+
+
+def _candidate_starts(model, omega, amplitude):
+    """Per point, the IDF candidates' states at t = 0 and history phasors."""
+    from .balance import oscillation_candidates  # lazy: balance is optional here
+
+    starts = []
+    for w, r in zip(omega, amplitude, strict=True):
+        try:
+            found = oscillation_candidates(model, float(w), float(r))
+        except ValueError:
+            found = []   # no bounded candidate: only the run from rest
+        starts.append([(c.initial_state, c.accel_phasor) for c in found])
+    return starts
+
+
+def _same(a, b, rtol):
+    """Whether two steady-state records (dicts) are the same orbit."""
+    if a["status"] != b["status"] or a["order"] != b["order"]:
+        return False
+    if a["status"] != ss.PERIODIC:
+        return True
+    scale = max(abs(a["response"]), abs(b["response"]), 1e-12)
+    return (abs(a["response"] - b["response"]) <= SAME_STEADY_STATE * rtol * scale
+            and abs(a["dc_offset"] - b["dc_offset"])
+            <= SAME_STEADY_STATE * rtol * scale * a["amplitude"])
+
+
+def _distinct_states(records, rtol):
+    """Merge runs that reached the same steady state (records in start order)."""
+    merged = []
+    for record in records:
+        if record["status"] not in (ss.PERIODIC, ss.SUBHARMONIC):
+            continue
+        for entry in merged:
+            if _same(entry, record, rtol):
+                entry["from_rest"] |= record["start"] < 0
+                if record["start"] >= 0:
+                    entry["candidates"].append(record["start"])
+                break
+        else:
+            merged.append(dict(record, from_rest=record["start"] < 0,
+                               candidates=[] if record["start"] < 0
+                               else [record["start"]]))
+    return [SimulatedSteadyState(
+        response=complex(entry["response"]), kind=ss.KINDS[entry["status"]],
+        order=int(entry["order"]), from_rest=bool(entry["from_rest"]),
+        candidates=tuple(entry["candidates"]), thd=float(entry["thd"]),
+        dc_offset=float(entry["dc_offset"]), periods=int(entry["periods"]))
+        for entry in merged]
+
+
+def _grid(omega, amplitude):
+    w = _frequencies(omega)
+    if w.ndim != 1:
+        w = np.atleast_1d(w)
+        if w.ndim != 1:
+            raise ValueError("omega must be a scalar or 1-D [rad/s]")
+    r = _amplitudes(amplitude, strict=True)
+    if r.ndim > 1:
+        raise ValueError("amplitude must be a scalar or 1-D [m]")
+    shape = (w.size,) if r.ndim == 0 else (r.size, w.size)
+    return w, r, shape
+
+
+def simulated_frequency_response(
+        model, omega, amplitude, *, backend="fast", initial_state=None,
+        accel_history=None, rtol=1e-5, max_periods=DEFAULT_MAX_PERIODS, max_order=4,
+        steps_per_period=None, max_step=None, solver_options=None,
+        pade_order=DEFAULT_PADE_ORDER, executor=None, chunk_size=None,
+        progress=False):
+    """Frequency response ``F = p / p_lead`` from simulation to steady state.
+
+    Each grid point is simulated, period by period, until its steady state is
+    recognised (`avsat.steady_state`); F is the first harmonic of p over the
+    last period relative to ``p_lead = R sin(wt)``. A point that is not
+    periodic within `max_periods` is NaN with ``converged = False``, and its
+    `kind` says why.
+
+    Parameters
+    ----------
+    model : CarFollowingModel
+    omega : float or array_like
+        Frequencies [rad/s], > 0, scalar or 1-D.
+    amplitude : float or array_like
+        Leader amplitudes R [m], > 0, scalar or 1-D.
+    backend : {'fast', 'control'}
+        See the module notes of `avsat.simulate`.
+    initial_state : None, 'rest', 'candidates' or array_like
+        Start from rest (default), from ``(v_tilde, p)`` pairs broadcast to
+        the grid (last axis of length 2), or ``'candidates'``: from rest and
+        from the orbit predicted by every candidate of
+        `avsat.oscillation_candidates` (its `initial_state` and, with a delay,
+        its `accel_phasor` as the history). Every distinct steady state
+        reached is then listed in `candidates`; F, `converged` and the other
+        arrays are those of the run from rest.
+    accel_history : complex or array_like, optional
+        History phasor of ``a_cmd`` before ``t = 0`` (see
+        `simulate_sinusoid`), broadcast to the grid; not with 'candidates'.
+    rtol : float, optional
+        Relative tolerance on the settled first harmonic (default 1e-5). It
+        must exceed about 1000 times the integrator's noise per period
+        (fast backend ~1e-14; control backend its solver ``rtol``, 1e-10 by
+        default), or the point will not be recognised as settled.
+    max_periods : int, optional
+        Period budget per point (default 400).
+    max_order : int, optional
+        Largest subharmonic order recognised (default 4).
+    steps_per_period, max_step, solver_options, pade_order
+        Integration settings; see `simulate_sinusoid`. For the control
+        backend `steps_per_period` is the number of output samples per period
+        (default 256).
+    executor : concurrent.futures.Executor, optional
+        Fan the grid out in chunks (`avsat.parallel.map_chunks`); the result
+        equals the serial one bit for bit.
+    chunk_size : int, optional
+        Points per chunk.
+    progress : bool, optional
+        Print the count of cases done to stderr.
+
+    Returns
+    -------
+    NonlinearFrequencyResponse
+        ``method='simulation'``, shaped ``(n_amplitude, n_omega)`` (squeezed
+        for a scalar amplitude), with ``converged`` and the extra arrays
+        ``kind`` (str: 'periodic', 'subharmonic', 'not settled', 'diverged'),
+        ``subharmonic_order`` (1 periodic, m for m-periodic, 0 otherwise),
+        ``thd`` (total harmonic distortion of p), ``periods`` (periods
+        simulated), ``dc_offset`` (mean of p [m]), ``change`` (last
+        extrapolated relative change of the harmonics), ``final_state``
+        (``(v_tilde, p)`` at the end of the last period, leader phase 0,
+        shaped ``(..., 2)``; a valid `initial_state` to continue from) and
+        ``final_accel_history`` (first harmonic of ``a_cmd`` over the last
+        period, a valid `accel_history`). With
+        ``initial_state='candidates'``: ``candidates`` (per point a list of
+        `SimulatedSteadyState`) and ``multivalued`` (more than one).
+
+    Examples
+    --------
+    >>> from avsat.scenarios import default_model
+    >>> model = default_model(accel=True, velocity=True)
+    >>> w = 2 * np.pi * np.array([0.2, 0.3])
+    >>> resp = simulated_frequency_response(model, w, 20.0)
+    >>> resp.converged.tolist(), resp.kind.tolist(), resp.periods.tolist()
+    ([True, True], ['periodic', 'periodic'], [29, 56])
+    >>> np.round(resp.magnitude, 4)
+    array([0.2013, 0.0895])
+
+    At 0.1 Hz the same leader gives no periodic steady state (the exact
+    orbits there are neutral, see `avsat.orbits`), and no number:
+
+    >>> resp = simulated_frequency_response(model, 2 * np.pi * 0.1, 20.0,
+    ...                                     max_periods=40)
+    >>> resp.kind.tolist(), resp.complex.tolist()
+    (['not settled'], [(nan+0j)])
+    """
+    w, r, shape = _grid(omega, amplitude)
+    settings = _settings(model, _backend(backend), rtol=rtol, max_periods=max_periods,
+                         max_order=max_order, steps_per_period_=steps_per_period,
+                         max_step=max_step, solver_options=solver_options,
+                         pade_order=pade_order)
+    grid_w = np.broadcast_to(w, shape).ravel()
+    grid_r = np.broadcast_to(r[..., None] if r.ndim else r, shape).ravel()
+    want_candidates = isinstance(initial_state, str) and initial_state == "candidates"
+    if want_candidates and accel_history is not None:
+        raise ValueError("accel_history cannot be combined with "
+                         "initial_state='candidates' (the candidates set it)")
+    v0, p0, history = _initial_arrays(None if want_candidates else initial_state,
+                                      accel_history, shape)
+    start = np.full(grid_w.size, -1)
+    point = np.arange(grid_w.size)
+    if want_candidates:
+        starts = _candidate_starts(model, grid_w, grid_r)
+        extra = [(i, k, s) for i, found in enumerate(starts)
+                 for k, s in enumerate(found)]
+        if extra:
+            point = np.concatenate([point, [i for i, _, _ in extra]])
+            start = np.concatenate([start, [k for _, k, _ in extra]])
+            v0 = np.concatenate([v0, [s[0][0] for _, _, s in extra]])
+            p0 = np.concatenate([p0, [s[0][1] for _, _, s in extra]])
+            history = np.concatenate([history, [s[1] for _, _, s in extra]])
+    results = _run_cases(model, grid_w[point], grid_r[point], v0, p0, history,
+                         settings, executor=executor, chunk_size=chunk_size,
+                         progress=progress)
+    rest = slice(0, grid_w.size)
+    status = results["status"][rest]
+    converged = status == ss.PERIODIC
+    extra_arrays = {
+        "kind": np.asarray(ss.KINDS, dtype=object)[status].astype(str).reshape(shape),
+        "subharmonic_order": results["order"][rest].reshape(shape),
+        "thd": results["thd"][rest].reshape(shape),
+        "periods": results["periods"][rest].reshape(shape),
+        "dc_offset": results["dc_offset"][rest].reshape(shape),
+        "change": results["change"][rest].reshape(shape),
+        "final_state": np.stack([results["v_tilde_end"][rest],
+                                 results["p_end"][rest]], axis=-1).reshape((*shape, 2)),
+        "final_accel_history": results["accel_history"][rest].reshape(shape),
+    }
+    candidates = multivalued = None
+    if want_candidates:
+        per_point = [[] for _ in range(grid_w.size)]
+        for index in range(point.size):
+            record = {key: value[index] for key, value in results.items()}
+            record.update(start=int(start[index]), amplitude=grid_r[point[index]])
+            per_point[point[index]].append(record)
+        found = [_distinct_states(records, settings["rtol"]) for records in per_point]
+        multivalued = np.array([len(f) > 1 for f in found]).reshape(shape)
+        candidates = np.empty(grid_w.size, dtype=object)
+        candidates[:] = found
+        candidates = candidates.reshape(shape)
+    return NonlinearFrequencyResponse(
+        w, r, results["response"][rest].reshape(shape), method="simulation",
+        converged=converged.reshape(shape), candidates=candidates,
+        multivalued=multivalued, model=model,
+        label=f"simulation ({settings['backend']})", **extra_arrays)
+
+
+# --------------------------------------------------------------------------
+# frequency_sweep
+
+
+def frequency_sweep(model, omega, amplitude, direction="up", *, backend="fast",
+                    initial_state=None, rtol=1e-5, max_periods=DEFAULT_MAX_PERIODS,
+                    max_order=4, steps_per_period=None, max_step=None,
+                    solver_options=None, pade_order=DEFAULT_PADE_ORDER,
+                    progress=False):
+    """Frequency response by a sweep that carries the state between frequencies.
+
+    The frequencies are visited in increasing (``direction='up'``) or
+    decreasing (``'down'``) order. Each starts from the state that the
+    previous one ended in: ``(v_tilde, p)`` at the end of its last period
+    (leader phase 0, so ``p_lead`` is continuous) and, with a delay, the
+    first harmonic of ``a_cmd`` as the history. This is how a slow physical
+    sweep behaves, so where two stable steady states coexist the sweep stays
+    on its branch until the branch ends: the two directions differ there
+    (hysteresis, the jump resonance).
+
+    Parameters
+    ----------
+    model : CarFollowingModel
+    omega : array_like
+        Frequencies [rad/s], > 0, 1-D, strictly increasing.
+    amplitude : float or array_like
+        Leader amplitudes R [m] (> 0, scalar or 1-D); each is its own sweep,
+        stepped together.
+    direction : {'up', 'down'}
+    initial_state : None, 'rest' or array_like
+        State at the first frequency visited (default rest).
+    rtol, max_periods, max_order, backend, steps_per_period, max_step, \
+solver_options, pade_order, progress
+        As for `simulated_frequency_response`.
+
+    Returns
+    -------
+    NonlinearFrequencyResponse
+        As `simulated_frequency_response`, in increasing omega whatever the
+        direction, with ``direction`` as an attribute and the label
+        ``'sweep up'`` or ``'sweep down'``.
+
+    Examples
+    --------
+    >>> from avsat.scenarios import default_model
+    >>> w = 2 * np.pi * np.array([0.1, 0.2])
+    >>> up = frequency_sweep(default_model(), w, 1.0)
+    >>> np.allclose(up.complex, default_model().linear_frequency_response(w),
+    ...             rtol=1e-6, atol=0)
+    True
+    """
+    if direction not in ("up", "down"):
+        raise ValueError(f"direction must be 'up' or 'down', got {direction!r}")
+    w, r, shape = _grid(omega, amplitude)
+    if w.size > 1 and np.any(np.diff(w) <= 0):
+        raise ValueError("omega must be strictly increasing (direction sets the order)")
+    settings = _settings(model, _backend(backend), rtol=rtol, max_periods=max_periods,
+                         max_order=max_order, steps_per_period_=steps_per_period,
+                         max_step=max_step, solver_options=solver_options,
+                         pade_order=pade_order)
+    amplitudes = np.atleast_1d(r)
+    v0, p0, history = _initial_arrays(initial_state, None, (amplitudes.size,))
+    order = range(w.size) if direction == "up" else range(w.size - 1, -1, -1)
+    columns = {}
+    reporter = _Progress(w.size * amplitudes.size, "swept") if progress else None
+    engine = (_fast_steady_states if settings["backend"] == "fast"
+              else _control_steady_states)
+    for index in order:
+        frequency = np.full(amplitudes.size, w[index])
+        res = engine(model, frequency, amplitudes, v0, p0, history, settings, reporter)
+        columns[index] = res
+        v0, p0 = res["v_tilde_end"], res["p_end"]
+        history = np.nan_to_num(res["accel_history"])
+    stack = {key: np.stack([columns[i][key] for i in range(w.size)], axis=-1)
+             for key in columns[0]}
+    status = stack["status"]
+    converged = status == ss.PERIODIC
+
+    def shaped(value):
+        return value.reshape(shape)
+
+    resp = NonlinearFrequencyResponse(
+        w, r, shaped(stack["response"]), method="simulation",
+        converged=shaped(converged), model=model, label=f"sweep {direction}",
+        kind=shaped(np.asarray(ss.KINDS, dtype=object)[status].astype(str)),
+        subharmonic_order=shaped(stack["order"]), thd=shaped(stack["thd"]),
+        periods=shaped(stack["periods"]), dc_offset=shaped(stack["dc_offset"]),
+        change=shaped(stack["change"]))
+    resp.direction = direction
+    return resp

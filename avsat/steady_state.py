@@ -1,0 +1,250 @@
+"""Per-period harmonics and the detection of a periodic steady state.
+
+A simulation driven by ``p_lead = R sin(omega t)`` is cut into windows of one
+leader period, each sampled at ``N`` equally spaced points from the start of
+the period (leader phase 0). `PeriodSums` accumulates, per case, the sums
+that give the first harmonic, the mean and the power of ``p``, and the first
+harmonic and the mean of ``v_tilde`` and ``a_cmd``. For a periodic signal the
+rectangle rule on equally spaced samples is the discrete Fourier transform: a
+harmonic k of the signal aliases onto the first only from k = N +- 1, so the
+first harmonic of ``p`` (a C^1 signal whose Fourier coefficients fall like
+k^-3) is exact to O(N^-3).
+
+`SteadyStateMonitor` compares consecutive windows. The relative change of a
+window against the window m periods earlier is
+
+    change_m = max(|dP1|, |dP0|) / |P1|  and  max(|dV1|, |dV0|) / scale_v
+
+with P1, P0 the first harmonic and the mean of ``p``, V1, V0 those of the
+speed state ``v_tilde`` (its mean catches windup drift), and ``scale_v =
+max(|V1|, omega |P1|)``. A case is *periodic* when, for the last three
+comparisons, the change shrinks geometrically and its extrapolated remaining
+total, ``change / (1 - rho)``, is at most `rtol`; the contraction ``rho`` is
+the larger of the last two ratios of changes, capped at ``1 - 1e-3`` (so a
+drift below ``rtol / 1000`` per period is accepted as settled). A case is
+*subharmonic* of order m (2 <= m <= `max_order`) when the same test passes
+with lag m, over all m phases of the cycle, while consecutive periods still
+differ by more than ``100 rtol``. A case is *diverged* when its harmonics
+stop being finite or exceed ``1e8 R``. Otherwise it is still running, and
+once the period budget is spent, *not settled*.
+"""
+
+import numpy as np
+
+__all__ = ["KINDS", "PeriodSums", "SteadyStateMonitor", "response_from_sums"]
+
+RUNNING, PERIODIC, SUBHARMONIC, NOT_SETTLED, DIVERGED = range(5)
+#: Names of the response kinds, indexed by the codes of `SteadyStateMonitor`.
+KINDS = ("running", "periodic", "subharmonic", "not settled", "diverged")
+
+#: Largest contraction per period that the extrapolation trusts.
+_RHO_MAX = 1 - 1e-3
+#: Consecutive periods must differ by this many rtol to call a case subharmonic.
+_SUBHARMONIC_MARGIN = 100.0
+#: Beyond this many R, a case counts as diverged.
+_DIVERGED = 1e8
+
+
+class PeriodSums:
+    """Running sums over one leader period of N samples, per case.
+
+    Parameters
+    ----------
+    size : int
+        Number of cases.
+    n_samples : int
+        Samples per period, taken at leader phases ``2 pi j / n_samples``.
+
+    Examples
+    --------
+    >>> sums = PeriodSums(1, 8)
+    >>> for j in range(8):
+    ...     phase = 2 * np.pi * j / 8
+    ...     sums.add(j, np.array([3 * np.sin(phase + 0.5)]), np.zeros(1), np.zeros(1))
+    >>> np.round(sums.summary()["p_harmonic"], 12)
+    array([2.63274769+1.43827662j])
+    """
+
+    _KEYS = ("p_sin", "p_cos", "p_sum", "p_square", "v_sin", "v_cos", "v_sum",
+             "a_sin", "a_cos", "a_sum")
+
+    def __init__(self, size, n_samples):
+        self.n_samples = int(n_samples)
+        angle = 2 * np.pi * np.arange(self.n_samples) / self.n_samples
+        self._sin, self._cos = np.sin(angle), np.cos(angle)
+        self.reset(size)
+
+    def reset(self, size):
+        """Start a new period for `size` cases."""
+        self._sums = {key: np.zeros(size) for key in self._KEYS}
+        self.count = 0
+
+    def add(self, index, p, v_tilde, a_cmd):
+        """Add the samples at phase index `index` of the period."""
+        s, c = self._sin[index], self._cos[index]
+        sums = self._sums
+        sums["p_sin"] += p * s
+        sums["p_cos"] += p * c
+        sums["p_sum"] += p
+        sums["p_square"] += p * p
+        sums["v_sin"] += v_tilde * s
+        sums["v_cos"] += v_tilde * c
+        sums["v_sum"] += v_tilde
+        sums["a_sin"] += a_cmd * s
+        sums["a_cos"] += a_cmd * c
+        sums["a_sum"] += a_cmd
+        self.count += 1
+
+    def summary(self):
+        """Harmonics of the period just completed.
+
+        Returns
+        -------
+        dict of ndarray
+            ``p_harmonic``, ``v_harmonic``, ``a_harmonic``: complex amplitudes
+            X of the first harmonic, in the convention ``x(t) ~ Im(X exp(j
+            omega t))`` (so ``R sin(omega t)`` has X = R); ``p_mean``,
+            ``v_mean``, ``a_mean``: the means; ``p_power``: mean of ``p^2``.
+        """
+        if self.count != self.n_samples:
+            raise RuntimeError(f"period incomplete: {self.count} of "
+                               f"{self.n_samples} samples")
+        sums, n = self._sums, self.n_samples
+        return {
+            "p_harmonic": 2 * (sums["p_sin"] + 1j * sums["p_cos"]) / n,
+            "p_mean": sums["p_sum"] / n,
+            "p_power": sums["p_square"] / n,
+            "v_harmonic": 2 * (sums["v_sin"] + 1j * sums["v_cos"]) / n,
+            "v_mean": sums["v_sum"] / n,
+            "a_harmonic": 2 * (sums["a_sin"] + 1j * sums["a_cos"]) / n,
+            "a_mean": sums["a_sum"] / n,
+        }
+
+
+def response_from_sums(summary, amplitude):
+    """``F = P1 / R`` and the total harmonic distortion of p from a `summary`.
+
+    THD = sqrt(power of p's harmonics 2, 3, ...) / (power of its first), from
+    Parseval on the samples (the mean is excluded).
+    """
+    harmonic = summary["p_harmonic"]
+    first_power = 0.5 * np.abs(harmonic) ** 2
+    rest = summary["p_power"] - summary["p_mean"] ** 2 - first_power
+    with np.errstate(divide="ignore", invalid="ignore"):
+        thd = np.sqrt(np.maximum(rest, 0.0) / first_power)
+    return harmonic / amplitude, thd
+
+
+class SteadyStateMonitor:
+    """Classify a batch of simulations, window by window (see the module notes).
+
+    Parameters
+    ----------
+    omega, amplitude : ndarray
+        Per case [rad/s] and [m].
+    rtol : float
+        Relative tolerance on the settled first harmonic.
+    max_order : int
+        Largest subharmonic order looked for.
+
+    Attributes
+    ----------
+    status : ndarray of int
+        Per case: 0 running, 1 periodic, 2 subharmonic, 3 not settled,
+        4 diverged (names in `KINDS`).
+    order : ndarray of int
+        1 for periodic, m for subharmonic of order m, 0 otherwise.
+    change : ndarray
+        Latest extrapolated relative change at lag 1 (inf until known).
+    periods : int
+        Windows seen.
+    """
+
+    def __init__(self, omega, amplitude, *, rtol, max_order=4):
+        self.omega = np.asarray(omega, dtype=float)
+        self.amplitude = np.asarray(amplitude, dtype=float)
+        self.rtol = float(rtol)
+        self.max_order = int(max_order)
+        self._history = []
+        self.periods = 0
+        n = self.omega.size
+        self.status = np.zeros(n, dtype=np.int8)
+        self.order = np.zeros(n, dtype=np.int64)
+        self.change = np.full(n, np.inf)
+
+    def select(self, keep):
+        """Keep only the cases in `keep` (index array or mask)."""
+        self.omega, self.amplitude = self.omega[keep], self.amplitude[keep]
+        self.status, self.order = self.status[keep], self.order[keep]
+        self.change = self.change[keep]
+        self._history = [{key: value[keep] for key, value in item.items()}
+                         for item in self._history]
+
+    def _difference(self, newer, older):
+        p1 = np.abs(newer["p_harmonic"])
+        scale_p = np.maximum(p1, 1e-12 * self.amplitude)
+        scale_v = np.maximum.reduce([np.abs(newer["v_harmonic"]), self.omega * p1,
+                                     1e-12 * self.amplitude * self.omega])
+        return np.maximum.reduce([
+            np.abs(newer["p_harmonic"] - older["p_harmonic"]) / scale_p,
+            np.abs(newer["p_mean"] - older["p_mean"]) / scale_p,
+            np.abs(newer["v_harmonic"] - older["v_harmonic"]) / scale_v,
+            np.abs(newer["v_mean"] - older["v_mean"]) / scale_v,
+        ])
+
+    def _settled(self, lag):
+        """(passes, extrapolated change) for lag `lag`, over all its phases."""
+        hist = self._history
+        if len(hist) < 4 * lag:
+            return np.zeros(self.omega.size, dtype=bool), np.full(self.omega.size,
+                                                                  np.inf)
+        # Changes of the last three groups of `lag` windows, each the max
+        # over the `lag` phases of the cycle.
+        groups = []
+        for group in range(3):
+            newest = len(hist) - 1 - group * lag
+            groups.append(np.maximum.reduce([
+                self._difference(hist[newest - phase], hist[newest - phase - lag])
+                for phase in range(lag)]))
+        d0, d1, d2 = groups
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratios = np.maximum(np.where(d0 == 0, 0.0, d0 / d1),
+                                np.where(d1 == 0, 0.0, d1 / d2))
+        rho = np.clip(np.nan_to_num(ratios, nan=1.0, posinf=1.0), 0.0, _RHO_MAX)
+        extrapolated = d0 / (1 - rho)
+        return extrapolated <= self.rtol, extrapolated
+
+    def update(self, summary):
+        """Add the window just completed; returns the mask of cases now decided."""
+        self._history.append(summary)
+        keep = 4 * max(self.max_order, 1) + 1
+        if len(self._history) > keep:
+            del self._history[0]
+        self.periods += 1
+        running = self.status == RUNNING
+        size = np.maximum(np.abs(summary["p_harmonic"]), np.abs(summary["p_mean"]))
+        finite = np.logical_and.reduce([np.isfinite(v) for v in summary.values()])
+        diverged = running & (~finite | (size > _DIVERGED * self.amplitude))
+        self.status[diverged] = DIVERGED
+        running &= ~diverged
+        periodic, change = self._settled(1)
+        self.change = np.where(running, change, self.change)
+        now = running & periodic
+        self.status[now] = PERIODIC
+        self.order[now] = 1
+        running &= ~now
+        if running.any():
+            last_change = self._difference(self._history[-1], self._history[-2]) if len(
+                self._history) > 1 else np.full(self.omega.size, np.inf)
+            distinct = last_change > _SUBHARMONIC_MARGIN * self.rtol
+            for lag in range(2, self.max_order + 1):
+                passes, _ = self._settled(lag)
+                now = running & passes & distinct
+                self.status[now] = SUBHARMONIC
+                self.order[now] = lag
+                running &= ~now
+        return self.status != RUNNING
+
+    def give_up(self):
+        """Mark every case still running as not settled (budget spent)."""
+        self.status[self.status == RUNNING] = NOT_SETTLED

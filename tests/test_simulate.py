@@ -1,0 +1,385 @@
+"""Tests of avsat.simulate: time responses and the simulated frequency response."""
+
+import math
+from concurrent.futures import ProcessPoolExecutor
+
+import control as ct
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from avsat import CarFollowingModel, oscillation_candidates
+from avsat.scenarios import (
+    default_model,
+    jump_resonance,
+    misjudged_amplitude,
+    misjudged_model,
+)
+from avsat.simulate import (
+    SimulatedSteadyState,
+    frequency_sweep,
+    simulate_sinusoid,
+    simulated_frequency_response,
+)
+
+HZ = 2 * np.pi
+BOTH = default_model(accel=True, velocity=True)
+
+
+# -- input validation -------------------------------------------------------
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(omega=0.0), "omega must be finite and > 0"),
+    (dict(omega=[1.0, math.nan]), "omega must be finite and > 0"),
+    (dict(amplitude=-1.0), "amplitude must be finite and >= 0"),
+    (dict(timepts=[0.0, 2.0, 1.0]), "strictly increasing"),
+    (dict(timepts=[-1.0, 2.0]), "timepts must be finite and >= 0"),
+    (dict(backend="simulink"), "backend must be one of"),
+    (dict(initial_state=[1.0, 2.0, 3.0]), "last axis of length 2"),
+    (dict(initial_state="candidates"), "initial_state must be None, 'rest'"),
+    (dict(omega=[1.0, 2.0], initial_state=np.zeros((3, 2))), "do not broadcast"),
+    (dict(steps_per_period=4), "steps_per_period must be an integer >= 8"),
+    (dict(max_step=-0.1), "max_step must be finite and > 0"),
+    (dict(solver_options={"rtol": 1e-6}), "applies to backend='control' only"),
+    (dict(backend="control", pade_order=0), "pade_order must be an integer >= 1"),
+    (dict(periods=0), "periods must be finite and > 0"),
+])
+def test_simulate_sinusoid_rejects(kwargs, message):
+    args = dict(omega=1.0, amplitude=1.0)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=message):
+        simulate_sinusoid(BOTH, args.pop("omega"), args.pop("amplitude"), **args)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(amplitude=0.0), "amplitude must be finite and > 0"),
+    (dict(omega=np.ones((2, 2))), "omega must be a scalar or 1-D"),
+    (dict(rtol=0.0), "rtol must be in"),
+    (dict(max_periods=3), "max_periods must be an integer >= 8"),
+    (dict(max_order=0), "max_order must be an integer >= 1"),
+    (dict(initial_state="candidates", accel_history=1.0), "cannot be combined"),
+    (dict(initial_state="somewhere"), "initial_state must be None"),
+])
+def test_simulated_frequency_response_rejects(kwargs, message):
+    args = dict(omega=1.0, amplitude=1.0)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=message):
+        simulated_frequency_response(BOTH, args.pop("omega"), args.pop("amplitude"),
+                                     **args)
+
+
+def test_unknown_keywords_are_type_errors():
+    with pytest.raises(TypeError):
+        simulate_sinusoid(BOTH, 1.0, 1.0, method="RK45")
+    with pytest.raises(TypeError):
+        simulated_frequency_response(BOTH, 1.0, 1.0, tolerance=1e-3)
+    with pytest.raises(TypeError, match="solver_options"):
+        simulate_sinusoid(BOTH, 1.0, 1.0, backend="control",
+                          solver_options={"first_step": 1e-3})
+    with pytest.raises(ValueError, match="direction"):
+        frequency_sweep(BOTH, [1.0, 2.0], 1.0, direction="sideways")
+    with pytest.raises(ValueError, match="strictly increasing"):
+        frequency_sweep(BOTH, [2.0, 1.0], 1.0)
+
+
+# -- simulate_sinusoid --------------------------------------------------------
+
+def test_single_case_response_layout():
+    omega, amplitude = 0.8, 6.0
+    t = np.linspace(0, 20, 101)
+    resp = simulate_sinusoid(BOTH, omega, amplitude, t, initial_state=[0.5, -1.0])
+    assert isinstance(resp, ct.TimeResponseData)
+    assert resp.output_labels == ["p", "v", "a_cmd", "a", "v_tilde"]
+    assert resp.input_labels == ["p_lead", "v_lead"]
+    assert resp.outputs.shape == (5, 101) and resp.ntraces == 0
+    assert resp.batch_shape == ()
+    assert_allclose(resp.inputs[0], amplitude * np.sin(omega * t), rtol=0, atol=1e-12)
+    assert_allclose(resp.inputs[1], amplitude * omega * np.cos(omega * t), rtol=0,
+                    atol=1e-12)
+    assert resp.outputs["v_tilde"][0] == 0.5 and resp.outputs["p"][0] == -1.0
+    # The outputs are the model's signals of the states.
+    sig = BOTH.evaluate(resp.inputs[0], resp.inputs[1], resp.outputs["v_tilde"],
+                        resp.outputs["p"])
+    for name in ("v", "a_cmd", "a"):
+        assert_allclose(resp.outputs[name], sig[name], rtol=1e-14, atol=1e-12)
+
+
+def test_batches_broadcast_and_each_trace_is_its_own_run():
+    omega = np.array([[0.5], [1.0]])
+    amplitude = np.array([5.0, 10.0, 20.0])
+    t = np.linspace(0, 15, 76)
+    batch = simulate_sinusoid(BOTH, omega, amplitude, t)
+    assert batch.batch_shape == (2, 3) and batch.ntraces == 6
+    assert batch.outputs.shape == (5, 6, 76) and batch.inputs.shape == (2, 6, 76)
+    assert_array_equal(batch.omega, [0.5] * 3 + [1.0] * 3)
+    assert_array_equal(batch.amplitude, [5.0, 10.0, 20.0] * 2)
+    assert batch.trace_labels[4] == "omega=1 rad/s, R=10 m"
+    single = simulate_sinusoid(BOTH, 1.0, 10.0, t)
+    assert_array_equal(batch.outputs[:, 4], single.outputs)  # bit for bit
+    states = simulate_sinusoid(BOTH, 1.0, 10.0, t,
+                               initial_state=[[0, 0], [1.0, 2.0]])
+    assert states.batch_shape == (2,)
+    assert_array_equal(states.outputs[:, 0], single.outputs)
+    assert states.outputs["p"][1, 0] == 2.0
+
+
+@pytest.mark.parametrize("model", [
+    BOTH,
+    CarFollowingModel(1, 2, 1, accel_limits=(-4, 1), velocity_limits=(-18, 2)),
+    default_model(accel=True, velocity=True, actuation_delay=0.3),
+])
+def test_saturated_signals_never_exceed_their_limits(model):
+    omega = HZ * np.array([0.05, 0.2, 0.45])
+    resp = simulate_sinusoid(model, omega, 60.0, np.linspace(0, 60, 3001))
+    a_sat, v_sat = model.accel_saturation, model.velocity_saturation
+    a, v = resp.outputs["a"], resp.outputs["v"]
+    assert np.all((a >= a_sat.lower) & (a <= a_sat.upper))
+    assert np.all((v >= v_sat.lower) & (v <= v_sat.upper))
+    # ... and both limits were reached, on both sides.
+    assert a.min() == a_sat.lower and a.max() == a_sat.upper
+    assert v.min() == v_sat.lower and v.max() == v_sat.upper
+
+
+@pytest.mark.parametrize("model", [
+    BOTH, CarFollowingModel(1, 2, 1, accel_limits=(-4, 1), velocity_limits=(-18, 2))])
+def test_fast_and_control_time_responses_agree(model):
+    omega, amplitude = HZ * 0.15, 30.0
+    t = np.linspace(0, 3 * 2 * np.pi / omega, 193)
+    fast = simulate_sinusoid(model, omega, amplitude, t)
+    slow = simulate_sinusoid(model, omega, amplitude, t, backend="control")
+    for name in ("p", "v_tilde", "v", "a"):
+        scale = np.max(np.abs(slow.outputs[name]))
+        assert_allclose(fast.outputs[name], slow.outputs[name], rtol=0,
+                        atol=2e-5 * scale)
+    assert slow.state_labels == ["v_tilde", "p"]
+
+
+# -- the simulated frequency response: accuracy ------------------------------
+
+@pytest.mark.parametrize("backend, delay", [
+    ("fast", 0.0), ("fast", 0.3), ("control", 0.0),
+    pytest.param("control", 0.3, marks=pytest.mark.slow)])
+def test_linear_regime_matches_transfer_function(backend, delay):
+    model = default_model(actuation_delay=delay)
+    omega = HZ * np.array([0.05, 0.2, 0.45])
+    if backend == "control":
+        omega = omega[1:]
+    # The convergence test needs rtol above ~1000 times the integrator's
+    # noise: ~1e-14 for the fast backend, the solver's rtol (1e-10) for control.
+    resp = simulated_frequency_response(model, omega, 2.0, backend=backend,
+                                        rtol=1e-9 if backend == "fast" else 1e-7,
+                                        pade_order=8)
+    assert resp.converged.all()
+    assert_allclose(resp.complex, model.linear_frequency_response(omega),
+                    rtol=1e-6, atol=0)
+    assert np.all(resp.thd < 1e-6)
+
+
+ACCURACY_CASES = [
+    ("accel only", default_model(accel=True), 0.2, 20.0),
+    ("accel only, low frequency", default_model(accel=True), 0.05, 150.0),
+    ("speed only", default_model(velocity=True), 0.1, 40.0),
+    ("speed only, high frequency", default_model(velocity=True), 0.4, 12.0),
+    ("both", BOTH, 0.15, 30.0),
+    ("both, high frequency", BOTH, 0.4, 20.0),
+    ("asymmetric both", CarFollowingModel(1, 2, 1, accel_limits=(-4, 1),
+                                          velocity_limits=(-18, 2)), 0.1, 20.0),
+    ("asymmetric accel", CarFollowingModel(1, 2, 1, accel_limits=(-2, 1)), 0.2, 10.0),
+]
+DELAY_CASES = [
+    ("both, delay 0.3 s", default_model(accel=True, velocity=True,
+                                        actuation_delay=0.3), 0.3, 20.0),
+    ("accel only, delay 0.2 s", default_model(accel=True, actuation_delay=0.2),
+     0.2, 20.0),
+]
+
+
+def _fast_against_control(model, frequency, amplitude, **control_options):
+    """F of both backends; control starts on the fast steady state (it must
+    then confirm it: it runs until its own convergence test passes)."""
+    omega = HZ * frequency
+    fast = simulated_frequency_response(model, omega, amplitude, rtol=1e-8)
+    assert fast.converged.all()
+    slow = simulated_frequency_response(
+        model, omega, amplitude, backend="control", rtol=1e-6,
+        initial_state=fast.final_state, accel_history=fast.final_accel_history,
+        **control_options)
+    assert slow.converged.all()
+    return fast, slow
+
+
+@pytest.mark.parametrize("name, model, frequency, amplitude", ACCURACY_CASES,
+                         ids=[c[0] for c in ACCURACY_CASES])
+def test_fast_matches_control_backend(name, model, frequency, amplitude):
+    fast, slow = _fast_against_control(model, frequency, amplitude)
+    assert_allclose(fast.magnitude, slow.magnitude, rtol=1e-4, atol=0)
+    assert np.all(np.abs(np.angle(fast.complex / slow.complex)) <= 1e-3)
+    # Saturation mattered: the response is far from linear.
+    linear = np.abs(model.linear_frequency_response(HZ * frequency))
+    assert np.all(np.abs(fast.magnitude - linear) > 0.01 * linear)
+    assert np.all(fast.thd > 1e-3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, model, frequency, amplitude", DELAY_CASES,
+                         ids=[c[0] for c in DELAY_CASES])
+def test_exact_delay_matches_pade_in_steady_state(name, model, frequency, amplitude):
+    """The Padé-6 loop and the exact delay agree in the periodic steady state.
+
+    What remains is the transient: the Padé block passes a jump of ``a_cmd``
+    (the leader starts with a jump of its speed) through at once, the exact
+    delay only after ``delay`` seconds; see the next test.
+    """
+    fast, slow = _fast_against_control(model, frequency, amplitude, pade_order=6,
+                                       solver_options={"rtol": 1e-9, "atol": 1e-9})
+    assert_allclose(fast.magnitude, slow.magnitude, rtol=1e-4, atol=0)
+    assert np.all(np.abs(np.angle(fast.complex / slow.complex)) <= 1e-3)
+
+
+def test_pade_transient_differs_from_exact_delay():
+    model = default_model(actuation_delay=0.3)
+    t = np.linspace(0, 0.6, 61)
+    fast = simulate_sinusoid(model, 1.0, 1.0, t)
+    pade = simulate_sinusoid(model, 1.0, 1.0, t, backend="control", pade_order=6)
+    a_fast, a_pade = fast.outputs["a"], pade.outputs["a"]
+    # Exact delay: nothing arrives before 0.3 s (rest history).
+    assert np.all(a_fast[t < 0.3 - 1e-9] == 0)
+    # Padé: its feed-through passes the initial jump at once.
+    assert abs(a_pade[0]) > 1.0
+    assert_allclose(fast.outputs["a_cmd"][0], pade.outputs["a_cmd"][0], rtol=1e-12,
+                    atol=0)
+
+
+# -- convergence, and the misjudged example ---------------------------------
+
+def test_misjudged_example_has_no_periodic_steady_state_quick():
+    model, amplitude = misjudged_model(), misjudged_amplitude()
+    resp = simulated_frequency_response(model, HZ * 0.02, amplitude, max_periods=60)
+    assert not resp.converged[0] and np.isnan(resp.complex[0])
+    assert resp.kind[0] == "not settled" and resp.periods[0] == 60
+    assert np.isnan(resp.thd[0])
+
+
+@pytest.mark.slow
+def test_misjudged_example_not_settled_over_the_default_budget():
+    """NOTES.md 6: over hundreds of periods the first harmonic keeps cycling.
+
+    (The exact orbits there are neutral, avsat.orbits: nearby motions
+    neither decay nor grow.)
+    """
+    model, amplitude = misjudged_model(), misjudged_amplitude()
+    resp = simulated_frequency_response(model, HZ * 0.02, amplitude)
+    assert resp.kind[0] == "not settled" and resp.periods[0] == 400
+    assert not resp.converged[0] and np.isnan(resp.complex[0])
+    assert resp.change[0] > 1.0          # still moving by O(1) per period
+
+
+def test_extra_arrays_and_shapes():
+    omega = HZ * np.array([0.2, 0.3])
+    amplitude = np.array([2.0, 25.0])
+    resp = simulated_frequency_response(BOTH, omega, amplitude)
+    assert resp.method == "simulation" and resp.shape == (2, 2)
+    for name in ("kind", "subharmonic_order", "thd", "periods", "dc_offset",
+                 "change", "final_accel_history"):
+        assert getattr(resp, name).shape == (2, 2), name
+        assert name in resp.extra
+    assert resp.final_state.shape == (2, 2, 2)
+    assert resp.converged.all() and np.all(resp.subharmonic_order == 1)
+    assert np.all(resp.kind == "periodic")
+    assert np.all(resp.periods >= 4)
+    # Small amplitude: linear. Large: saturated, with distortion.
+    assert_allclose(resp.complex[0], BOTH.linear_frequency_response(omega),
+                    rtol=1e-4, atol=0)
+    assert np.all(resp.thd[1] > 0.01) and np.all(resp.thd[0] < 1e-4)
+    assert np.all(resp.magnitude[1] < np.abs(BOTH.linear_frequency_response(omega)))
+
+
+def test_asymmetric_limits_give_a_dc_offset():
+    model = CarFollowingModel(1, 2, 1, accel_limits=(-4, 1), velocity_limits=(-18, 2))
+    resp = simulated_frequency_response(model, HZ * 0.1, 20.0)
+    assert resp.converged[0]
+    assert abs(resp.dc_offset[0]) > 0.01 * resp.magnitude[0] * 20.0
+
+
+def test_point_does_not_depend_on_its_grid():
+    """Each point is its own run: a grid and a single point agree bit for bit."""
+    omega = HZ * np.array([0.3, 0.45])
+    grid = simulated_frequency_response(BOTH, omega, [5.0, 20.0])
+    alone = simulated_frequency_response(BOTH, omega[1], 20.0)
+    assert grid.complex[1, 1] == alone.complex[0]
+    assert grid.periods[1, 1] == alone.periods[0]
+
+
+def test_process_pool_equals_serial_bit_for_bit():
+    omega = HZ * np.array([0.25, 0.4])
+    amplitude = np.array([3.0, 20.0])
+    serial = simulated_frequency_response(BOTH, omega, amplitude)
+    with ProcessPoolExecutor(2) as pool:
+        pooled = simulated_frequency_response(BOTH, omega, amplitude, executor=pool,
+                                              chunk_size=2)
+    assert_array_equal(serial.complex, pooled.complex)
+    assert_array_equal(serial.thd, pooled.thd)
+    assert_array_equal(serial.periods, pooled.periods)
+    assert_array_equal(serial.final_state, pooled.final_state)
+
+
+def test_progress_counts_cases_on_stderr(capsys):
+    simulated_frequency_response(BOTH, HZ * np.array([0.2, 0.3]), 5.0, progress=True)
+    err = capsys.readouterr().err
+    assert "avsat: simulated 2/2 cases" in err
+    simulated_frequency_response(BOTH, HZ * np.array([0.2, 0.3]), 5.0)
+    assert capsys.readouterr().err == ""
+
+
+# -- coexisting solutions and the jump resonance ----------------------------
+
+def test_candidates_find_both_coexisting_stable_steady_states():
+    model, omega, amplitude = jump_resonance()
+    predicted = oscillation_candidates(model, omega, amplitude)
+    assert [c.stable for c in predicted] == [True, False, True]
+    resp = simulated_frequency_response(model, omega, amplitude,
+                                        initial_state="candidates")
+    assert resp.multivalued[0]
+    states = resp.candidates[0]
+    assert len(states) == 2
+    assert all(isinstance(s, SimulatedSteadyState) for s in states)
+    small, large = sorted(states, key=lambda s: s.magnitude)
+    assert small.from_rest and not large.from_rest
+    assert 0 in small.candidates and 2 in large.candidates
+    # The unstable middle candidate leaves its orbit for one of the others.
+    assert 1 in small.candidates + large.candidates
+    # Small one: linear (no limit reached); large one: near the IDF's.
+    assert_allclose(small.response, model.linear_frequency_response(omega),
+                    rtol=1e-4, atol=0)
+    assert abs(large.magnitude - predicted[2].magnitude) < 0.02
+    # The main value is the one from rest.
+    assert resp.complex[0] == small.response
+
+
+def test_candidates_on_a_linear_model_are_the_linear_steady_state():
+    model = default_model()
+    omega = HZ * 0.2
+    resp = simulated_frequency_response(model, omega, 1.0, initial_state="candidates")
+    (state,) = resp.candidates[0]
+    assert state.from_rest and state.candidates == (0,)
+    assert_allclose(state.response, model.linear_frequency_response(omega),
+                    rtol=1e-5, atol=0)
+    assert not resp.multivalued[0]
+
+
+def test_sweeps_up_and_down_show_hysteresis():
+    model, omega, amplitude = jump_resonance()
+    frequencies = HZ * np.array([0.08, 0.09, 0.1, 0.105, 0.11, 0.12])
+    up = frequency_sweep(model, frequencies, amplitude, "up")
+    down = frequency_sweep(model, frequencies, amplitude, "down")
+    assert up.direction == "up" and down.direction == "down"
+    assert up.converged.all() and down.converged.all()
+    # Outside the coexistence band the branches agree ...
+    agree = [0, 4, 5]
+    assert_allclose(up.complex[agree], down.complex[agree], rtol=1e-3, atol=0)
+    # ... inside it the upward sweep stays on the small branch, the downward
+    # one on the large branch.
+    jump = 2
+    assert down.magnitude[jump] - up.magnitude[jump] > 0.3
+    assert_allclose(up.magnitude[jump], abs(model.linear_frequency_response(omega)),
+                    rtol=1e-3, atol=0)

@@ -1,0 +1,113 @@
+"""Tests of avsat.steady_state: per-period harmonics and the steady-state verdict."""
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from avsat.steady_state import (
+    DIVERGED,
+    NOT_SETTLED,
+    PERIODIC,
+    RUNNING,
+    SUBHARMONIC,
+    PeriodSums,
+    SteadyStateMonitor,
+    response_from_sums,
+)
+
+N = 64
+
+
+def _window(signal):
+    """Summary of one period of samples of signal(phase) (p, v_tilde, a_cmd)."""
+    sums = PeriodSums(1, N)
+    for j in range(N):
+        phase = 2 * np.pi * j / N
+        p, v, a = signal(phase)
+        sums.add(j, np.array([p]), np.array([v]), np.array([a]))
+    return sums.summary()
+
+
+def test_harmonics_of_sampled_sinusoids_are_exact():
+    summary = _window(lambda x: (2.0 + 3 * np.sin(x + 0.4) + 0.5 * np.sin(3 * x),
+                                 -1.0 + 4 * np.cos(x), 7 * np.sin(x - 1.0)))
+    assert_allclose(summary["p_harmonic"], 3 * np.exp(0.4j), rtol=1e-13, atol=0)
+    assert_allclose(summary["p_mean"], 2.0, rtol=1e-13, atol=0)
+    assert_allclose(summary["v_harmonic"], 4j, rtol=1e-13, atol=0)
+    assert_allclose(summary["v_mean"], -1.0, rtol=1e-13, atol=0)
+    assert_allclose(summary["a_harmonic"], 7 * np.exp(-1j), rtol=1e-13, atol=0)
+    response, thd = response_from_sums(summary, 1.5)
+    assert_allclose(response, 2 * np.exp(0.4j), rtol=1e-13, atol=0)
+    assert_allclose(thd, 0.5 / 3, rtol=1e-10, atol=0)
+
+
+def test_incomplete_period_is_an_error():
+    sums = PeriodSums(1, 4)
+    sums.add(0, np.zeros(1), np.zeros(1), np.zeros(1))
+    with pytest.raises(RuntimeError, match="incomplete"):
+        sums.summary()
+
+
+def _summary(p1, p0=0.0, v1=1.0 + 0j, v0=0.0):
+    return {"p_harmonic": np.array([complex(p1)]), "p_mean": np.array([p0]),
+            "v_harmonic": np.array([complex(v1)]), "v_mean": np.array([v0]),
+            "a_harmonic": np.array([0j]), "a_mean": np.array([0.0]),
+            "p_power": np.array([abs(p1) ** 2 / 2 + p0**2])}
+
+
+def _run(sequence, *, rtol=1e-5, periods=200):
+    """Feed a sequence of summaries; returns (status, order, periods seen)."""
+    monitor = SteadyStateMonitor(np.array([1.0]), np.array([1.0]), rtol=rtol)
+    for k in range(periods):
+        if monitor.update(sequence(k))[0]:
+            break
+    else:
+        monitor.give_up()
+    return int(monitor.status[0]), int(monitor.order[0]), monitor.periods
+
+
+@pytest.mark.parametrize("name, sequence, status, order", [
+    ("geometric decay", lambda k: _summary(1 + 0.5j + 0.3 * 0.6**k), PERIODIC, 1),
+    ("exact from the start", lambda k: _summary(0.8 - 0.1j), PERIODIC, 1),
+    ("period two", lambda k: _summary(1 + 0.2 * (-1) ** k + 0.1 * 0.5**k),
+     SUBHARMONIC, 2),
+    ("period three", lambda k: _summary(1 + 0.3 * np.exp(2j * np.pi * k / 3)),
+     SUBHARMONIC, 3),
+    ("quasi-periodic", lambda k: _summary(1 + 0.3 * np.exp(1j * np.sqrt(2) * k)),
+     NOT_SETTLED, 0),
+    ("slow drift of the mean of v_tilde (windup)",
+     lambda k: _summary(1.0, v0=1e-3 * k), NOT_SETTLED, 0),
+    ("slow drift of the mean of p", lambda k: _summary(1.0, p0=1e-4 * k),
+     NOT_SETTLED, 0),
+    ("growth", lambda k: _summary(1.3**k), DIVERGED, 0),
+    ("NaN", lambda k: _summary(np.nan if k > 1 else 1.0 + 0.1 * k), DIVERGED, 0),
+])
+def test_monitor_classifies(name, sequence, status, order):
+    got_status, got_order, _ = _run(sequence)
+    assert (got_status, got_order) == (status, order), name
+
+
+def test_slow_contraction_is_not_accepted_early():
+    """A change below rtol per period is not enough when contraction is slow."""
+    rho = 0.995
+    status, _, periods = _run(lambda k: _summary(1 + 1e-4 * rho**k), rtol=1e-5,
+                              periods=2000)
+    assert status == PERIODIC
+    # The distance to the limit, 1e-4 rho^k, is below rtol when it stops,
+    # although the change per period, 1e-4 rho^k (1 - rho) <= 5e-7, was below
+    # rtol from the start.
+    assert 1e-4 * rho**periods <= 1e-5 * (1 + 1e-9)
+    assert periods > 400
+
+
+def test_monitor_select_and_running_state():
+    monitor = SteadyStateMonitor(np.ones(3), np.ones(3), rtol=1e-5)
+    both = {key: np.concatenate([value, value, value])
+            for key, value in _summary(1.0).items()}
+    monitor.update(both)
+    assert np.all(monitor.status == RUNNING)
+    monitor.select(np.array([0, 2]))
+    assert monitor.status.shape == (2,)
+    for _ in range(5):
+        decided = monitor.update({key: value[:2] for key, value in both.items()})
+    assert decided.all() and np.all(monitor.status == PERIODIC)
