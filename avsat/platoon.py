@@ -252,7 +252,15 @@ class Platoon:
         return np.cumprod(factors, axis=0)
 
     def simulate(self, omega, amplitude, timepts=None, **options):
-        """Time response of the string from rest (`avsat.platoon_sim.simulate_platoon`)."""
+        """Time response of the string from rest (`avsat.platoon_sim.simulate_platoon`).
+
+        Examples
+        --------
+        >>> from avsat.scenarios import default_model
+        >>> resp = Platoon([default_model()] * 2).simulate(1.0, 1.0, periods=1)
+        >>> resp.output_labels[:3]
+        ['p[1]', 'v[1]', 'a_cmd[1]']
+        """
         from .platoon_sim import simulate_platoon
 
         return simulate_platoon(self, omega, amplitude, timepts, **options)

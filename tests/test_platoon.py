@@ -281,6 +281,11 @@ def test_bad_models(models, message):
     (dict(method="df_approx"), ValueError, "undefined for vehicle 1"),
     (dict(max_branches=0), ValueError, "max_branches must be an integer >= 1"),
     (dict(bogus=1), TypeError, "bogus"),
+    (dict(method="simulation", bogus=1), TypeError, "bogus"),
+    (dict(method="simulation", amplitude=0.0), ValueError, "> 0"),
+    (dict(method="simulation", rtol=2.0), ValueError, "rtol must be in"),
+    (dict(method="simulation", max_periods=3), ValueError, "max_periods"),
+    (dict(method="simulation", steps_per_period=4), ValueError, "steps_per_period"),
 ])
 def test_bad_profile_arguments(kwargs, error, message):
     args = dict(omega=[0.5, 1.0], amplitude=1.0)
