@@ -26,6 +26,7 @@ polynomials; the step obeys ``h <= delay / 3`` for every delayed vehicle.
 """
 
 import math
+import os
 
 import control as ct
 import numpy as np
@@ -543,7 +544,9 @@ def simulated_profile(platoon, omega, leader, *, executor=None, chunk_size=None,
     omega, leader : ndarray
         Frequencies [rad/s] and leader amplitudes R [m] (> 0), aligned 1-D.
     executor, chunk_size
-        See `Platoon.amplitude_profile`.
+        See `Platoon.amplitude_profile`. With an executor the default is one
+        chunk per worker (``executor._max_workers``, else the CPU count): a
+        batch costs about as much as its slowest case, whatever its size.
     rtol : float, optional
         Relative tolerance of the settled harmonics (default 1e-5).
     max_periods : int, optional
@@ -577,6 +580,11 @@ def simulated_profile(platoon, omega, leader, *, executor=None, chunk_size=None,
     if np.any(leader <= 0):
         raise ValueError("amplitude must be > 0 [m] for method='simulation'")
     settings = _settings(platoon.models, **options)
+    if executor is not None and chunk_size is None:
+        # One chunk per worker: a batch costs about as much as its slowest
+        # case (per-step overhead), so more chunks would repeat that cost.
+        workers = getattr(executor, "_max_workers", None) or os.cpu_count() or 1
+        chunk_size = max(1, -(-omega.size // workers))
     points = map_chunks(_steady_state_chunk, [omega, leader], executor=executor,
                         chunk_size=chunk_size, args=(platoon.models, settings))
     columns = {key: np.stack([point[i] for point in points], axis=1)
