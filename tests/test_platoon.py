@@ -329,3 +329,18 @@ def test_cli_platoon_rejects_unknown_scenario(capsys):
     with pytest.raises(SystemExit):
         main(["platoon", "convoy"])
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_generic_method_path_equals_the_vectorised_one():
+    # methods without a vectorised path go through frequency_response per omega
+    from avsat.platoon import _generic_solutions, _vehicle_solutions
+
+    platoon, omega, amplitude = mixed_platoon(num=5)
+    for method in ("idf", "didf", "linear"):
+        fast = _vehicle_solutions(platoon[1], omega, amplitude, method, {})
+        slow = _generic_solutions(platoon[1], omega, amplitude, method, {})
+        for (a, reason_a), (b, reason_b) in zip(fast, slow, strict=True):
+            assert reason_a == reason_b
+            assert [s.response for s in a] == [s.response for s in b]
+            assert_allclose([s.accel_amplitude for s in a],
+                            [s.accel_amplitude for s in b], rtol=1e-14, atol=0)
