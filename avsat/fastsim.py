@@ -27,8 +27,13 @@ Actuation delay
     The exact delay is simulated with a history buffer of ``a_cmd`` on the
     time grid. The delayed command at a stage time is the cubic Lagrange
     interpolant of the four nearest grid values (fourth order where ``a_cmd``
-    is smooth). This needs ``h <= delay / 3`` (so that the interpolation never
-    reaches the step being taken), which `steps_per_period` enforces. Before
+    is smooth). This needs ``h <= delay / 5`` (so that no interpolation, the
+    one-sided ones below included, reaches the step being taken), which
+    `steps_per_period` enforces. ``a_cmd`` has kinks where the speed
+    saturation switches, and at ``t = delay`` (where the jump below arrives);
+    each such time is remembered, interpolation does not
+    reach across it (a one-sided cubic instead), and the step in which it
+    arrives on the acceleration path is split there. Before
     ``t = 0`` the command is the sinusoid ``Im(H exp(j omega t))`` of the
     history phasor H (0, i.e. rest, by default), evaluated exactly. The
     command generally jumps at ``t = 0`` (the leader's speed starts there),
@@ -50,8 +55,11 @@ __all__ = ["BatchIntegrator", "phase_table", "steps_per_period"]
 DEFAULT_STEPS_PER_PERIOD = 256
 #: Default largest step, as a fraction of the fastest linear time constant.
 DEFAULT_STEP_FRACTION = 0.2
-#: Largest step over the actuation delay: the interpolation must not reach ahead.
-DELAY_STEPS = 3
+#: Largest step over the actuation delay: no interpolation, one-sided ones at
+#: kinks included, may reach ahead of the step being taken.
+DELAY_STEPS = 5
+#: Kinks of a_cmd remembered per case until their delayed copy has passed.
+KINK_SLOTS = 12
 
 
 def phase_table(n_steps):
@@ -89,7 +97,8 @@ def _ladder(count):
 def steps_per_period(model, omega, *, minimum=None, max_step=None):
     """Steps per leader period for each frequency, as used by the fast backend.
 
-    ``N = max(minimum, T / max_step, DELAY_STEPS T / delay)`` with
+    ``N = max(minimum, T / max_step, DELAY_STEPS T / delay)`` (DELAY_STEPS =
+    5) with
     ``T = 2 pi / omega``, rounded up onto a fixed ladder of values.
 
     Parameters
@@ -146,10 +155,12 @@ def _cubic_root(values):
     ``values[:, 0]`` and ``values[:, 3]`` have opposite signs. Newton's
     method from the secant estimate, kept inside the bracket.
     """
-    coef = [sum(_CUBIC_FROM_THIRDS[i, j] * values[:, j] for j in range(4))
+    y0, y1, y2, y3 = values[:, 0], values[:, 1], values[:, 2], values[:, 3]
+    m = _CUBIC_FROM_THIRDS
+    coef = [m[i, 0] * y0 + m[i, 1] * y1 + m[i, 2] * y2 + m[i, 3] * y3
             for i in range(4)]
-    theta = values[:, 0] / (values[:, 0] - values[:, 3])
-    for _ in range(6):
+    theta = y0 / (y0 - y3)
+    for _ in range(4):
         poly = coef[0] + theta * (coef[1] + theta * (coef[2] + theta * coef[3]))
         slope = coef[1] + theta * (2 * coef[2] + theta * 3 * coef[3])
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -225,6 +236,12 @@ class BatchIntegrator:
             for block in model.blocks if isinstance(block.function, Saturation)
             for bound in (block.function.lower, block.function.upper)
             if math.isfinite(bound)]
+        # Switches of a saturation feeding the controller put kinks in a_cmd.
+        producer = next(b for b in model.blocks if b.output == "a_cmd")
+        feeds = {block.inputs[0] for block in model.blocks
+                 if isinstance(block.function, Saturation)
+                 and block.output in producer.inputs}
+        self._kink_source = [name in feeds for name, _ in self._switches]
         self.delay = float(model.actuation_delay)
         if self.delay > 0:
             history = self._per_case(accel_history, 0.0, dtype=complex)
@@ -266,6 +283,14 @@ class BatchIntegrator:
         self._onset_step = np.floor(self._lag).astype(np.int64)
         self._onset_theta = self._lag - self._onset_step
         self._history = history
+        # Positions (in steps) where a_cmd has a kink, and where its second
+        # derivative jumps (a "bend"): a kink of a_cmd reaches a, hence v~'s
+        # derivative, one delay later. The jump of a at t = delay is the first
+        # kink.
+        self._kinks = np.full((self.size, KINK_SLOTS), np.nan)
+        self._bends = np.full((self.size, KINK_SLOTS), np.nan)
+        self._kinks[:, 0] = self._lag
+        self._bends[:, 0] = 2 * self._lag
         self._ring = int(np.max(np.ceil(self._lag))) + DELAY_STEPS + 1
         self._rows = np.arange(self.size)
         self._buffer = np.empty((self.size, self._ring))
@@ -292,22 +317,85 @@ class BatchIntegrator:
 
         return _one_sided(position, value, self._history[rows], self.n_steps, fetch)
 
+    def _one_sided_cubic(self, rows, position, reference, breaks):
+        """The cubic on the `reference` side of the break nearest `position`.
+
+        Returns ``(hit, value, origin)``: the rows whose usual stencil has a
+        break strictly inside, the one-sided value there, and its first node.
+        """
+        base = np.floor(position)[:, None]
+        inside = (breaks > base - 1) & (breaks < base + 2)
+        hit = inside.any(axis=1)
+        if not hit.any():
+            return hit, None, None
+        distance = np.where(inside, np.abs(breaks - position[:, None]), np.inf)
+        nearest = breaks[np.arange(breaks.shape[0]), np.argmin(distance, axis=1)]
+        nearest = np.where(hit, nearest, 0.0)
+        origin = np.where(reference < nearest, np.floor(nearest) - 3, np.ceil(nearest))
+        x = position - origin
+        weights = (-(x - 1) * (x - 2) * (x - 3) / 6, x * (x - 2) * (x - 3) / 2,
+                   -x * (x - 1) * (x - 3) / 2, x * (x - 1) * (x - 2) / 6)
+        start = origin.astype(np.int64)
+        value = 0.0
+        for node, weight in enumerate(weights):
+            value = value + weight * self._buffer[rows, (start + node) % self._ring]
+        return hit, value, origin
+
+    def _across_kinks(self, rows, position, reference, value):
+        """Interpolate a_cmd without reaching across its kinks and bends.
+
+        The side is that of `reference` (the middle of the piece being
+        integrated, or the position itself). A kink always wins; a bend is
+        avoided only where its one-sided stencil holds no kink (with a kink
+        and a bend within three steps, that stencil is second order).
+        """
+        kinks = self._kinks[rows]
+        hit, side, _ = self._one_sided_cubic(rows, position, reference, kinks)
+        if hit.any():
+            value = np.where(hit, side, value)
+        bent, side, origin = self._one_sided_cubic(rows, position, reference,
+                                                   self._bends[rows])
+        if bent.any():
+            clash = ((kinks > origin[:, None]) & (kinks < origin[:, None] + 3)).any(
+                axis=1)
+            value = np.where(bent & ~hit & ~clash, side, value)
+        return value
+
     def _delayed_stage(self, stage, k):
         value = self._interpolate_history(
             self._rows, k + self._delay_base[stage], self._delay_weights[stage])
-        return self._near_start(self._rows, k + stage / 2 - self._lag, value)
+        position = k + stage / 2 - self._lag
+        if self._live_kinks:
+            value = self._across_kinks(self._rows, position, position, value)
+        return self._near_start(self._rows, position, value)
 
-    def _delayed_at(self, rows, k, theta, side=None):
+    def _delayed_at(self, rows, k, theta, reference=None):
         position = (k + theta) - self._lag[rows]
-        if side is not None:
+        if reference is None:
+            reference = position
+        else:
             # A piece ending or starting at the delay onset sees only its own
             # side of the jump, whatever the rounding of its end points.
-            position = np.where(side < 0, np.minimum(position, -1e-300),
-                                np.where(side > 0, np.maximum(position, 0.0), position))
+            position = np.where(reference < 0, np.minimum(position, -1e-300),
+                                np.maximum(position, 0.0))
         base = np.floor(position)
         value = self._interpolate_history(rows, base.astype(np.int64),
                                           _lagrange_weights(position - base))
+        if self._live_kinks:
+            value = self._across_kinks(rows, position, reference, value)
         return self._near_start(rows, position, value)
+
+    @property
+    def _live_kinks(self):
+        return self.delay > 0
+
+    def _remember_kinks(self, rows, positions):
+        """Store a kink of a_cmd (position in steps) and its bend a delay later."""
+        for row, position in zip(rows, positions, strict=True):
+            for slots, value in ((self._kinks[row], position),
+                                 (self._bends[row], position + self._lag[row])):
+                free = np.flatnonzero(np.isnan(slots))
+                slots[free[0] if free.size else int(np.argmin(slots))] = value
 
     # -- right-hand side -----------------------------------------------------
     def _evaluate_grid(self, half_step, v_tilde, p, delayed):
@@ -317,11 +405,12 @@ class BatchIntegrator:
                                    self.amplitude * self.omega * self._cos[j],
                                    v_tilde, p, a_cmd_delayed=delayed)
 
-    def _evaluate_rows(self, rows, k, theta, v_tilde, p, side=None):
+    def _evaluate_rows(self, rows, k, theta, v_tilde, p, reference=None):
         """model.evaluate for some cases at ``t = (k + theta) step``."""
         angle = (2 * np.pi / self.n_steps) * ((k % self.n_steps) + theta)
         amplitude = self.amplitude[rows]
-        delayed = self._delayed_at(rows, k, theta, side) if self.delay > 0 else None
+        delayed = (self._delayed_at(rows, k, theta, reference) if self.delay > 0
+                   else None)
         return self.model.evaluate(amplitude * np.sin(angle),
                                    amplitude * self.omega[rows] * np.cos(angle),
                                    v_tilde, p, a_cmd_delayed=delayed)
@@ -370,10 +459,21 @@ class BatchIntegrator:
         crossed = [(first[name] > bound) != (last[name] > bound)
                    for name, bound in self._switches]
         onset = np.zeros(self.size, dtype=bool)
+        arrivals = np.ones((self.size, 0))
         if self.delay > 0:
             onset = ((self._onset_step == k) & (self._onset_theta > _MIN_PIECE)
                      & (self._onset_theta < 1 - _MIN_PIECE))
-        rows = np.flatnonzero(np.logical_or.reduce([onset, *crossed]))
+        if self._live_kinks:
+            # Forget kinks whose delayed copy is past every stencil.
+            horizon = (k - self._lag - DELAY_STEPS - 2)[:, None]
+            self._kinks[self._kinks < horizon] = np.nan
+            self._bends[self._bends < horizon] = np.nan
+            arrivals = (np.concatenate([self._kinks, self._bends], axis=1)
+                        + (self._lag - k)[:, None])
+            arrivals = np.where((arrivals > _MIN_PIECE) & (arrivals < 1 - _MIN_PIECE),
+                                arrivals, 1.0)
+        arriving = (arrivals < 1).any(axis=1)
+        rows = np.flatnonzero(np.logical_or.reduce([onset, arriving, *crossed]))
         if rows.size == 0:
             return
         self.splits += rows.size
@@ -381,38 +481,63 @@ class BatchIntegrator:
         ends = [(v0[rows], last["v_tilde"][rows], first["d_v_tilde"][rows],
                  last["d_v_tilde"][rows]),
                 (p0[rows], last["p"][rows], first["d_p"][rows], last["d_p"][rows])]
-        inner = []
-        for theta in (1 / 3, 2 / 3):
-            v, p = (hermite(theta, h, *end) for end in ends)
-            inner.append(self._evaluate_rows(rows, k, theta, v, p))
-        cuts = np.ones((rows.size, len(self._switches) + 1))
-        for column, ((name, bound), mask) in enumerate(
-                zip(self._switches, crossed, strict=True)):
-            values = np.stack([first[name][rows], inner[0][name], inner[1][name],
-                               last[name][rows]], axis=1) - bound
+        # The signals at theta = 1/3 and 2/3 from the dense output, in one call.
+        both = np.concatenate([rows, rows])
+        thirds = np.repeat([1 / 3, 2 / 3], rows.size)
+        v, p = (hermite(thirds, np.concatenate([h, h]),
+                        *(np.concatenate([e, e]) for e in end)) for end in ends)
+        inner = self._evaluate_rows(both, k, thirds, v, p)
+        cuts = np.ones((rows.size, len(self._switches) + 1 + arrivals.shape[1]))
+        # One root solve for every (case, limit) pair that was crossed.
+        pairs = [(column, np.flatnonzero(mask[rows]))
+                 for column, mask in enumerate(crossed)]
+        pairs = [(column, at) for column, at in pairs if at.size]
+        if pairs:
+            values = np.concatenate([
+                np.stack([first[name][rows[at]], inner[name][at],
+                          inner[name][rows.size + at], last[name][rows[at]]],
+                         axis=1) - bound
+                for (name, bound), (column, at) in
+                ((self._switches[column], (column, at)) for column, at in pairs)])
             theta = _cubic_root(values)
-            usable = mask[rows] & (theta > _MIN_PIECE) & (theta < 1 - _MIN_PIECE)
-            cuts[:, column] = np.where(usable, theta, 1.0)
+            usable = (theta > _MIN_PIECE) & (theta < 1 - _MIN_PIECE)
+            start = 0
+            for column, at in pairs:
+                piece = slice(start, start + at.size)
+                cuts[at, column] = np.where(usable[piece], theta[piece], 1.0)
+                if self._live_kinks and self._kink_source[column]:
+                    good = usable[piece]
+                    self._remember_kinks(rows[at][good], k + theta[piece][good])
+                start += at.size
         if self.delay > 0:
-            cuts[:, -1] = np.where(onset[rows], self._onset_theta[rows], 1.0)
+            column = len(self._switches)
+            cuts[:, column] = np.where(onset[rows], self._onset_theta[rows], 1.0)
+            cuts[:, column + 1:] = arrivals[rows]
         cuts = np.sort(cuts, axis=1)
         edge = np.ones((rows.size, 1))
         pieces = np.concatenate([0 * edge, cuts, edge], axis=1)
         used = int(np.max(np.sum(cuts < 1.0, axis=1))) + 1
         v, p = v0[rows], p0[rows]
+        # The first piece starts at the grid point: its first stage is `first`.
+        start = {key: value[rows] for key, value in first.items()}
         for i in range(used):
             v, p = self._substep(rows, k, pieces[:, i], pieces[:, i + 1] - pieces[:, i],
-                                 v, p)
+                                 v, p, start)
+            start = None
         self.v_tilde[rows], self.p[rows] = v, p
         self._resample(rows)
 
-    def _substep(self, rows, k, start, length, v, p):
-        """RK4 over ``[start, start + length]`` steps of step k, for some cases."""
+    def _substep(self, rows, k, start, length, v, p, s1=None):
+        """RK4 over ``[start, start + length]`` steps of step k, for some cases.
+
+        `s1`, if given, is the first stage (the signals at `start`).
+        """
         h = length * self.step[rows]
         half = 0.5 * h
         mid = start + 0.5 * length
-        side = np.sign(k + mid - self._lag[rows]) if self.delay > 0 else None
-        s1 = self._evaluate_rows(rows, k, start, v, p, side)
+        side = (k + mid) - self._lag[rows] if self.delay > 0 else None
+        if s1 is None:
+            s1 = self._evaluate_rows(rows, k, start, v, p, side)
         dv1, dp1 = s1["d_v_tilde"], s1["d_p"]
         s2 = self._evaluate_rows(rows, k, mid, v + half * dv1, p + half * dp1, side)
         dv2, dp2 = s2["d_v_tilde"], s2["d_p"]
@@ -431,7 +556,10 @@ class BatchIntegrator:
         if self.delay > 0:
             delayed = self._interpolate_history(
                 rows, k + self._delay_base[0][rows], self._delay_weights[0][rows])
-            delayed = self._near_start(rows, k - self._lag[rows], delayed)
+            position = k - self._lag[rows]
+            if self._live_kinks:
+                delayed = self._across_kinks(rows, position, position, delayed)
+            delayed = self._near_start(rows, position, delayed)
         j = (2 * k) % (2 * self.n_steps)
         amplitude = self.amplitude[rows]
         fresh = self.model.evaluate(amplitude * self._sin[j],
@@ -458,6 +586,7 @@ class BatchIntegrator:
             self._onset_step = self._onset_step[keep]
             self._onset_theta = self._onset_theta[keep]
             self._history = self._history[keep]
+            self._kinks, self._bends = self._kinks[keep], self._bends[keep]
             self._delay_base = [base[keep] for base in self._delay_base]
             self._delay_weights = [w[keep] for w in self._delay_weights]
             self._buffer = self._buffer[keep]

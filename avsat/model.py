@@ -267,8 +267,13 @@ class CarFollowingModel:
     @property
     def blocks(self):
         """The static blocks, in evaluation order (tuple of `Block`)."""
+        # Built once: the model is immutable, and batched simulators walk
+        # this table several times per time step.
+        cached = self.__dict__.get("_blocks")
+        if cached is not None:
+            return cached
         k1, k2, k3 = self.k1, self.k2, self.k3
-        return (
+        self._blocks = (
             Block("velocity_saturation", ("v_tilde",), "v",
                   self._velocity_saturation, (1.0,)),
             Block("controller", ("p_lead", "v_lead", "p", "v"), "a_cmd",
@@ -276,6 +281,7 @@ class CarFollowingModel:
             Block("accel_saturation", (self.accel_input,), "a",
                   self._accel_saturation, (1.0,)),
         )
+        return self._blocks
 
     #: Integrators as ``(name, input signal, state/output signal)``.
     integrators = (("speed_integrator", "a", "v_tilde"),

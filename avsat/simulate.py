@@ -9,7 +9,7 @@ from ``t = 0``. Two backends run the same model definition:
     `CarFollowingModel.nonlinear_system`), with steps split at the
     saturations' switching times and the exact actuation delay on a history
     buffer. Each case takes a fixed number N of steps per period of its own
-    leader, ``N = max(steps_per_period, T / max_step, 3 T / delay)`` rounded
+    leader, ``N = max(steps_per_period, T / max_step, 5 T / delay)`` rounded
     up onto a fixed ladder, so a case's result never depends on the other
     cases of its batch.
 ``'control'``
@@ -32,6 +32,7 @@ subharmonic, unsettled and diverging responses are told apart.
 """
 
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -612,6 +613,11 @@ def _run_cases(model, omega, amplitude, v_tilde, p, history, settings, *, execut
         points = map_chunks(_steady_state_chunk, arrays, chunk_size=chunk_size,
                             args=(model, settings, reporter))
     else:
+        if chunk_size is None and settings["backend"] == "fast":
+            # One batch per worker: a batch costs about the same per step
+            # whatever its size, until it is large.
+            workers = getattr(executor, "_max_workers", None) or os.cpu_count() or 1
+            chunk_size = max(1, -(-n // workers))
         pool = _CountingExecutor(executor, reporter) if reporter else executor
         points = map_chunks(_steady_state_chunk, arrays, executor=pool,
                             chunk_size=chunk_size, args=(model, settings))
@@ -798,7 +804,10 @@ def simulated_frequency_response(
         Fan the grid out in chunks (`avsat.parallel.map_chunks`); the result
         equals the serial one bit for bit.
     chunk_size : int, optional
-        Points per chunk.
+        Points per chunk. Default with an executor: one chunk per worker for
+        the fast backend (a batch costs about the same per step whatever its
+        size, until it is large), about four per worker for the control
+        backend.
     progress : bool, optional
         Print the count of cases done to stderr.
 

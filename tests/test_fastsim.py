@@ -90,8 +90,8 @@ def test_case_does_not_depend_on_its_batch():
                               actuation_delay=0.2)
     omega = np.array([0.9, 0.5, 1.3])
     amplitude = np.array([12.0, 30.0, 4.0])
-    alone = _run(model, omega[:1], amplitude[:1], 256, 300)
-    batch = BatchIntegrator(model, omega, amplitude, 256)
+    alone = _run(model, omega[:1], amplitude[:1], 512, 300)
+    batch = BatchIntegrator(model, omega, amplitude, 512)
     for k in range(300):
         if k == 150:
             batch.select(np.array([True, False, True]))
@@ -136,9 +136,26 @@ def test_exact_delay_with_history_starts_on_the_orbit():
     assert worst <= 1e-8 * abs(p_phasor)
 
 
-def test_delay_needs_steps_below_a_third_of_it():
+def test_delay_needs_steps_below_a_fifth_of_it():
     model = default_model(actuation_delay=0.05)
     n = steps_per_period(model, [0.1])[0]
-    assert 2 * np.pi / 0.1 / n <= 0.05 / 3
+    assert 2 * np.pi / 0.1 / n <= 0.05 / DELAY_STEPS
     with pytest.raises(ValueError, match="too few for actuation_delay"):
         BatchIntegrator(model, [0.1], [1.0], n // 2)
+
+
+def test_delay_with_speed_limit_keeps_the_order():
+    """Kinks of a_cmd (speed switches, t = delay) are not interpolated across."""
+    model = CarFollowingModel(1, 2, 1, velocity_limits=(-8, 8), actuation_delay=0.2)
+    omega, amplitude = 2 * np.pi * 0.2, 20.0
+    finals = {}
+    for n in (512, 1024, 2048):
+        run = _run(model, [omega], [amplitude], n, 2 * n)
+        assert run.splits > 4
+        finals[n] = np.array([run.v_tilde[0], run.p[0]])
+    scale = np.max(np.abs(finals[2048]))
+    errors = [np.max(np.abs(finals[n] - finals[2048])) / scale for n in (512, 1024)]
+    # (Without the kink bookkeeping the steady state at 0.1 Hz, R = 40 m, was
+    # off by 3e-5 at 256 steps per period and still by 2e-6 at 2048.)
+    assert errors[0] < 1e-6
+    assert errors[0] / errors[1] > 1000

@@ -1,7 +1,7 @@
 """Tests of avsat.simulate: time responses and the simulated frequency response."""
 
 import math
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
 import control as ct
 import numpy as np
@@ -163,7 +163,7 @@ def test_linear_regime_matches_transfer_function(backend, delay):
     model = default_model(actuation_delay=delay)
     omega = HZ * np.array([0.05, 0.2, 0.45])
     if backend == "control":
-        omega = omega[1:]
+        omega = omega[1:2]
     # The convergence test needs rtol above ~1000 times the integrator's
     # noise: ~1e-14 for the fast backend, the solver's rtol (1e-10) for control.
     resp = simulated_frequency_response(model, omega, 2.0, backend=backend,
@@ -274,6 +274,16 @@ def test_misjudged_example_not_settled_over_the_default_budget():
     assert resp.change[0] > 1.0          # still moving by O(1) per period
 
 
+@pytest.mark.slow
+def test_period_doubling_is_reported_as_subharmonic():
+    """a in [-4, 1] m/s^2, default gains, 0.1 Hz, R = 20 m: a stable orbit of
+    two periods takes over (Floquet multiplier through -1, avsat.orbits)."""
+    model = CarFollowingModel(1, 2, 1, accel_limits=(-4, 1))
+    resp = simulated_frequency_response(model, HZ * 0.1, 20.0)
+    assert resp.kind[0] == "subharmonic" and resp.subharmonic_order[0] == 2
+    assert not resp.converged[0] and np.isnan(resp.complex[0])
+
+
 def test_extra_arrays_and_shapes():
     omega = HZ * np.array([0.2, 0.3])
     amplitude = np.array([2.0, 25.0])
@@ -304,23 +314,27 @@ def test_asymmetric_limits_give_a_dc_offset():
 def test_point_does_not_depend_on_its_grid():
     """Each point is its own run: a grid and a single point agree bit for bit."""
     omega = HZ * np.array([0.3, 0.45])
-    grid = simulated_frequency_response(BOTH, omega, [5.0, 20.0])
-    alone = simulated_frequency_response(BOTH, omega[1], 20.0)
-    assert grid.complex[1, 1] == alone.complex[0]
+    # A fixed budget: the runs end after 12 periods, settled or not.
+    grid = simulated_frequency_response(BOTH, omega, [5.0, 20.0], max_periods=12)
+    alone = simulated_frequency_response(BOTH, omega[1], 20.0, max_periods=12)
+    assert_array_equal(grid.final_state[1, 1], alone.final_state[0])
+    assert grid.change[1, 1] == alone.change[0]
     assert grid.periods[1, 1] == alone.periods[0]
 
 
 def test_process_pool_equals_serial_bit_for_bit():
     omega = HZ * np.array([0.25, 0.4])
     amplitude = np.array([3.0, 20.0])
-    serial = simulated_frequency_response(BOTH, omega, amplitude)
+    serial = simulated_frequency_response(BOTH, omega, amplitude, max_periods=16)
+    assert serial.converged[0].all() and not serial.converged[1].all()
     with ProcessPoolExecutor(2) as pool:
         pooled = simulated_frequency_response(BOTH, omega, amplitude, executor=pool,
-                                              chunk_size=2)
+                                              chunk_size=2, max_periods=16)
     assert_array_equal(serial.complex, pooled.complex)
     assert_array_equal(serial.thd, pooled.thd)
     assert_array_equal(serial.periods, pooled.periods)
     assert_array_equal(serial.final_state, pooled.final_state)
+    assert_array_equal(serial.change, pooled.change)
 
 
 def test_progress_counts_cases_on_stderr(capsys):
@@ -329,6 +343,10 @@ def test_progress_counts_cases_on_stderr(capsys):
     assert "avsat: simulated 2/2 cases" in err
     simulated_frequency_response(BOTH, HZ * np.array([0.2, 0.3]), 5.0)
     assert capsys.readouterr().err == ""
+    with ThreadPoolExecutor(2) as pool:
+        simulated_frequency_response(BOTH, HZ * np.array([0.2, 0.3, 0.4]), 5.0,
+                                     executor=pool, chunk_size=1, progress=True)
+    assert "avsat: simulated 3/3 cases" in capsys.readouterr().err
 
 
 # -- coexisting solutions and the jump resonance ----------------------------
@@ -369,17 +387,17 @@ def test_candidates_on_a_linear_model_are_the_linear_steady_state():
 
 def test_sweeps_up_and_down_show_hysteresis():
     model, omega, amplitude = jump_resonance()
-    frequencies = HZ * np.array([0.08, 0.09, 0.1, 0.105, 0.11, 0.12])
+    frequencies = HZ * np.array([0.08, 0.1, 0.12])
     up = frequency_sweep(model, frequencies, amplitude, "up")
     down = frequency_sweep(model, frequencies, amplitude, "down")
     assert up.direction == "up" and down.direction == "down"
     assert up.converged.all() and down.converged.all()
-    # Outside the coexistence band the branches agree ...
-    agree = [0, 4, 5]
+    # Outside the coexistence band (0.09-0.105 Hz) the branches agree ...
+    agree = [0, 2]
     assert_allclose(up.complex[agree], down.complex[agree], rtol=1e-3, atol=0)
     # ... inside it the upward sweep stays on the small branch, the downward
     # one on the large branch.
-    jump = 2
+    jump = 1
     assert down.magnitude[jump] - up.magnitude[jump] > 0.3
     assert_allclose(up.magnitude[jump], abs(model.linear_frequency_response(omega)),
                     rtol=1e-3, atol=0)

@@ -1,0 +1,145 @@
+"""Benchmark: simulated frequency response, fast backend against python-control.
+
+Run with ``python benchmarks/bench_simulate.py [--grid 10] [--control-every 1]
+[--large 100]``.
+
+1. The simulated frequency response of a grid x grid of (omega, R) with both
+   saturations (the seed's default model, 0.1-0.5 Hz, R/a_bound 0.8-8), by
+   ``simulated_frequency_response(backend='fast')``, serially and with a
+   2-process pool.
+2. The same points one at a time with ``backend='control'``: a loop of
+   `control.input_output_response` on `CarFollowingModel.nonlinear_system()`
+   (LSODA, rtol = atol = 1e-9, the leader on 2048 points per period), with
+   the same steady-state test (rtol 1e-5, at most 400 periods). With
+   ``--control-every k`` only every k-th point (grid order) is run and the
+   time is extrapolated to the grid, and the output says so.
+   Accuracy: both backends' first harmonic at every point where both are
+   periodic, and whether they agree on the kind of response.
+3. Memory: the fast backend on a large x large grid, in a child process
+   whose peak resident memory (``resource.getrusage``) is reported.
+"""
+
+import argparse
+import resource
+import subprocess
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from avsat import simulated_frequency_response
+from avsat.scenarios import ACCEL_BOUND, default_model
+
+FREQUENCY_HZ = (0.1, 0.5)
+RATIO = (0.8, 8.0)
+CONTROL_SOLVER = {"method": "LSODA", "rtol": 1e-9, "atol": 1e-9,
+                  "input_points_per_period": 2048}
+
+
+def grid(n):
+    omega = 2 * np.pi * np.linspace(*FREQUENCY_HZ, n)
+    amplitude = ACCEL_BOUND * np.linspace(*RATIO, n)
+    return omega, amplitude
+
+
+def fast_section(model, omega, amplitude):
+    print(f"## 1. fast backend, {amplitude.size} x {omega.size} grid")
+    start = time.perf_counter()
+    fast = simulated_frequency_response(model, omega, amplitude)
+    serial = time.perf_counter() - start
+    print(f"serial:                 {serial:8.2f} s  "
+          f"({1e3 * serial / fast.complex.size:7.1f} ms/point, "
+          f"{int(fast.periods.sum())} periods simulated)")
+    with ProcessPoolExecutor(2) as pool:
+        start = time.perf_counter()
+        pooled = simulated_frequency_response(model, omega, amplitude, executor=pool)
+        parallel = time.perf_counter() - start
+    same = (np.array_equal(fast.complex, pooled.complex, equal_nan=True)
+            and np.array_equal(fast.periods, pooled.periods))
+    print(f"ProcessPoolExecutor(2): {parallel:8.2f} s  (identical to serial: {same})")
+    kinds, counts = np.unique(fast.kind, return_counts=True)
+    print("kinds: " + ", ".join(f"{k} {c}" for k, c in zip(kinds, counts, strict=True)))
+    return fast, serial
+
+
+def control_section(model, omega, amplitude, fast, fast_time, every):
+    n_points = fast.complex.size
+    flat = list(np.ndindex(fast.shape))
+    chosen = flat[::every]
+    label = ("all points" if every == 1 else
+             f"every {every}th point ({len(chosen)} of {n_points}), EXTRAPOLATED")
+    print(f"\n## 2. python-control loop, {label}")
+    print("control.input_output_response on nonlinear_system(), solver "
+          f"{CONTROL_SOLVER}, steady-state test as the fast backend")
+    elapsed = 0.0
+    worst_magnitude = worst_phase = 0.0
+    compared = agree = 0
+    for i, j in chosen:
+        start = time.perf_counter()
+        slow = simulated_frequency_response(model, omega[j], amplitude[i],
+                                            backend="control",
+                                            solver_options=CONTROL_SOLVER)
+        elapsed += time.perf_counter() - start
+        agree += slow.kind[0] == fast.kind[i, j]
+        if slow.converged[0] and fast.converged[i, j]:
+            compared += 1
+            ratio = fast.complex[i, j] / slow.complex[0]
+            worst_magnitude = max(worst_magnitude, abs(abs(ratio) - 1))
+            worst_phase = max(worst_phase, abs(np.angle(ratio)))
+    total = elapsed * n_points / len(chosen)
+    word = "measured" if every == 1 else "extrapolated"
+    print(f"control loop: {elapsed:8.1f} s for {len(chosen)} points "
+          f"({elapsed / len(chosen):.2f} s/point); grid {word}: {total:8.1f} s")
+    print(f"fast backend (serial, whole grid, measured): {fast_time:8.2f} s")
+    print(f"ratio control / fast: {total / fast_time:8.1f} x  (goal >= 100 x)")
+    print(f"same kind of response at {agree}/{len(chosen)} points; first harmonic "
+          f"at the {compared} points periodic in both: max | |F_fast| / "
+          f"|F_control| - 1 | = {worst_magnitude:.1e}, max |phase difference| = "
+          f"{worst_phase:.1e} rad (target 1e-4)")
+
+
+def large_child(n):
+    model = default_model(accel=True, velocity=True)
+    omega, amplitude = grid(n)
+    baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    start = time.perf_counter()
+    resp = simulated_frequency_response(model, omega, amplitude)
+    elapsed = time.perf_counter() - start
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    kinds, counts = np.unique(resp.kind, return_counts=True)
+    print(f"{n} x {n} = {n * n} points: {elapsed:.1f} s "
+          f"({1e3 * elapsed / (n * n):.2f} ms/point); peak resident memory "
+          f"{peak / 1024:.0f} MB (after imports {baseline / 1024:.0f} MB; "
+          "goal <= 2048 MB)")
+    print("kinds: " + ", ".join(f"{k} {c}" for k, c in zip(kinds, counts, strict=True)))
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--grid", type=int, default=10)
+    parser.add_argument("--control-every", type=int, default=1)
+    parser.add_argument("--large", type=int, default=100)
+    parser.add_argument("--large-child", type=int, default=None,
+                        help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.large_child:
+        large_child(args.large_child)
+        return
+    model = default_model(accel=True, velocity=True)
+    omega, amplitude = grid(args.grid)
+    print(f"# bench_simulate: {model!r}")
+    print(f"# grid {args.grid} x {args.grid}: {FREQUENCY_HZ} Hz x R/a_bound {RATIO}; "
+          "simulated_frequency_response defaults (rtol 1e-5, at most 400 periods)\n")
+    fast, fast_time = fast_section(model, omega, amplitude)
+    control_section(model, omega, amplitude, fast, fast_time, args.control_every)
+    if args.large:
+        print(f"\n## 3. memory: fast backend on {args.large} x {args.large}, "
+              "in a child process")
+        sys.stdout.flush()
+        subprocess.run([sys.executable, __file__, "--large-child", str(args.large)],
+                       check=True)
+
+
+if __name__ == "__main__":
+    main()
