@@ -194,14 +194,14 @@ DELAY_CASES = [
 ]
 
 
-def _fast_against_control(model, frequency, amplitude, **control_options):
+def _fast_against_control(model, frequency, amplitude, rtol=1e-6, **control_options):
     """F of both backends; control starts on the fast steady state (it must
     then confirm it: it runs until its own convergence test passes)."""
     omega = HZ * frequency
     fast = simulated_frequency_response(model, omega, amplitude, rtol=1e-8)
     assert fast.converged.all()
     slow = simulated_frequency_response(
-        model, omega, amplitude, backend="control", rtol=1e-6,
+        model, omega, amplitude, backend="control", rtol=rtol,
         initial_state=fast.final_state, accel_history=fast.final_accel_history,
         **control_options)
     assert slow.converged.all()
@@ -230,7 +230,10 @@ def test_exact_delay_matches_pade_in_steady_state(name, model, frequency, amplit
     (the leader starts with a jump of its speed) through at once, the exact
     delay only after ``delay`` seconds; see the next test.
     """
-    fast, slow = _fast_against_control(model, frequency, amplitude, pade_order=6,
+    # rtol 1e-5: the slow Padé loop (about 2 s per period) settles in 10-25
+    # periods from the fast orbit; that is well inside the 1e-4 compared.
+    fast, slow = _fast_against_control(model, frequency, amplitude, rtol=1e-5,
+                                       pade_order=6,
                                        solver_options={"rtol": 1e-9, "atol": 1e-9})
     assert_allclose(fast.magnitude, slow.magnitude, rtol=1e-4, atol=0)
     assert np.all(np.abs(np.angle(fast.complex / slow.complex)) <= 1e-3)
