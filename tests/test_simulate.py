@@ -220,23 +220,40 @@ def test_fast_matches_control_backend(name, model, frequency, amplitude):
     assert np.all(fast.thd > 1e-3)
 
 
+def _period_harmonics(resp, omega, amplitude, samples):
+    """F of each whole period of a run sampled `samples` times per period."""
+    p = np.squeeze(resp.outputs["p"])[:-1].reshape(-1, samples)
+    theta = omega * np.asarray(resp.time)[:samples]
+    return 2j / samples * (p @ np.exp(-1j * theta)) / amplitude
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name, model, frequency, amplitude", DELAY_CASES,
                          ids=[c[0] for c in DELAY_CASES])
 def test_exact_delay_matches_pade_in_steady_state(name, model, frequency, amplitude):
     """The Padé-6 loop and the exact delay agree in the periodic steady state.
 
+    The Padé loop is started on the exact-delay steady state (with its Padé
+    states on the history sinusoid) and run for a few periods: it stays on
+    that orbit to 1e-4 in |F| and 1e-3 rad, and its last two periods agree
+    to 5e-5 (it settles slowly onto its own orbit, within the 1e-4 compared).
     What remains is the transient: the Padé block passes a jump of ``a_cmd``
     (the leader starts with a jump of its speed) through at once, the exact
     delay only after ``delay`` seconds; see the next test.
     """
-    # rtol 1e-5: the slow Padé loop (about 2 s per period) settles in 10-25
-    # periods from the fast orbit; that is well inside the 1e-4 compared.
-    fast, slow = _fast_against_control(model, frequency, amplitude, rtol=1e-5,
-                                       pade_order=6,
-                                       solver_options={"rtol": 1e-9, "atol": 1e-9})
-    assert_allclose(fast.magnitude, slow.magnitude, rtol=1e-4, atol=0)
-    assert np.all(np.abs(np.angle(fast.complex / slow.complex)) <= 1e-3)
+    omega = HZ * frequency
+    fast = simulated_frequency_response(model, omega, amplitude, rtol=1e-8)
+    assert fast.converged.all()
+    samples, periods = 256, 6
+    t = np.arange(periods * samples + 1) * (2 * np.pi / omega / samples)
+    slow = simulate_sinusoid(model, omega, amplitude, t, backend="control",
+                             initial_state=fast.final_state,
+                             accel_history=fast.final_accel_history, pade_order=6,
+                             solver_options={"rtol": 1e-9, "atol": 1e-9})
+    harmonics = _period_harmonics(slow, omega, amplitude, samples)
+    assert_allclose(np.abs(harmonics[-1]), fast.magnitude, rtol=1e-4, atol=0)
+    assert abs(np.angle(harmonics[-1] / fast.complex)) <= 1e-3
+    assert abs(harmonics[-1] - harmonics[-2]) <= 5e-5 * abs(harmonics[-1])
 
 
 def test_pade_transient_differs_from_exact_delay():
