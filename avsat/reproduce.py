@@ -117,7 +117,9 @@ _LABELS = {"linear": "linear", "idf": "IDF", "didf": "bias-aware DF"}
 def _simulate(ctx, model, omega, amplitude, **options):
     from .simulate import simulated_frequency_response
 
-    options.setdefault("max_periods", 100 if ctx.quick else 400)
+    # Quick mode settles to 1e-4 instead of 1e-5: plenty for a figure.
+    options.setdefault("max_periods", 80 if ctx.quick else 400)
+    options.setdefault("rtol", 1e-4 if ctx.quick else 1e-5)
     return simulated_frequency_response(model, omega, amplitude,
                                         executor=ctx.executor, **options)
 
@@ -128,7 +130,7 @@ def _panel_figure(ctx, model, amplitudes, labels, *, methods, title):
 
     from .response import frequency_response, response_plot
 
-    n_theory, n_sim = (40, 5) if ctx.quick else (99, 13)
+    n_theory, n_sim = (40, 4) if ctx.quick else (99, 21)
     theory_w = 2 * np.pi * np.linspace(0.01, 0.5, n_theory)
     sim_w = 2 * np.pi * np.linspace(0.01, 0.5, n_sim)
     amplitudes = np.asarray(amplitudes, dtype=float)
@@ -141,14 +143,20 @@ def _panel_figure(ctx, model, amplitudes, labels, *, methods, title):
         curve.label = _LABELS.get(method, curve.label)
     fig, axes = plt.subplots(2, len(amplitudes), figsize=(4.2 * len(amplitudes), 6.4),
                              sharex=True, constrained_layout=True)
+    legend = {}
     for j, label in enumerate(labels):
         response_plot([curves[m] for m in methods] + [sim], amplitude_index=j,
                       axes=[axes[0, j], axes[1, j]], threshold=False)
-        axes[0, j].set_title(f"({'abcd'[j]}) {label}, R = {amplitudes[j]:g} m")
+        axes[0, j].set_title(f"({'abcd'[j]}) {label}\nR = {amplitudes[j]:g} m",
+                             fontsize="medium")
+        handles, names = axes[0, j].get_legend_handles_labels()
+        legend.update(zip(names, handles, strict=True))
+        axes[0, j].get_legend().remove()
         if j:
-            axes[0, j].get_legend().remove()
             axes[0, j].set_ylabel("")
             axes[1, j].set_ylabel("")
+    fig.legend(list(legend.values()), list(legend), loc="outside lower center",
+               ncols=len(legend), fontsize="small")
     fig.suptitle(title)
     entry = {"settings": {"model": repr(model), "R": amplitudes,
                           "panels": list(labels),
@@ -293,7 +301,7 @@ def _misjudged(ctx):
                                   method="df_approx")
     df_curve.label = "DF approx. (speed limit only)"
     sim = _simulate(ctx, model, sim_w, amplitude,
-                    max_periods=100 if ctx.quick else 300)
+                    max_periods=40 if ctx.quick else 300)
     from .orbits import periodic_orbit_response
 
     exact = periodic_orbit_response(model, sim_w, amplitude, executor=ctx.executor)
@@ -373,7 +381,7 @@ def _idf_error_map(ctx):
     from .response import frequency_response
 
     model = scenarios.default_model(accel=True, velocity=True)
-    n_freq, n_ratio = (5, 5) if ctx.quick else (17, 17)
+    n_freq, n_ratio = (4, 4) if ctx.quick else (21, 21)
     freq = np.linspace(*scenarios.SENSITIVITY_FREQUENCY_HZ, n_freq)
     ratio = np.linspace(0.5, scenarios.SENSITIVITY_RATIO[1], n_ratio)
     omega, amplitude = 2 * np.pi * freq, ratio * scenarios.ACCEL_BOUND

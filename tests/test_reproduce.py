@@ -36,3 +36,28 @@ def test_cli_reproduce(tmp_path, capsys):
 def test_every_figure_is_registered_with_a_title():
     assert "df_curves" in FIGURES
     assert all(spec.title for spec in FIGURES.values())
+
+
+def test_quick_run_makes_every_figure_with_honest_summaries(tmp_path):
+    summary = reproduce(tmp_path, quick=True, log=lambda message: None, jobs=2)
+    assert list(summary["figures"]) == list(FIGURES)
+    for name in FIGURES:
+        assert (tmp_path / f"{name}.png").stat().st_size > 10_000
+    figures = summary["figures"]
+    # Every simulated figure reports each method's error against simulation.
+    for name in ("control_saturation", "state_saturation", "both_saturations",
+                 "idf_error_map"):
+        errors = figures[name]["errors"]
+        assert errors["idf"]["points"] > 0
+        assert "nonconverged_points" in figures[name]
+    # In the linear-regime panels IDF and simulation agree; linear does not
+    # once the limits are reached: the IDF error is the smaller one.
+    both = figures["both_saturations"]["errors"]
+    assert both["idf"]["magnitude_max"] < both["linear"]["magnitude_max"]
+    # The misjudged example: linear |F| > 1 somewhere, IDF and the exact
+    # orbits never above 1 over the simulated range.
+    misjudged = figures["misjudged_string_stability"]
+    assert misjudged["linear_string_unstable_up_to_hz"] > 0.1
+    assert misjudged["exact_orbit_max_magnitude"] <= 1.0
+    locus = figures["locus_examples"]["candidates"]
+    assert [c["stable"] for c in locus] == [True, False, True]
