@@ -45,7 +45,7 @@ def _reproduce_command(args, out):
     from .reproduce import reproduce
 
     summary = reproduce(args.out, quick=args.quick, only=args.only, pdf=args.pdf,
-                        jobs=args.jobs)
+                        jobs=args.jobs, progress=True)
     print(f"wrote {len(summary['figures'])} figure(s), summary.json and summary.md "
           f"to {args.out} in {summary['seconds']:.1f} s", file=out)
     return 0
@@ -84,6 +84,69 @@ def _platoon_command(args, out):
         cplt = profile_plot(profiles, title=f"platoon scenario {args.scenario!r}")
         cplt.figure.savefig(args.plot, dpi=120)
         print(f"\nwrote {args.plot}", file=out)
+    return 0
+
+
+#: Single-vehicle scenarios of `avsat response`: model factory, default R [m].
+_RESPONSE_SCENARIOS = {
+    "control": (lambda: scenarios.default_model(accel=True), 20.0),
+    "state": (lambda: scenarios.default_model(velocity=True), 40.0),
+    "both": (lambda: scenarios.default_model(accel=True, velocity=True), 20.0),
+    "misjudged": (scenarios.misjudged_model, scenarios.misjudged_amplitude()),
+}
+
+
+def _response_command(args, out):
+    from concurrent.futures import ProcessPoolExecutor
+
+    from .orbits import periodic_orbit_response
+    from .response import frequency_response
+    from .simulate import simulated_frequency_response
+
+    factory, default_amplitude = _RESPONSE_SCENARIOS[args.scenario]
+    model = factory()
+    amplitude = default_amplitude if args.amplitude is None else args.amplitude
+    freq = np.linspace(args.fmin, args.fmax, args.frequencies)
+    omega = 2 * np.pi * freq
+    print(f"# avsat {__version__}: {args.scenario!r} scenario, {model!r}, "
+          f"R = {amplitude:g} m", file=out)
+    pool = ProcessPoolExecutor(args.jobs) if args.jobs and args.jobs > 1 else None
+    results = {}
+    try:
+        for method in args.methods:
+            if method == "simulation":
+                results[method] = simulated_frequency_response(
+                    model, omega, amplitude, backend=args.backend,
+                    max_periods=args.max_periods, executor=pool, progress=True)
+            elif method == "orbit":
+                results[method] = periodic_orbit_response(model, omega, amplitude,
+                                                          executor=pool)
+            else:
+                results[method] = frequency_response(model, omega, amplitude,
+                                                     method=method, executor=pool)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    header = f"{'f [Hz]':>8}" + "".join(f" {m + ' |F|':>16} {'deg':>8}"
+                                        for m in results)
+    if "simulation" in results:
+        header += f" {'simulation kind':>16}"
+    print(header, file=out)
+    for i, f in enumerate(freq):
+        row = f"{f:8.3f}"
+        for resp in results.values():
+            value = resp.complex[i]
+            row += (f" {abs(value):16.5f} {np.degrees(resp.phase[i]):8.2f}"
+                    if np.isfinite(value) else f" {'n/a':>16} {'':>8}")
+        if "simulation" in results:
+            row += f" {results['simulation'].kind[i]:>16}"
+        print(row, file=out)
+    for name, resp in results.items():
+        print(f"{name}: {resp.string_stability()!r}", file=out)
+    if args.plot:
+        cplt = next(iter(results.values())).plot(*list(results.values())[1:])
+        cplt.figure.savefig(args.plot, dpi=130, bbox_inches="tight")
+        print(f"wrote {args.plot}", file=out)
     return 0
 
 
@@ -148,6 +211,35 @@ def build_parser():
     rep.set_defaults(handler=_reproduce_command)
 
     from .response import METHODS
+
+    resp = sub.add_parser(
+        "response", help="frequency response of one vehicle by several methods",
+        description="F = p / p_lead of one of the seed's single-vehicle "
+                    "scenarios ('control': |a| <= 5 m/s^2; 'state': speeds in "
+                    "[0, 20] m/s at v_e = 10 m/s; 'both'; 'misjudged': the "
+                    "linearly string-unstable truck) at one leader amplitude, by "
+                    "the methods asked, including 'simulation' (progress on "
+                    "stderr) and 'orbit' (exact periodic orbits).")
+    resp.add_argument("scenario", choices=sorted(_RESPONSE_SCENARIOS))
+    resp.add_argument("--amplitude", type=_positive_float, default=None,
+                      help="leader amplitude R [m] (default: the scenario's)")
+    resp.add_argument("--methods", nargs="+", default=["linear", "idf"],
+                      choices=[*METHODS, "simulation", "orbit"],
+                      help="methods to compare (default: linear idf)")
+    resp.add_argument("--fmin", type=_positive_float, default=0.02,
+                      help="lowest frequency [Hz] (default 0.02)")
+    resp.add_argument("--fmax", type=_positive_float, default=0.5,
+                      help="highest frequency [Hz] (default 0.5)")
+    resp.add_argument("--frequencies", type=_count, default=25,
+                      help="number of frequencies (default 25)")
+    resp.add_argument("--backend", choices=["fast", "control"], default="fast",
+                      help="simulation backend (default fast)")
+    resp.add_argument("--max-periods", type=int, default=400,
+                      help="simulation: period budget per point (default 400)")
+    resp.add_argument("--jobs", type=int, default=None,
+                      help="worker processes (default: none)")
+    resp.add_argument("--plot", metavar="FILE", help="also save a Bode-style plot")
+    resp.set_defaults(handler=_response_command)
 
     plat = sub.add_parser(
         "platoon", help="amplitude along a platoon: DF cascade and simulation",

@@ -29,6 +29,7 @@ class Context:
     quick: bool
     log: object
     executor: object = None
+    progress: bool = False
 
 
 @dataclass
@@ -121,7 +122,8 @@ def _simulate(ctx, model, omega, amplitude, **options):
     options.setdefault("max_periods", 80 if ctx.quick else 400)
     options.setdefault("rtol", 1e-4 if ctx.quick else 1e-5)
     return simulated_frequency_response(model, omega, amplitude,
-                                        executor=ctx.executor, **options)
+                                        executor=ctx.executor,
+                                        progress=ctx.progress, **options)
 
 
 def _panel_figure(ctx, model, amplitudes, labels, *, methods, title):
@@ -580,7 +582,7 @@ def _markdown(summary):
 
 
 def reproduce(out, *, quick=False, only=None, pdf=False, log=None, executor=None,
-              jobs=None):
+              jobs=None, progress=False):
     """Make the figures of the seed's study under `out`.
 
     Parameters
@@ -602,6 +604,8 @@ def reproduce(out, *, quick=False, only=None, pdf=False, log=None, executor=None
         Worker processes when no executor is given (default: the number of
         CPUs; 1 runs everything in this process). Results do not depend on
         it.
+    progress : bool, optional
+        Also print the count of simulated cases done to stderr.
 
     Returns
     -------
@@ -626,14 +630,14 @@ def reproduce(out, *, quick=False, only=None, pdf=False, log=None, executor=None
     out.mkdir(parents=True, exist_ok=True)
     if executor is None and (jobs or os.cpu_count() or 1) > 1:
         with ProcessPoolExecutor(jobs or os.cpu_count()) as pool:
-            return _run(out, names, quick, pdf, log, pool)
-    return _run(out, names, quick, pdf, log, executor)
+            return _run(out, names, Context(quick, log, pool, progress), pdf)
+    return _run(out, names, Context(quick, log, executor, progress), pdf)
 
 
-def _run(out, names, quick, pdf, log, executor):
+def _run(out, names, ctx, pdf):
     import matplotlib.pyplot as plt
 
-    ctx = Context(quick=quick, log=log, executor=executor)
+    quick, log = ctx.quick, ctx.log
     summary = {"version": __version__, "quick": quick, "figures": {}}
     start = time.perf_counter()
     for count, name in enumerate(names, 1):

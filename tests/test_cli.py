@@ -52,3 +52,20 @@ def test_console_script_help():
     done = subprocess.run([sys.executable, "-m", "avsat.cli", "df", "--help"],
                           capture_output=True, text=True, check=True)
     assert "describing functions" in done.stdout
+
+
+def test_response_compares_methods_and_reports_progress(tmp_path, capsys):
+    plot = tmp_path / "response.png"
+    status, text = run(["response", "both", "--methods", "linear", "idf",
+                        "simulation", "orbit", "--frequencies", "3",
+                        "--plot", str(plot)])
+    assert status == 0 and plot.stat().st_size > 10_000
+    rows = [line.split() for line in text.splitlines()
+            if line.strip()[:1].isdigit()]
+    assert len(rows) == 3
+    for row in rows:
+        assert row[-1] == "periodic"
+        # orbit and simulation agree; IDF is close in |F|
+        np.testing.assert_allclose(float(row[5]), float(row[7]), rtol=1e-4, atol=0)
+        np.testing.assert_allclose(float(row[3]), float(row[7]), rtol=0.02, atol=0)
+    assert "simulated 3/3 cases" in capsys.readouterr().err
