@@ -39,10 +39,15 @@ Platoon, PlatoonResponse, PlatoonBranch, PlatoonStringStability
     Strings of heterogeneous AVs: chained InterconnectedSystem, linear
     products, the DF cascade with its branches, whole-platoon simulation,
     amplitude profiles and their string-stability verdict.
+
+Submodules ``avsat.scenarios`` (the seed's settings) and ``avsat.plots``
+(figures) are imported with the package; ``avsat.reproduce`` makes the study.
 """
 
 __version__ = "0.1.0"
 
+from . import plots as plots  # submodules users reach as avsat.plots, ...
+from . import scenarios as scenarios
 from .balance import OscillationCandidate, oscillation_candidates
 from .model import Block, CarFollowingModel
 from .nonlinear import BiasAwareDF, DualInputDF, Saturation

@@ -77,7 +77,7 @@ def _grid_edges(centres):
 
 
 def _heatmap(ax, x, y, values, *, label, cmap, norm=None, vmin=None, vmax=None):
-    """One heat map on ax with its colour bar; NaN cells are hatched grey."""
+    """One heat map on ax with its colour bar; NaN cells are grey."""
     ax.set_facecolor("0.85")
     mesh = ax.pcolormesh(_grid_edges(x), _grid_edges(y), values, cmap=cmap,
                          norm=norm, vmin=None if norm else vmin,
