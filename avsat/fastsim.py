@@ -646,8 +646,3 @@ def hermite(theta, step, x0, x1, f0, f1):
     return ((2 * t3 - 3 * t2 + 1) * x0 + (t3 - 2 * t2 + theta) * step * f0
             + (-2 * t3 + 3 * t2) * x1 + (t3 - t2) * step * f1)
 
-
-def is_finite_step_count(value):
-    """True for a usable `steps_per_period` minimum (an int >= 8)."""
-    return (isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-            and value >= 8 and math.isfinite(value))
