@@ -18,6 +18,8 @@ __all__ = [
     "JUMP_FREQUENCY_HZ",
     "MISJUDGED_ACCEL_AMPLITUDE",
     "MISJUDGED_FREQUENCY_HZ",
+    "MISJUDGED_SIMULATION_FREQUENCY_HZ",
+    "RESPONSE_FREQUENCY_HZ",
     "SENSITIVITY_FREQUENCY_HZ",
     "SENSITIVITY_RATIO",
     "VELOCITY_BOUND",
@@ -62,8 +64,20 @@ def default_model(*, accel=False, velocity=False, **kwargs):
         **kwargs)
 
 
-def frequency_grid_hz(start=0.01, stop=0.5, num=50):
-    """Frequencies [Hz] of the seed's range; the seed starts at 0, we at `start` > 0."""
+#: Frequency range [Hz] of the seed's frequency-response figures (Sections
+#: 6.1, 6.3 and 6.5). The seed starts at 0; a forced response needs w > 0.
+RESPONSE_FREQUENCY_HZ = (0.01, 0.5)
+
+
+def frequency_grid_hz(start=RESPONSE_FREQUENCY_HZ[0], stop=RESPONSE_FREQUENCY_HZ[1],
+                      num=50):
+    """`num` frequencies [Hz] from `start` to `stop`, by default the seed's range.
+
+    Examples
+    --------
+    >>> frequency_grid_hz(num=3)
+    array([0.01 , 0.255, 0.5  ])
+    """
     if not 0 < start < stop:
         raise ValueError(f"need 0 < start < stop, got start={start}, stop={stop}")
     return np.linspace(start, stop, num)
@@ -88,6 +102,10 @@ DF_CURVE_BOUNDS = (1.0, 2.0, 3.0, 5.0)
 #: with this acceleration amplitude [m/s^2] at this frequency [Hz].
 MISJUDGED_ACCEL_AMPLITUDE = 3.0
 MISJUDGED_FREQUENCY_HZ = 0.02
+#: Frequencies [Hz] where the misjudged example is simulated and its exact
+#: orbits are sought: from the seed's 0.02 Hz up. Below it the truck is in
+#: speed windup for most of the (long) period and a simulation is costly.
+MISJUDGED_SIMULATION_FREQUENCY_HZ = (MISJUDGED_FREQUENCY_HZ, RESPONSE_FREQUENCY_HZ[1])
 
 
 def misjudged_model(**kwargs):
@@ -96,19 +114,23 @@ def misjudged_model(**kwargs):
     tau = 0.4 s, kd = 1 s^-2, kv = 0.4 s^-1 (k3 = -0.8 s^-1), |a| <= 1 m/s^2,
     speeds in [0, 20] m/s around v_e = 10 m/s (v~ in [-10, 10] m/s).
 
-    What `avsat.frequency_response` (``method='idf'``) says at the seed's
-    R = 189.98 m (checked in ``tests/test_response.py``): linear
-    ``|T| > 1`` from 0 to 0.196 Hz, while the IDF value stays
-    ``<= 1`` from about 0.0102 Hz to 0.5 Hz (0.19 at 0.03 Hz, 0.92 at
-    0.011 Hz), with both limits reached. At lower frequencies the verdict
-    turns: below about 0.0102 Hz a (nearly) linear candidate comes back,
-    with ``|F| = 1.0001 to 1.005`` (about ``|T|``) and is the value shown,
-    next to a stable, heavily saturated candidate with ``|F|`` between
-    about 1.2 and 5.3 (and an unstable one between them). So the DF itself
-    calls the truck slightly string unstable below about 0.01 Hz. Between
-    0.0102 and 0.03 Hz its single candidate has windup of the speed state;
-    NOTES.md section 6 reports that simulation finds no periodic steady state
-    there (at 0.02 Hz), so those DF values are not backed by a simulation.
+    What `avsat.frequency_response` (``method='idf'``) and
+    `avsat.oscillation_candidates` say at the seed's R = 189.98 m (checked
+    in ``tests/test_response.py`` and below): linear ``|T| > 1`` from 0 to
+    0.196 Hz, while the IDF value stays ``<= 1`` from about 0.0102 Hz to
+    0.5 Hz (0.19 at 0.03 Hz, 0.92 at 0.011 Hz), with both limits reached.
+    Below about 0.0102 Hz the verdict turns: ``|F| > 1``. From about 0.0101
+    (0.01007) to 0.0102 Hz there is a single candidate, heavily saturated
+    (both limits reached), with ``|F|`` up to 1.014. Several candidates
+    exist only below about 0.0101 Hz: a mildly saturated one (B_a about
+    1 to 1.5 m/s^2, ``|F| = 1.004 to 1.007``, about ``|T|``), which is the
+    value shown, next to a stable, heavily saturated one with ``|F|`` from
+    1.03 at 0.0099 Hz to 5.3 at 0.002 Hz (and an unstable one between
+    them). So the DF itself calls the truck slightly string unstable below
+    about 0.0102 Hz. Between 0.0102 and 0.03 Hz its single candidate has
+    windup of the speed state; NOTES.md section 6 reports that simulation
+    finds no periodic steady state there (at 0.02 Hz), so those DF values
+    are not backed by a simulation.
 
     The same truck has a jump resonance: at 0.1 Hz and R = 1.8 m it has
     three candidates, B_a = 0.931 (linear, stable), 2.086 (unstable) and
@@ -119,6 +141,16 @@ def misjudged_model(**kwargs):
     --------
     >>> misjudged_model().k3
     -0.8
+    >>> from avsat import oscillation_candidates
+    >>> truck, R = misjudged_model(), misjudged_amplitude()
+    >>> def candidates(f):
+    ...     return oscillation_candidates(truck, 2 * np.pi * f, R)
+    >>> [len(candidates(f)) for f in (0.01006, 0.01007, 0.0102)]
+    [3, 1, 1]
+    >>> round(abs(candidates(0.01007)[0].response), 3)
+    1.014
+    >>> abs(candidates(0.0102)[0].response) < 1
+    True
     """
     return CarFollowingModel(
         1.0, 0.4, 0.4, accel_limits=(-1.0, 1.0),
