@@ -15,7 +15,49 @@ import os
 
 import numpy as np
 
-__all__ = ["map_chunks", "split_chunks"]
+__all__ = ["executor_workers", "map_chunks", "split_chunks"]
+
+
+def executor_workers(executor):
+    """How many chunks `executor` can run at once.
+
+    Parameters
+    ----------
+    executor : concurrent.futures.Executor
+        A `concurrent.futures` pool, or dask's ``Client.get_executor()`` (or
+        the `dask.distributed.Client` itself).
+
+    Returns
+    -------
+    int
+        The pool's ``_max_workers`` when it has one. For dask, the total
+        number of worker threads of the cluster, asked from its scheduler at
+        the time of the call (the client's own machine may have far fewer
+        cores than the cluster). Otherwise, and for a dask cluster with no
+        worker yet, ``os.cpu_count()``.
+
+    Examples
+    --------
+    >>> from concurrent.futures import ThreadPoolExecutor
+    >>> with ThreadPoolExecutor(3) as pool:
+    ...     executor_workers(pool)
+    3
+    """
+    workers = getattr(executor, "_max_workers", None)
+    if workers:
+        return int(workers)
+    client = getattr(executor, "_client", executor)
+    if callable(getattr(client, "scheduler_info", None)):
+        try:
+            # Older dask reports only the first few workers unless asked.
+            info = client.scheduler_info(n_workers=-1)
+        except TypeError:
+            info = client.scheduler_info()
+        threads = sum(int(worker.get("nthreads", 0))
+                      for worker in info.get("workers", {}).values())
+        if threads > 0:
+            return threads
+    return os.cpu_count() or 1
 
 
 def split_chunks(n_items, *, executor=None, chunk_size=None):
@@ -26,7 +68,8 @@ def split_chunks(n_items, *, executor=None, chunk_size=None):
     n_items : int
         Number of grid points.
     executor : concurrent.futures.Executor, optional
-        When given and `chunk_size` is not, about four chunks per worker.
+        When given and `chunk_size` is not, about four chunks per worker
+        (`executor_workers`).
     chunk_size : int, optional
         Points per chunk.
 
@@ -45,8 +88,7 @@ def split_chunks(n_items, *, executor=None, chunk_size=None):
         if executor is None:
             chunk_size = n_items
         else:
-            workers = getattr(executor, "_max_workers", None) or os.cpu_count() or 1
-            chunk_size = max(1, -(-n_items // (4 * workers)))
+            chunk_size = max(1, -(-n_items // (4 * executor_workers(executor))))
     chunk_size = int(chunk_size)
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")

@@ -26,7 +26,6 @@ polynomials; the step obeys ``h <= delay / 3`` for every delayed vehicle.
 """
 
 import math
-import os
 
 import control as ct
 import numpy as np
@@ -43,7 +42,7 @@ from .fastsim import (
 )
 from .model import CarFollowingModel
 from .nonlinear import Saturation
-from .parallel import map_chunks
+from .parallel import executor_workers, map_chunks
 
 __all__ = ["PlatoonIntegrator", "platoon_steps_per_period", "simulate_platoon",
            "simulated_profile"]
@@ -545,7 +544,7 @@ def simulated_profile(platoon, omega, leader, *, executor=None, chunk_size=None,
         Frequencies [rad/s] and leader amplitudes R [m] (> 0), aligned 1-D.
     executor, chunk_size
         See `Platoon.amplitude_profile`. With an executor the default is one
-        chunk per worker (``executor._max_workers``, else the CPU count): a
+        chunk per worker (`avsat.parallel.executor_workers`): a
         batch costs about as much as its slowest case, whatever its size.
     rtol : float, optional
         Relative tolerance of the settled harmonics (default 1e-5).
@@ -583,8 +582,7 @@ def simulated_profile(platoon, omega, leader, *, executor=None, chunk_size=None,
     if executor is not None and chunk_size is None:
         # One chunk per worker: a batch costs about as much as its slowest
         # case (per-step overhead), so more chunks would repeat that cost.
-        workers = getattr(executor, "_max_workers", None) or os.cpu_count() or 1
-        chunk_size = max(1, -(-omega.size // workers))
+        chunk_size = max(1, -(-omega.size // executor_workers(executor)))
     points = map_chunks(_steady_state_chunk, [omega, leader], executor=executor,
                         chunk_size=chunk_size, args=(platoon.models, settings))
     columns = {key: np.stack([point[i] for point in points], axis=1)

@@ -1,11 +1,12 @@
 """Tests of avsat.parallel: chunked fan-out equals the serial run."""
 
+import os
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
 import numpy as np
 import pytest
 
-from avsat.parallel import map_chunks, split_chunks
+from avsat.parallel import executor_workers, map_chunks, split_chunks
 
 
 def _square_plus(x, y, offset):
@@ -38,3 +39,30 @@ def test_map_chunks_serial_thread_process_identical():
 def test_map_chunks_length_mismatch():
     with pytest.raises(ValueError, match="same length"):
         map_chunks(_square_plus, [np.ones(3), np.ones(4)], args=(0,))
+
+
+def test_executor_workers_of_standard_pools():
+    with ThreadPoolExecutor(3) as pool:
+        assert executor_workers(pool) == 3
+    with ProcessPoolExecutor(2) as pool:
+        assert executor_workers(pool) == 2
+
+    class Bare:
+        """An executor that says nothing about its size."""
+
+    assert executor_workers(Bare()) == (os.cpu_count() or 1)
+
+
+def test_executor_workers_of_a_dask_cluster_counts_its_threads():
+    """A cluster of 3 workers x 2 threads has 6 slots, whatever this machine has."""
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=3, threads_per_worker=2, processes=False,
+                                  dashboard_address=":0") as cluster, \
+            distributed.Client(cluster) as client:
+        client.wait_for_workers(3)
+        executor = client.get_executor()
+        assert not hasattr(executor, "_max_workers")
+        assert executor_workers(executor) == 6
+        assert executor_workers(client) == 6
+        # The chunking follows: four chunks per thread.
+        assert len(split_chunks(240, executor=executor)) == 24

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from avsat import Platoon, frequency_response, periodic_orbit_response
+from avsat.parallel import executor_workers, split_chunks
 from avsat.scenarios import default_model, misjudged_model, mixed_platoon
 from avsat.simulate import simulated_frequency_response
 
@@ -118,6 +119,7 @@ def dask_executor():
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=":0") as cluster, \
             distributed.Client(cluster) as client:
+        client.wait_for_workers(2)
         yield client.get_executor()
 
 
@@ -125,3 +127,10 @@ def dask_executor():
 def test_dask_local_cluster_equals_serial(name, dask_executor, serial_results):
     fanned = GRID_FUNCTIONS[name](dask_executor)
     _assert_identical(_serial(name, serial_results), fanned)
+
+
+def test_dask_default_chunks_follow_the_cluster(dask_executor):
+    """The default chunking counts the cluster's worker threads (2 here), not
+    the client machine's cores."""
+    assert executor_workers(dask_executor) == 2
+    assert len(split_chunks(80, executor=dask_executor)) == 8
