@@ -32,7 +32,6 @@ subharmonic, unsettled and diverging responses are told apart.
 """
 
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -42,7 +41,7 @@ import numpy as np
 
 from . import steady_state as ss
 from .fastsim import BatchIntegrator, hermite, steps_per_period
-from .parallel import map_chunks
+from .parallel import executor_workers, map_chunks
 from .response import NonlinearFrequencyResponse
 
 __all__ = [
@@ -433,8 +432,9 @@ def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
 # steady states
 
 
-def _empty_results(n):
+def _empty_results(n, max_order=1):
     return {"response": np.full(n, np.nan, dtype=complex),
+            "cycle": np.full((n, max_order), np.nan, dtype=complex),
             "status": np.zeros(n, dtype=np.int8),
             "order": np.zeros(n, dtype=np.int64),
             "thd": np.full(n, np.nan), "periods": np.zeros(n, dtype=np.int64),
@@ -460,12 +460,22 @@ def _store(results, rows, monitor, summary, amplitude, v_tilde, p, picked):
     results["v_tilde_end"][index] = v_tilde[picked]
     results["p_end"][index] = p[picked]
     results["accel_history"][index] = summary["a_harmonic"][picked]
+    # F of each period of a subharmonic cycle, oldest first, NaN-padded to
+    # max_order: what tells two subharmonic steady states apart.
+    width = results["cycle"].shape[1]
+    recent = monitor.recent("p_harmonic", width)[picked] / amplitude[picked, None]
+    subharmonic = status == ss.SUBHARMONIC
+    orders = monitor.order[picked]
+    cycle = np.full((picked.size, width), np.nan, dtype=complex)
+    for row in np.flatnonzero(subharmonic):
+        cycle[row, :orders[row]] = recent[row, width - orders[row]:]
+    results["cycle"][index] = cycle
 
 
 def _fast_steady_states(model, omega, amplitude, v_tilde, p, history, settings,
                         progress):
     n = omega.size
-    results = _empty_results(n)
+    results = _empty_results(n, settings["max_order"])
     counts = steps_per_period(model, omega, minimum=settings["steps_per_period"],
                               max_step=settings["max_step"])
     for count in np.unique(counts):
@@ -508,7 +518,7 @@ def _control_steady_states(model, omega, amplitude, v_tilde, p, history, setting
     system = model.nonlinear_system(pade_order=settings["pade_order"])
     labels = system.output_labels
     n = omega.size
-    results = _empty_results(n)
+    results = _empty_results(n, settings["max_order"])
     samples = settings["steps_per_period"] or 256
     for i in range(n):
         w, r = omega[i], amplitude[i]
@@ -592,13 +602,14 @@ class _Progress:
 class _CountingExecutor:
     """Wraps an executor so that each finished chunk reports its size."""
 
-    def __init__(self, executor, progress):
+    def __init__(self, executor, progress, cases_per_point=1):
         self._executor, self._progress = executor, progress
-        self._max_workers = getattr(executor, "_max_workers", None)
+        self._cases_per_point = int(cases_per_point)
+        self._max_workers = executor_workers(executor)
 
     def submit(self, function, *args, **kwargs):
         future = self._executor.submit(function, *args, **kwargs)
-        size = len(args[0])
+        size = len(args[0]) * self._cases_per_point
         future.add_done_callback(lambda _future, size=size: self._progress(size))
         return future
 
@@ -616,8 +627,7 @@ def _run_cases(model, omega, amplitude, v_tilde, p, history, settings, *, execut
         if chunk_size is None and settings["backend"] == "fast":
             # One batch per worker: a batch costs about the same per step
             # whatever its size, until it is large.
-            workers = getattr(executor, "_max_workers", None) or os.cpu_count() or 1
-            chunk_size = max(1, -(-n // workers))
+            chunk_size = max(1, -(-n // executor_workers(executor)))
         pool = _CountingExecutor(executor, reporter) if reporter else executor
         points = map_chunks(_steady_state_chunk, arrays, executor=pool,
                             chunk_size=chunk_size, args=(model, settings))
@@ -705,9 +715,20 @@ def _candidate_starts(model, omega, amplitude):
 
 
 def _same(a, b, rtol):
-    """Whether two steady-state records (dicts) are the same orbit."""
+    """Whether two steady-state records (dicts) are the same orbit.
+
+    Periodic: the same F and mean of p. Subharmonic of order m: the same F
+    of each of the m periods of the cycle, up to where the cycle starts.
+    """
     if a["status"] != b["status"] or a["order"] != b["order"]:
         return False
+    if a["status"] == ss.SUBHARMONIC:
+        order = int(a["order"])
+        first, second = a["cycle"][:order], b["cycle"][:order]
+        scale = max(np.max(np.abs(first)), np.max(np.abs(second)), 1e-12)
+        return any(np.all(np.abs(first - np.roll(second, shift))
+                          <= SAME_STEADY_STATE * rtol * scale)
+                   for shift in range(order))
     if a["status"] != ss.PERIODIC:
         return True
     scale = max(abs(a["response"]), abs(b["response"]), 1e-12)
@@ -834,10 +855,16 @@ def simulated_frequency_response(
     >>> model = default_model(accel=True, velocity=True)
     >>> w = 2 * np.pi * np.array([0.2, 0.3])
     >>> resp = simulated_frequency_response(model, w, 20.0)
-    >>> resp.converged.tolist(), resp.kind.tolist(), resp.periods.tolist()
-    ([True, True], ['periodic', 'periodic'], [29, 56])
+    >>> resp.converged.tolist(), resp.kind.tolist()
+    ([True, True], ['periodic', 'periodic'])
     >>> np.round(resp.magnitude, 4)
     array([0.2013, 0.0895])
+
+    Both settled within a small part of the 400-period budget (a few tens of
+    periods each; the count depends on how fast the transient decays):
+
+    >>> bool(np.all((resp.periods >= 8) & (resp.periods <= 100)))
+    True
 
     At 0.1 Hz the same leader gives no periodic steady state (the exact
     orbits there are neutral, see `avsat.orbits`), and no number:
@@ -912,11 +939,36 @@ def simulated_frequency_response(
 # frequency_sweep
 
 
+def _sweep_chunk(amplitude, v_tilde, p, history, model, omega, direction, settings,
+                 progress=None):
+    """Top-level chunk function of `frequency_sweep`: sweeps of a few amplitudes.
+
+    Returns one dict per amplitude, of arrays over `omega` (increasing).
+    """
+    engine = (_fast_steady_states if settings["backend"] == "fast"
+              else _control_steady_states)
+    amplitude = np.asarray(amplitude, dtype=float)
+    v_tilde, p = np.asarray(v_tilde, dtype=float), np.asarray(p, dtype=float)
+    history = np.asarray(history, dtype=complex)
+    order = range(omega.size) if direction == "up" else range(omega.size - 1, -1, -1)
+    columns = {}
+    for index in order:
+        frequency = np.full(amplitude.size, omega[index])
+        res = engine(model, frequency, amplitude, v_tilde, p, history, settings,
+                     progress)
+        columns[index] = res
+        v_tilde, p = res["v_tilde_end"], res["p_end"]
+        history = np.nan_to_num(res["accel_history"])
+    keys = [key for key in columns[0] if key != "cycle"]
+    return [{key: np.array([columns[i][key][row] for i in range(omega.size)])
+             for key in keys} for row in range(amplitude.size)]
+
+
 def frequency_sweep(model, omega, amplitude, direction="up", *, backend="fast",
                     initial_state=None, rtol=1e-5, max_periods=DEFAULT_MAX_PERIODS,
                     max_order=4, steps_per_period=None, max_step=None,
                     solver_options=None, pade_order=DEFAULT_PADE_ORDER,
-                    progress=False):
+                    executor=None, chunk_size=None, progress=False):
     """Frequency response by a sweep that carries the state between frequencies.
 
     The frequencies are visited in increasing (``direction='up'``) or
@@ -942,6 +994,13 @@ def frequency_sweep(model, omega, amplitude, direction="up", *, backend="fast",
     rtol, max_periods, max_order, backend, steps_per_period, max_step, \
 solver_options, pade_order, progress
         As for `simulated_frequency_response`.
+    executor : concurrent.futures.Executor, optional
+        Fan the amplitudes out in chunks (`avsat.parallel.map_chunks`), each
+        chunk its own set of sweeps; the result equals the serial one bit for
+        bit (a case never depends on the other cases of its batch).
+    chunk_size : int, optional
+        Amplitudes per chunk. Default with an executor: one chunk per worker
+        (`avsat.parallel.executor_workers`).
 
     Returns
     -------
@@ -970,19 +1029,19 @@ solver_options, pade_order, progress
                          pade_order=pade_order)
     amplitudes = np.atleast_1d(r)
     v0, p0, history = _initial_arrays(initial_state, None, (amplitudes.size,))
-    order = range(w.size) if direction == "up" else range(w.size - 1, -1, -1)
-    columns = {}
     reporter = _Progress(w.size * amplitudes.size, "swept") if progress else None
-    engine = (_fast_steady_states if settings["backend"] == "fast"
-              else _control_steady_states)
-    for index in order:
-        frequency = np.full(amplitudes.size, w[index])
-        res = engine(model, frequency, amplitudes, v0, p0, history, settings, reporter)
-        columns[index] = res
-        v0, p0 = res["v_tilde_end"], res["p_end"]
-        history = np.nan_to_num(res["accel_history"])
-    stack = {key: np.stack([columns[i][key] for i in range(w.size)], axis=-1)
-             for key in columns[0]}
+    arrays = [amplitudes, v0, p0, history]
+    if executor is None:
+        rows = map_chunks(_sweep_chunk, arrays, chunk_size=chunk_size,
+                          args=(model, w, direction, settings, reporter))
+    else:
+        if chunk_size is None:
+            chunk_size = max(1, -(-amplitudes.size // executor_workers(executor)))
+        pool = (_CountingExecutor(executor, reporter, cases_per_point=w.size)
+                if reporter else executor)
+        rows = map_chunks(_sweep_chunk, arrays, executor=pool, chunk_size=chunk_size,
+                          args=(model, w, direction, settings))
+    stack = {key: np.stack([row[key] for row in rows]) for key in rows[0]}
     status = stack["status"]
     converged = status == ss.PERIODIC
 

@@ -245,6 +245,24 @@ class SteadyStateMonitor:
                 running &= ~now
         return self.status != RUNNING
 
+    def recent(self, key, count):
+        """The last `count` windows' ``summary[key]``, oldest first.
+
+        Returns
+        -------
+        ndarray
+            Shaped ``(n_cases, count)``; NaN for windows not (or no longer)
+            kept. The monitor keeps ``4 max_order + 1`` windows, so a whole
+            subharmonic cycle is always there once it is recognised.
+        """
+        kept = self._history[-count:] if count > 0 else []
+        out = np.full((self.omega.size, count), np.nan,
+                      dtype=np.result_type(*(item[key] for item in kept), float)
+                      if kept else float)
+        for column, item in enumerate(kept, start=count - len(kept)):
+            out[:, column] = item[key]
+        return out
+
     def give_up(self):
         """Mark every case still running as not settled (budget spent)."""
         self.status[self.status == RUNNING] = NOT_SETTLED

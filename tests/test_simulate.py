@@ -421,3 +421,68 @@ def test_sweeps_up_and_down_show_hysteresis():
     assert down.magnitude[jump] - up.magnitude[jump] > 0.3
     assert_allclose(up.magnitude[jump], abs(model.linear_frequency_response(omega)),
                     rtol=1e-3, atol=0)
+
+
+def test_sweep_process_pool_equals_serial_bit_for_bit():
+    """Each amplitude is its own sweep: fanned out over amplitude chunks, the
+    result is the serial one, bit for bit."""
+    frequencies = HZ * np.array([0.15, 0.25, 0.4])
+    amplitudes = np.array([2.0, 10.0, 25.0])
+    options = dict(steps_per_period=64, max_periods=20)
+    serial = frequency_sweep(BOTH, frequencies, amplitudes, "down", **options)
+    with ProcessPoolExecutor(2) as pool:
+        pooled = frequency_sweep(BOTH, frequencies, amplitudes, "down", executor=pool,
+                                 **options)
+        single = frequency_sweep(BOTH, frequencies, amplitudes, "down", executor=pool,
+                                 chunk_size=1, **options)
+    for fanned in (pooled, single):
+        assert fanned.direction == "down"
+        for name in ("complex", "thd", "periods", "change", "dc_offset",
+                     "subharmonic_order"):
+            assert np.array_equal(getattr(serial, name), getattr(fanned, name),
+                                  equal_nan=True), name
+        assert serial.kind.tolist() == fanned.kind.tolist()
+    assert serial.converged[0].all()
+
+
+def test_sweep_progress_counts_cases_on_stderr(capsys):
+    frequencies = HZ * np.array([0.2, 0.3])
+    frequency_sweep(BOTH, frequencies, [2.0, 5.0], progress=True,
+                    steps_per_period=64)
+    assert "avsat: swept 4/4 cases" in capsys.readouterr().err
+    frequency_sweep(BOTH, frequencies, 2.0, steps_per_period=64)
+    assert capsys.readouterr().err == ""
+    with ThreadPoolExecutor(2) as pool:
+        frequency_sweep(BOTH, frequencies, [2.0, 5.0, 8.0], executor=pool,
+                        chunk_size=1, progress=True, steps_per_period=64)
+    assert "avsat: swept 6/6 cases" in capsys.readouterr().err
+
+
+def _subharmonic_record(cycle, start=-1):
+    order = len(cycle)
+    padded = np.full(4, np.nan, dtype=complex)
+    padded[:order] = cycle
+    return {"status": 2, "order": order, "cycle": padded, "response": np.nan,
+            "dc_offset": np.nan, "amplitude": 20.0, "start": start,
+            "thd": np.nan, "periods": 100}
+
+
+def test_subharmonic_steady_states_are_compared_over_their_cycle():
+    from avsat.simulate import SAME_STEADY_STATE, _distinct_states, _same
+
+    rtol = 1e-5
+    cycle = np.array([0.8 - 0.3j, 0.5 + 0.1j, 0.2 - 0.6j])
+    near = cycle * (1 + 0.5 * SAME_STEADY_STATE * rtol)
+    far = cycle * (1 + 2 * SAME_STEADY_STATE * rtol)
+    a = _subharmonic_record(cycle)
+    # The same cycle, entered one or two periods later, is the same orbit ...
+    assert _same(a, _subharmonic_record(np.roll(near, 1)), rtol)
+    assert _same(a, _subharmonic_record(np.roll(cycle, 2)), rtol)
+    # ... a different one, or one run backwards, is not.
+    assert not _same(a, _subharmonic_record(far), rtol)
+    assert not _same(a, _subharmonic_record(cycle[::-1]), rtol)
+    assert not _same(a, _subharmonic_record(cycle[:2]), rtol)
+    found = _distinct_states([a, _subharmonic_record(np.roll(cycle, 1), start=0),
+                              _subharmonic_record(far, start=1)], rtol)
+    assert [(s.kind, s.order, s.from_rest, s.candidates) for s in found] == [
+        ("subharmonic", 3, True, (0,)), ("subharmonic", 3, False, (1,))]
