@@ -176,17 +176,21 @@ def response_maps_plot(responses, ratio, *, quantities=("magnitude", "phase"),
             if onset is not None:
                 lines[i, j] += ax.plot(resp.frequency_hz, onset, color="red",
                                        linewidth=1.5,
-                                       label="limits start to be reached")
+                                       label="limits start to be reached "
+                                             "(linear loop)")
                 ax.set_ylim(ratio.min(), ratio.max())
             name = (titles[i] if titles else resp.label)
             ax.set_title(f"{name}: {'|F|' if quantity == 'magnitude' else 'angle F'}")
             ax.set_xlabel("frequency  [Hz]")
             ax.set_ylabel(ylabel)
+    legend = None
     if onset is not None:
-        axes[0, 0].legend(loc="upper right", fontsize="small")
+        # below the maps: on them it would hide cells
+        legend = fig.legend(handles=lines[0, 0], loc="outside lower center",
+                            fontsize="small")
     if suptitle:
         fig.suptitle(suptitle)
-    return ControlPlot(lines, axes, fig)
+    return ControlPlot(lines, axes, fig, legend=legend)
 
 
 def difference_maps_plot(first, second, ratio, *, onset=None, ylabel="R / a_bound  [-]",
@@ -236,7 +240,8 @@ def difference_maps_plot(first, second, ratio, *, onset=None, ylabel="R / a_boun
         lines[0, 0 if name == "|F|" else 1] = []
         if onset is not None:
             lines[0, 0 if name == "|F|" else 1] += ax.plot(
-                x, onset, color="red", linewidth=1.5)
+                x, onset, color="red", linewidth=1.5,
+                label="limits start to be reached (linear loop)")
             ax.set_ylim(ratio.min(), ratio.max())
             # Label the unsaturated side where it is widest (largest onset).
             widest = int(np.nanargmax(np.where(np.isfinite(onset), onset, -np.inf)))
@@ -249,6 +254,11 @@ def difference_maps_plot(first, second, ratio, *, onset=None, ylabel="R / a_boun
         ax.set_title(f"{name}_{labels[0]} - {name}_{labels[1]}")
         ax.set_xlabel("frequency  [Hz]")
         ax.set_ylabel(ylabel)
+    legend = None
+    if onset is not None:
+        # below the maps: on them it would hide cells
+        legend = fig.legend(handles=lines[0, 0], loc="outside lower center",
+                            fontsize="small")
     if suptitle:
         fig.suptitle(suptitle)
-    return ControlPlot(lines, axes, fig)
+    return ControlPlot(lines, axes, fig, legend=legend)

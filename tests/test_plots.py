@@ -56,3 +56,22 @@ def test_response_and_difference_maps():
     mesh = cplt.axes[0, 0].collections[0]
     np.testing.assert_allclose(mesh.get_array().reshape(5, 6),
                                linear.magnitude - idf.magnitude, rtol=0, atol=1e-15)
+
+
+def test_map_legends_name_the_onset_line_off_the_cells():
+    from avsat import frequency_response
+    from avsat.plots import difference_maps_plot, response_maps_plot
+    from avsat.scenarios import default_model
+
+    model = default_model(accel=True, velocity=True)
+    w = 2 * np.pi * np.linspace(0.1, 0.5, 4)
+    ratio = np.linspace(0, 8, 3)
+    linear = frequency_response(model, w, 5 * ratio, method="linear")
+    idf = frequency_response(model, w, 5 * ratio)
+    for cplt in (response_maps_plot([linear, idf], ratio, onset=np.ones(4)),
+                 difference_maps_plot(linear, idf, ratio, onset=np.ones(4))):
+        # a figure legend, not one drawn over an axes' cells
+        assert all(ax.get_legend() is None for ax in cplt.axes.flat)
+        (legend,) = cplt.figure.legends
+        assert [t.get_text() for t in legend.get_texts()] == [
+            "limits start to be reached (linear loop)"]
