@@ -12,6 +12,10 @@ with ``k1 = kd``, ``k2 = kv`` and ``k3 = -kv - kd * time_gap`` (seed eq. (new
 linear generic control)). ``v_tilde`` keeps integrating while ``v`` is held at
 a limit (windup), exactly as in the seed's model.
 
+The controller law is written once, in `CarFollowingModel.controller`; its
+gains (`CarFollowingModel.controller_gains`, hence ``k1, k2, k3`` and the
+controller block's linear gains) are read off it at unit inputs.
+
 The static blocks live in one table, `CarFollowingModel.blocks`. Every
 consumer is built from it: `CarFollowingModel.nonlinear_system` turns each
 block into a python-control system and interconnects them by signal name,
@@ -93,6 +97,43 @@ def _limits(name, limits):
         raise ValueError(f"{name}: {err}") from None
 
 
+#: Inputs of the controller block, in the argument order of `controller`.
+CONTROLLER_INPUTS = ("p_lead", "v_lead", "p", "v")
+
+
+def _linear_row(function, n_inputs):
+    """Gains of a linear function, read off its values at unit inputs.
+
+    Checked at zero and at one generic point, so an affine or nonlinear
+    function is refused rather than silently linearised.
+    """
+    def at(x):
+        return float(function(*x))
+
+    gains = tuple(at([1.0 if j == i else 0.0 for j in range(n_inputs)])
+                  for i in range(n_inputs))
+    probe = [0.5 + 0.75 * i for i in range(n_inputs)]
+    expected = sum(g * x for g, x in zip(gains, probe, strict=True))
+    scale = sum(abs(g * x) for g, x in zip(gains, probe, strict=True))
+    if at([0.0] * n_inputs) != 0.0 or abs(at(probe) - expected) > 1e-12 * scale:
+        raise ValueError("controller must be linear in (p_lead, v_lead, p, v)")
+    return gains
+
+
+def _speed_limits(limits):
+    try:
+        v_min, v_max = limits
+        v_min, v_max = float(v_min), float(v_max)
+    except (TypeError, ValueError):
+        raise ValueError("speed_limits must be a pair of real numbers "
+                         f"(v_min, v_max), got {limits!r}") from None
+    if math.isnan(v_min) or math.isnan(v_max):
+        raise ValueError(f"speed_limits must not be NaN, got {limits!r}")
+    if not v_min < v_max:
+        raise ValueError(f"speed_limits must have v_min < v_max, got {limits!r}")
+    return v_min, v_max
+
+
 class CarFollowingModel:
     """Linear feedback car-following controller with acceleration and speed limits.
 
@@ -159,11 +200,17 @@ class CarFollowingModel:
         Parameters
         ----------
         speed_limits : (float, float)
-            ``(v_min, v_max)`` [m/s]; ``v_max`` may be ``inf``.
+            ``(v_min, v_max)`` [m/s], not NaN, ``v_min < v_max``; ``v_min``
+            may be ``-inf`` and ``v_max`` may be ``inf``.
         equilibrium_speed : float
-            ``v_e`` [m/s], strictly inside ``(v_min, v_max)``.
+            ``v_e`` [m/s], finite and strictly inside ``(v_min, v_max)``.
 
         Other parameters are those of `CarFollowingModel`.
+
+        Raises
+        ------
+        ValueError
+            Naming `speed_limits` or `equilibrium_speed`, whichever is wrong.
 
         Examples
         --------
@@ -172,13 +219,15 @@ class CarFollowingModel:
         >>> m.velocity_saturation
         Saturation(lower=-18.0, upper=2.0)
         """
+        v_min, v_max = _speed_limits(speed_limits)
         try:
-            v_min, v_max = (float(v) for v in speed_limits)
+            v_e = float(equilibrium_speed)
         except (TypeError, ValueError):
-            raise ValueError("speed_limits must be a pair (v_min, v_max), "
-                             f"got {speed_limits!r}") from None
-        v_e = float(equilibrium_speed)
-        if not (v_min < v_e < v_max) or not math.isfinite(v_e):
+            raise ValueError("equilibrium_speed must be a real number, "
+                             f"got {equilibrium_speed!r}") from None
+        if not math.isfinite(v_e):
+            raise ValueError(f"equilibrium_speed must be finite, got {v_e!r}")
+        if not v_min < v_e < v_max:
             raise ValueError(
                 f"equilibrium_speed must lie strictly inside speed_limits "
                 f"({v_min}, {v_max}), got {v_e!r}")
@@ -222,19 +271,53 @@ class CarFollowingModel:
         doc="`Saturation` on the oscillatory speed [m/s].")
 
     @property
+    def controller_gains(self):
+        """Gains of `controller` on ``(p_lead, v_lead, p, v)``, read off it.
+
+        The controller is linear, so its values at the unit input vectors
+        are its gains. They feed the python-control controller block
+        (`Block.linear_gain`), `k1`, `k2` and `k3`, and through those every
+        closed form (transfer function, harmonic balance, stability), so a
+        subclass that redefines `controller` changes all of them at once.
+
+        Raises
+        ------
+        ValueError
+            If `controller` is not linear, or does not act on the spacing
+            ``p_lead - p`` (gain on ``p`` other than minus that on
+            ``p_lead``), which the closed forms assume.
+
+        Examples
+        --------
+        >>> CarFollowingModel(1, 2, 1).controller_gains
+        (1.0, 2.0, -1.0, -3.0)
+        """
+        cached = self.__dict__.get("_controller_gains")
+        if cached is not None:
+            return cached
+        gains = _linear_row(self.controller, len(CONTROLLER_INPUTS))
+        gain_p_lead, _, gain_p, _ = gains
+        if gain_p != -gain_p_lead:
+            raise ValueError(
+                "controller must act on the spacing p_lead - p: its gain on p "
+                f"({gain_p!r}) must be minus its gain on p_lead ({gain_p_lead!r})")
+        self._controller_gains = gains
+        return gains
+
+    @property
     def k1(self):
-        """Gain on ``p_lead - p`` [1/s^2]: ``kd``."""
-        return self._kd
+        """Gain on ``p_lead - p`` [1/s^2]: ``kd`` (read off `controller`)."""
+        return self.controller_gains[0]
 
     @property
     def k2(self):
-        """Gain on ``v_lead`` [1/s]: ``kv``."""
-        return self._kv
+        """Gain on ``v_lead`` [1/s]: ``kv`` (read off `controller`)."""
+        return self.controller_gains[1]
 
     @property
     def k3(self):
         """Gain on the follower's speed [1/s]: ``-kv - kd * time_gap``."""
-        return -self._kv - self._kd * self._time_gap
+        return self.controller_gains[3]
 
     @property
     def saturations(self):
@@ -255,9 +338,20 @@ class CarFollowingModel:
 
     # -- the one definition -----------------------------------------------
     def controller(self, p_lead, v_lead, p, v):
-        """Commanded acceleration [m/s^2] (seed eq. (AV model3)); broadcasts."""
-        k1, k2, k3 = self.k1, self.k2, self.k3
-        return k1 * (p_lead - p) + k2 * v_lead + k3 * v
+        """Commanded acceleration [m/s^2] (seed eq. (AV model3)); broadcasts.
+
+        ``kd (p_lead - p) + kv v_lead + (-kv - kd time_gap) v``. The only
+        place the law is written: `evaluate`, the batched simulators, the
+        python-control systems and `controller_gains` (hence `k1`, `k2`,
+        `k3` and the closed forms) all take it from here.
+
+        Examples
+        --------
+        >>> CarFollowingModel(1, 2, 1).controller(5.0, 1.0, 2.0, 1.0)
+        2.0
+        """
+        kd, kv, gap = self._kd, self._kv, self._time_gap
+        return kd * (p_lead - p) + kv * v_lead + (-kv - kd * gap) * v
 
     @property
     def accel_input(self):
@@ -272,12 +366,11 @@ class CarFollowingModel:
         cached = self.__dict__.get("_blocks")
         if cached is not None:
             return cached
-        k1, k2, k3 = self.k1, self.k2, self.k3
         self._blocks = (
             Block("velocity_saturation", ("v_tilde",), "v",
                   self._velocity_saturation, (1.0,)),
-            Block("controller", ("p_lead", "v_lead", "p", "v"), "a_cmd",
-                  self.controller, (k1, k2, -k1, k3)),
+            Block("controller", CONTROLLER_INPUTS, "a_cmd", self.controller,
+                  self.controller_gains),
             Block("accel_saturation", (self.accel_input,), "a",
                   self._accel_saturation, (1.0,)),
         )

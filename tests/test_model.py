@@ -44,9 +44,22 @@ def test_unknown_keyword_is_type_error():
 
 
 @pytest.mark.parametrize("speed_limits, v_e, message", [
-    ((0, 20), 0, "strictly inside"), ((0, 20), 20, "strictly inside"),
-    ((0, 20), 25, "strictly inside"), ((0, 20), math.nan, "strictly inside"),
-    (5, 10, "must be a pair")])
+    ((0, 20), 0, "equilibrium_speed must lie strictly inside"),
+    ((0, 20), 20, "equilibrium_speed must lie strictly inside"),
+    ((0, 20), 25, "equilibrium_speed must lie strictly inside"),
+    ((0, INF), INF, "equilibrium_speed must be finite"),
+    ((0, 20), math.nan, "equilibrium_speed must be finite"),
+    ((0, 20), "abc", "equilibrium_speed must be a real number"),
+    ((0, 20), None, "equilibrium_speed must be a real number"),
+    ((0, 20), [1], "equilibrium_speed must be a real number"),
+    (5, 10, "speed_limits must be a pair"),
+    ((0, 20, 30), 10, "speed_limits must be a pair"),
+    (("a", 20), 10, "speed_limits must be a pair"),
+    ((math.nan, 20), 10, "speed_limits must not be NaN"),
+    ((0, math.nan), 10, "speed_limits must not be NaN"),
+    ((5, 3), 4, r"speed_limits must have v_min < v_max"),
+    ((5, 5), 5, r"speed_limits must have v_min < v_max"),
+])
 def test_from_speed_limits_rejects(speed_limits, v_e, message):
     with pytest.raises(ValueError, match=message):
         CarFollowingModel.from_speed_limits(1, 2, 1, speed_limits=speed_limits,
@@ -148,6 +161,60 @@ def test_evaluate_matches_nonlinear_system(delay):
     if delay:
         with pytest.raises(ValueError, match="a_cmd_delayed"):
             m.evaluate(0.0, 0.0, 0.0, 0.0)
+
+
+class _SofterOnSpeed(CarFollowingModel):
+    """A different linear law, redefined in one place only."""
+
+    def controller(self, p_lead, v_lead, p, v):
+        return 0.5 * self.kd * (p_lead - p) + 3 * self.kv * v_lead - 7 * v
+
+
+def test_controller_gains_are_read_off_the_controller():
+    """The law is written once; every view takes its gains from it."""
+    m = CarFollowingModel(1.3, 0.7, 0.9, accel_limits=(-2, 1))
+    x = np.array([[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    evaluated = tuple(float(m.controller(*row)) for row in x)
+    assert m.controller_gains == evaluated
+    assert m.controller_gains == (m.k1, m.k2, -m.k1, m.k3)
+    (controller,) = (b for b in m.blocks if b.name == "controller")
+    assert controller.linear_gain == evaluated
+    np.testing.assert_allclose((m.k1, m.k2, m.k3), (1.3, 0.7, -0.7 - 1.3 * 0.9),
+                               rtol=1e-15, atol=0)
+
+
+def test_a_new_controller_changes_every_view():
+    m = _SofterOnSpeed(2.0, 1.0, 1.0, accel_limits=(-2, 1), velocity_limits=(-3, 4))
+    k1, k2, k3 = 1.0, 3.0, -7.0
+    assert (m.k1, m.k2, m.k3) == (k1, k2, k3)
+    # transfer function and exact response: the closed form of the new law
+    T = m.transfer_function()
+    np.testing.assert_allclose(T.num[0][0], [k2, k1], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(T.den[0][0], [1, -k3, k1], rtol=1e-12, atol=0)
+    w = np.array([0.2, 1.0, 3.0])
+    np.testing.assert_allclose(m.linear_frequency_response(w),
+                               T(1j * w), rtol=1e-12, atol=0)
+    # nonlinear system and the numpy block walk
+    sys = m.nonlinear_system()
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        x, u = rng.normal(scale=3, size=2), rng.normal(scale=3, size=2)
+        sig = m.evaluate(u[0], u[1], x[0], x[1])
+        np.testing.assert_allclose(sys.output(0.0, x, u)[2], sig["a_cmd"],
+                                   rtol=1e-14, atol=1e-14)
+        expected = k1 * (u[0] - x[1]) + k2 * u[1] + k3 * sig["v"]
+        np.testing.assert_allclose(sig["a_cmd"], expected, rtol=1e-14, atol=1e-14)
+
+
+@pytest.mark.parametrize("law, message", [
+    (lambda self, p_lead, v_lead, p, v: p_lead - p + 1.0, "must be linear"),
+    (lambda self, p_lead, v_lead, p, v: (p_lead - p) ** 3 + v_lead, "must be linear"),
+    (lambda self, p_lead, v_lead, p, v: p_lead - 2 * p, "act on the spacing"),
+])
+def test_controller_must_be_linear_in_the_spacing(law, message):
+    odd = type("Odd", (CarFollowingModel,), {"controller": law})(1, 2, 1)
+    with pytest.raises(ValueError, match=message):
+        odd.transfer_function()
 
 
 def test_evaluate_broadcasts():
