@@ -207,20 +207,26 @@ class Saturation(DescribingFunctionNonlinearity):
         return np.clip(x, self._lower, self._upper)
 
     def _ratios(self, arr):
-        # Limit over amplitude; A = 0 maps to +inf (linear), never a 0/0.
-        with np.errstate(divide="ignore", over="ignore"):
-            return self._upper / arr, -self._lower / arr
+        # Limit over amplitude; A = 0 maps to +inf (linear), never a 0/0. An
+        # absent limit is never reached, so its ratio is +inf at every A,
+        # A = inf included (the limit A -> inf of inf / A), not inf/inf = NaN.
+        with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+            return tuple(np.where(math.isinf(limit), np.inf, limit / arr)
+                         for limit in (self._upper, -self._lower))
 
     def describing_function(self, A):
         """Describing function N(A) for the input ``A sin(wt)``.
 
         Real, equal to 1 for ``A <= min(-lower, upper)``, non-increasing in A,
-        and 1 at ``A = 0``.
+        and 1 at ``A = 0``. ``A = inf`` gives the limit ``A -> inf``: each
+        finite limit contributes 0 and each absent one 1/2, so N is 0 with
+        both limits, 1/2 with one and 1 with none.
 
         Parameters
         ----------
         A : float or array_like
-            Amplitude of the sinusoid at the input, ``A >= 0``.
+            Amplitude of the sinusoid at the input, ``A >= 0``, ``inf``
+            allowed.
 
         Returns
         -------
@@ -236,6 +242,9 @@ class Saturation(DescribingFunctionNonlinearity):
         --------
         >>> Saturation(-1, 1).describing_function([0.5, 2.0])
         array([1.        , 0.60899778])
+        >>> [Saturation(lo, up).describing_function(np.inf)
+        ...  for lo, up in ((-1, 1), (-np.inf, 1), (-np.inf, np.inf))]
+        [0.0, 0.5, 1.0]
         """
         arr, scalar = _amplitude(A)
         upper_ratio, lower_ratio = self._ratios(arr)
@@ -274,12 +283,17 @@ class Saturation(DescribingFunctionNonlinearity):
         A : float or array_like
             Amplitude of the main input, ``A >= 0``.
         theta : float or array_like
-            Phase of the perturbation relative to the main input [rad].
-            Broadcasts against `A`.
+            Phase of the perturbation relative to the main input [rad],
+            finite. Broadcasts against `A`.
 
         Returns
         -------
         complex or ndarray of complex
+
+        Raises
+        ------
+        ValueError
+            If any ``A < 0`` or is NaN, or `theta` is not finite.
 
         Examples
         --------
@@ -290,9 +304,18 @@ class Saturation(DescribingFunctionNonlinearity):
         True
         """
         arr, scalar = _amplitude(A)
-        theta = np.asarray(theta, dtype=float)
+        try:
+            theta = np.asarray(theta, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"theta must be real, got {theta!r}") from None
+        if not np.all(np.isfinite(theta)):
+            raise ValueError("theta must be finite [rad]")
         gain = self.describing_function(arr)
-        half_swing = 0.5 * arr * self.describing_function_derivative(arr)
+        upper_ratio, lower_ratio = self._ratios(arr)
+        # A N'(A) / 2 = -(x f'(x) summed over both limits) / 4, written
+        # without the product A * N'(A), which is inf * 0 at A = inf (its
+        # limit is 0: x f'(x) -> 0 as x = limit / A -> 0).
+        half_swing = -(_half_slope(upper_ratio) + _half_slope(lower_ratio)) / 4
         value = gain + half_swing * (1 + np.exp(-2j * theta))
         return _out(value, scalar and theta.ndim == 0)
 

@@ -50,12 +50,39 @@ def test_bad_limits(lower, upper, message):
 
 
 @pytest.mark.parametrize("method", [
-    "describing_function", "describing_function_derivative", "regime"])
+    "describing_function", "describing_function_derivative", "regime",
+    "incremental_describing_function"])
 @pytest.mark.parametrize("value, message", [
     (-1.0, "A < 0"), (np.array([1.0, -0.1]), "A < 0"), (math.nan, "A = NaN")])
 def test_bad_amplitude(method, value, message):
+    args = (0.3,) if method == "incremental_describing_function" else ()
     with pytest.raises(ValueError, match=message):
-        getattr(Saturation(-1, 1), method)(value)
+        getattr(Saturation(-1, 1), method)(value, *args)
+
+
+@pytest.mark.parametrize("theta, message", [
+    (math.nan, "theta must be finite"), (INF, "theta must be finite"),
+    (np.array([0.0, -INF]), "theta must be finite"), ("x", "theta must be real")])
+def test_bad_theta(theta, message):
+    with pytest.raises(ValueError, match=message):
+        Saturation(-1, 1).incremental_describing_function(2.0, theta)
+
+
+@pytest.mark.parametrize("lower, upper, limit", [
+    (-1, 1, 0.0), (-2, 1, 0.0), (-INF, 1, 0.5), (-1, INF, 0.5), (-INF, INF, 1.0)])
+def test_infinite_amplitude_is_the_limit(lower, upper, limit, recwarn):
+    """N(inf) is the limit A -> inf: 1/2 per absent limit, no NaN, no warning."""
+    sat = Saturation(lower, upper)
+    assert sat.describing_function(INF) == limit
+    large = sat.describing_function(1e12)
+    assert large == pytest.approx(limit, abs=1e-11)
+    assert sat.describing_function_derivative(INF) == 0.0
+    for theta in (0.0, 0.7, np.pi / 2):
+        assert sat.incremental_describing_function(INF, theta) == limit
+        np.testing.assert_allclose(sat.incremental_describing_function(1e12, theta),
+                                   limit, rtol=0, atol=1e-11)
+    np.testing.assert_array_equal(sat.describing_function([1.0, INF])[1:], [limit])
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
 
 
 def test_is_python_control_nonlinearity():
