@@ -100,6 +100,32 @@ class NonlinearFrequencyResponse:
         ``|F|``.
     phase : ndarray
         ``angle F`` [rad], unwrapped along omega.
+
+    Examples
+    --------
+    Usually made by `frequency_response`; here the default truck at two
+    leader amplitudes, the second one beyond the acceleration limit:
+
+    >>> from avsat.scenarios import default_model
+    >>> model = default_model(accel=True)
+    >>> w = 2 * np.pi * np.array([0.1, 0.2, 0.3])
+    >>> resp = frequency_response(model, w, [1.0, 40.0])
+    >>> resp
+    <NonlinearFrequencyResponse method='idf', 3 frequencies, 2 amplitudes>
+    >>> resp.shape, resp.saturated.tolist()
+    ((2, 3), [[False, False, False], [True, True, True]])
+    >>> np.round(resp.magnitude, 3)
+    array([[0.811, 0.709, 0.629],
+           [0.403, 0.101, 0.045]])
+
+    Any complex data can be wrapped, e.g. to plot it with the same styles:
+
+    >>> lin = NonlinearFrequencyResponse(w, 1.0, model.linear_frequency_response(w),
+    ...                                  method='linear')
+    >>> bool(np.allclose(lin.complex, resp.complex[0], rtol=1e-12, atol=0))
+    True
+    >>> np.round(lin.frequency_hz, 3)
+    array([0.1, 0.2, 0.3])
     """
 
     def __init__(self, omega, amplitude, response, *, method, candidates=None,
@@ -149,11 +175,39 @@ class NonlinearFrequencyResponse:
         """Plot magnitude and phase against frequency; see `response_plot`.
 
         Further responses given in `others` are overlaid.
+
+        Examples
+        --------
+        >>> from avsat.scenarios import default_model
+        >>> model = default_model(accel=True)
+        >>> w = 2 * np.pi * np.linspace(0.01, 0.5, 25)
+        >>> idf = frequency_response(model, w, 40.0)
+        >>> lin = frequency_response(model, w, 40.0, method='linear')
+        >>> cplt = idf.plot(lin, title='R = 40 m')
+        >>> [line.get_label() for line in cplt.lines[0, 0]]
+        ['idf', 'linear']
+        >>> cplt.axes[1, 0].get_xlabel()
+        'frequency  [Hz]'
         """
         return response_plot([self, *others], **kwargs)
 
     def string_stability(self, *, tolerance=1e-9):
-        """String-stability verdict ``max |F| <= 1``; see `string_stability`."""
+        """String-stability verdict ``max |F| <= 1``; see `string_stability`.
+
+        Examples
+        --------
+        The misjudged truck of the seed's Section 6.5: string unstable by
+        the linear response, string stable at its actual amplitude:
+
+        >>> from avsat.scenarios import misjudged_model, misjudged_amplitude
+        >>> model, R = misjudged_model(), misjudged_amplitude()
+        >>> w = 2 * np.pi * np.linspace(0.03, 0.5, 48)
+        >>> verdict = frequency_response(model, w, R).string_stability()
+        >>> bool(verdict), verdict.worst_amplitude == R
+        (True, True)
+        >>> bool(frequency_response(model, w, R, method='linear').string_stability())
+        False
+        """
         return string_stability(self, tolerance=tolerance)
 
 
@@ -386,6 +440,35 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
     ValueError
         For an unknown method (the message lists the valid ones), invalid
         omega or amplitude, or ``'df_approx'`` with both saturations finite.
+
+    Notes
+    -----
+    **Saturation can raise |F| just past its onset.** With ``N = N_a N_v``
+    the DF at a point, the ``'idf'`` value is ``F = N D Q / (w^2 (N c - 1))``
+    and the linear response T is the same with ``N = 1`` (``D = exp(-jwd)``;
+    c and Q from `avsat.balance.loop_coefficients`), so
+
+        ``F / T = (c - 1) / (c - 1/N)``.
+
+    The two differ only in the real number, 1 or ``1/N >= 1``, taken from
+    c. Hence ``|F| > |T|`` exactly where ``Re c > 1`` and
+    ``N > 1 / (2 Re c - 1)``, where ``1/N`` lies nearer to ``Re c`` than 1
+    does: a lower N moves the quasi-linear loop ``s^2 - N k3 s + N k1``
+    (without delay) towards resonance at w, its natural frequency
+    ``sqrt(N k1)`` falling towards w and its damping ratio
+    ``-k3 sqrt(N / k1) / 2`` falling with N. Since N falls from 1 at the
+    onset, this is a narrow band of frequencies starting at the onset.
+    Where ``Im c > 0`` (always without delay: ``Im c = -k3 / w``) the phase
+    of F is below that of T at every saturated point.
+
+    Measured for the seed's default model (tests/test_response.py checks
+    the criterion point by point): on the seed's 50-point grid (0.01 Hz
+    steps) the excess is at most 1.80 % (acceleration limit, R = 2.7
+    a_bound, 0.11-0.12 Hz) and 1.57 % (speed limit only; 1.55 % at
+    R = 2.7 v_bound, 0.07-0.09 Hz). Sampled finely (0.00025 Hz, R/bound in
+    [1, 30]) it reaches 8.6 % (acceleration: R = 7.6 a_bound at 0.067 Hz;
+    speed: R = 3.1 v_bound at 0.071 Hz; both limits: 5.7 %), in bands at
+    most 0.015 Hz (acceleration) and 0.030 Hz (speed) wide.
 
     Examples
     --------

@@ -353,6 +353,25 @@ class LimitCycle:
         root into the left half-plane (``d sigma / dB_a < 0``).
     growth_rate : float
         ``d sigma / dB_a`` [1/s per m/s^2].
+
+    Examples
+    --------
+    Found by `limit_cycles`; with 1.2 s of actuation delay the default
+    truck oscillates on its own, and the cycle closes the balance
+    ``N c(w) = 1``:
+
+    >>> from avsat.scenarios import default_model
+    >>> model = default_model(accel=True, actuation_delay=1.2)
+    >>> (cycle,) = limit_cycles(model)
+    >>> cycle.stable, round(cycle.omega, 4), round(cycle.accel_amplitude, 3)
+    (True, 1.0537, 18.784)
+    >>> w, d = cycle.omega, model.actuation_delay
+    >>> c = np.exp(-1j * w * d) * (model.k1 / w**2 - 1j * model.k3 / w)
+    >>> bool(abs(cycle.describing_function * c - 1) < 1e-9)
+    True
+    >>> N = model.accel_saturation.describing_function(cycle.accel_amplitude)
+    >>> bool(np.isclose(N, cycle.describing_function, rtol=1e-12, atol=0))
+    True
     """
 
     omega: float

@@ -13,6 +13,7 @@ from avsat import (
     oscillation_candidates,
     string_stability,
 )
+from avsat.balance import loop_coefficients
 from avsat.response import METHODS, StringStability
 from avsat.scenarios import (
     ACCEL_BOUND,
@@ -94,28 +95,53 @@ def test_linear_regime_all_methods_agree(accel, bound):
                                    rtol=1e-9, atol=0)
 
 
+#: Largest excess of |F_IDF| over |T| (frequency_response Notes): 8.6 %
+#: measured over R/bound in [1, 30] on a 0.00025 Hz grid; 1.8 % on OMEGA.
+EXCESS_BOUND = 0.09
+EXCESS_BOUND_ON_OMEGA = 0.0181
+#: Widest band (measured 0.0143 Hz acceleration, 0.0295 Hz speed).
+EXCESS_BAND_HZ = 0.03
+FINE_OMEGA = 2 * np.pi * np.linspace(0.01, 0.5, 491)
+
+
 @pytest.mark.parametrize("accel, velocity",
                          [(True, False), (False, True), (True, True)])
-@pytest.mark.parametrize("ratio", [1.4, 2.7, 4.0])
-def test_saturated_regime_lowers_magnitude_and_phase(accel, velocity, ratio):
-    """Seed Section 6.1/6.3: saturation lowers |F| and makes the phase more negative."""
+@pytest.mark.parametrize("ratio", [1.4, 2.0, 2.7, 4.0, 7.6])
+@pytest.mark.parametrize("omega", [OMEGA, FINE_OMEGA], ids=["seed_grid", "fine"])
+def test_saturated_regime_lowers_magnitude_and_phase(accel, velocity, ratio, omega):
+    """Seed Section 6.1/6.3: saturation lowers |F| and makes the phase more negative.
+
+    Except |F|, just past the onset: F / T = (c - 1) / (c - 1/N), so
+    |F| > |T| exactly where N > 1 / (2 Re c - 1) (frequency_response Notes).
+    """
     model = default_model(accel=accel, velocity=velocity)
     amplitude = ratio * (ACCEL_BOUND if accel else VELOCITY_BOUND)
-    idf = frequency_response(model, OMEGA, amplitude)
-    lin = frequency_response(model, OMEGA, amplitude, method="linear")
+    idf = frequency_response(model, omega, amplitude)
+    lin = frequency_response(model, omega, amplitude, method="linear")
     sat = idf.saturated
     assert sat.sum() > 10
     lag = np.angle(idf.complex / lin.complex)
     assert np.all(lag[sat] < 0)
     assert np.all(idf.phase[sat] < lin.phase[sat])
-    # |F| is below linear except just past the onset (the first three
-    # saturated frequencies), where it can exceed it by up to 2%: a lower
-    # loop gain N also lowers the damping of s^2 - k3 N s + k1 N.
-    onset = np.flatnonzero(sat)[:3]
-    past = sat.copy()
-    past[onset] = False
-    assert np.all(idf.magnitude[past] < lin.magnitude[past])
-    assert np.all(idf.magnitude[sat] < 1.02 * lin.magnitude[sat])
+    # the closed form of the excess band, point by point
+    c, _ = loop_coefficients(model, omega)
+    gain = (model.accel_saturation.describing_function(idf.accel_amplitude)
+            * model.velocity_saturation.describing_function(idf.velocity_amplitude))
+    np.testing.assert_allclose(idf.complex[sat] / lin.complex[sat],
+                               ((c - 1) / (c - 1 / gain))[sat], rtol=1e-12, atol=0)
+    with np.errstate(divide="ignore"):
+        threshold = np.where(c.real > 1, 1 / (2 * c.real - 1), np.inf)
+    band = sat & (gain > threshold)
+    assert np.all(idf.magnitude[sat & ~band] < lin.magnitude[sat & ~band])
+    assert np.all(idf.magnitude[band] > lin.magnitude[band])
+    if band.any():
+        # one contiguous band that starts at the onset, and narrow
+        index = np.flatnonzero(band)
+        assert index[0] == np.flatnonzero(sat)[0]
+        np.testing.assert_array_equal(np.diff(index), 1)
+        assert np.ptp(idf.frequency_hz[index]) <= EXCESS_BAND_HZ
+    bound = EXCESS_BOUND_ON_OMEGA if omega is OMEGA else EXCESS_BOUND
+    assert np.all(idf.magnitude[sat] <= (1 + bound) * lin.magnitude[sat])
 
 
 def test_df_approx_keeps_the_linear_phase():
@@ -184,7 +210,7 @@ def test_multivalued_marks_jump_resonance():
         assert len(stable) >= 2 and resp.n_stable[j] == len(stable)
         # the value shown is the stable candidate of least amplitude
         assert resp.complex[j] == stable[0].response
-    (j,) = np.flatnonzero(np.isclose(w, 2 * np.pi * 0.1))
+    (j,) = np.flatnonzero(np.isclose(w, 2 * np.pi * 0.1, rtol=1e-12, atol=0))
     assert [c.accel_amplitude for c in resp.candidates[j]] == [
         c.accel_amplitude for c in oscillation_candidates(model, w[j], 1.8)]
 
