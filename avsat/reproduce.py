@@ -94,21 +94,23 @@ def errors_against(reference, responses):
         ``|F|``), ``phase_max_deg``, ``phase_median_deg`` (wrapped phase
         error) and ``points`` (how many were compared).
     """
-    ref = reference.complex
-    valid = np.isfinite(ref)
-    if reference.converged is not None:
-        valid &= reference.converged
-    out = {}
-    for name, resp in responses.items():
-        ok = valid & np.isfinite(resp.complex)
-        mag = np.abs(np.abs(resp.complex[ok]) - np.abs(ref[ok]))
-        phase = np.abs(_wrapped_degrees(np.angle(resp.complex[ok] / ref[ok])))
-        out[name] = {"points": int(ok.sum())}
-        if ok.any():
-            out[name].update(magnitude_max=float(mag.max()),
-                             magnitude_median=float(np.median(mag)),
-                             phase_max_deg=float(phase.max()),
-                             phase_median_deg=float(np.median(phase)))
+    valid = (np.ones(reference.shape, dtype=bool) if reference.converged is None
+             else reference.converged)
+    return {name: _array_errors(reference.complex, valid, resp.complex)
+            for name, resp in responses.items()}
+
+
+def _array_errors(reference, valid, values):
+    """`errors_against` for one method, on complex arrays and a mask."""
+    ok = valid & np.isfinite(reference) & np.isfinite(values)
+    mag = np.abs(np.abs(values[ok]) - np.abs(reference[ok]))
+    phase = np.abs(_wrapped_degrees(np.angle(values[ok] / reference[ok])))
+    out = {"points": int(ok.sum())}
+    if ok.any():
+        out.update(magnitude_max=float(mag.max()),
+                   magnitude_median=float(np.median(mag)),
+                   phase_max_deg=float(phase.max()),
+                   phase_median_deg=float(np.median(phase)))
     return out
 
 
@@ -126,15 +128,85 @@ def _simulate(ctx, model, omega, amplitude, **options):
                                         progress=ctx.progress, **options)
 
 
+def _values_only(response, keep):
+    """A copy of `response` with NaN outside `keep` and no convergence flags.
+
+    `response_plot` would mark the points outside `keep` inside the data
+    area; the figures here mark them in a band of their own (`_band_below`).
+    """
+    from .response import NonlinearFrequencyResponse
+
+    return NonlinearFrequencyResponse(
+        response.omega, response.amplitude, np.where(keep, response.complex, np.nan),
+        method=response.method, label=response.label)
+
+
+def _band_below(ax, x, *, label, fraction=0.1):
+    """Mark `x` in a grey band added below the axis' data range.
+
+    The band lies outside every value drawn and carries no tick, so the marks
+    cannot be read as values; returns the marks' line (for a legend).
+    """
+    from matplotlib.transforms import blended_transform_factory
+
+    low, high = ax.get_ylim()
+    log = ax.get_yscale() == "log"
+    forward, back = (np.log10, lambda v: 10.0**v) if log else (float, float)
+    span = forward(high) - forward(low)
+    bottom = back(forward(low) - fraction / (1 - fraction) * span)
+    ticks = [t for t in ax.get_yticks() if low <= t <= high]
+    ax.set_yticks(ticks)
+    ax.set_ylim(bottom, high)
+    ax.axhspan(bottom, low, color="0.9", zorder=0, linewidth=0)
+    middle = back((forward(bottom) + forward(low)) / 2)
+    line, = ax.plot(x, np.full(len(x), middle), linestyle="none", marker="x",
+                    color="0.35", markersize=6, label=label)
+    # the band's caption goes in the widest gap between the marks
+    left, right = ax.get_xlim()
+    at = np.sort(np.concatenate([[0.0, 1.0], (np.asarray(x) - left) / (right - left)]))
+    widest = int(np.argmax(np.diff(at)))
+    tr = blended_transform_factory(ax.transAxes, ax.transData)
+    ax.text((at[widest] + at[widest + 1]) / 2, middle, "no value", transform=tr,
+            ha="center", va="center", fontsize="x-small", color="0.35")
+    return line
+
+
+def _clip_other_branches(ax_magnitude, x, others, main_top, *, colour):
+    """Cap the magnitude axis over the main curves; mark branches above it.
+
+    ``others`` holds the magnitudes of the other stable branches at `x`;
+    those off scale get a triangle at the top edge. Returns a note for the
+    panel's title, or None if nothing is off scale.
+    """
+    from matplotlib.transforms import blended_transform_factory
+
+    top = 1.3 * main_top
+    high = others > top
+    if not high.any():
+        return None
+    ax_magnitude.set_ylim(top=top)
+    tr = blended_transform_factory(ax_magnitude.transData, ax_magnitude.transAxes)
+    ax_magnitude.plot(x[high], np.full(high.sum(), 0.97), linestyle="none",
+                      marker="^", color=colour, markersize=6, transform=tr,
+                      clip_on=False)
+    return f"^: other stable IDF branch off scale, |F| up to {others.max():.2g}"
+
+
+def _multivalued_frequencies(response):
+    """Per amplitude row, how many frequencies have several stable candidates."""
+    return np.atleast_2d(response.multivalued).sum(axis=1)
+
+
 def _panel_figure(ctx, model, amplitudes, labels, *, methods, title):
     """Four panels (magnitude over phase) of one saturation case."""
     import matplotlib.pyplot as plt
 
-    from .response import frequency_response, response_plot
+    from .response import _other_stable, frequency_response, response_plot
 
     n_theory, n_sim = (40, 4) if ctx.quick else (99, 21)
-    theory_w = 2 * np.pi * np.linspace(0.01, 0.5, n_theory)
-    sim_w = 2 * np.pi * np.linspace(0.01, 0.5, n_sim)
+    theory_hz = scenarios.frequency_grid_hz(num=n_theory)
+    sim_hz = scenarios.frequency_grid_hz(num=n_sim)
+    theory_w, sim_w = 2 * np.pi * theory_hz, 2 * np.pi * sim_hz
     amplitudes = np.asarray(amplitudes, dtype=float)
     curves = {m: frequency_response(model, theory_w, amplitudes, method=m)
               for m in methods}
@@ -143,14 +215,34 @@ def _panel_figure(ctx, model, amplitudes, labels, *, methods, title):
     sim = _simulate(ctx, model, sim_w, amplitudes)
     for method, curve in curves.items():
         curve.label = _LABELS.get(method, curve.label)
+    converged = np.atleast_2d(sim.converged)
+    sim_values = _values_only(sim, sim.converged)
     fig, axes = plt.subplots(2, len(amplitudes), figsize=(4.2 * len(amplitudes), 6.4),
                              sharex=True, constrained_layout=True)
-    legend = {}
+    legend, notes = {}, {}
     for j, label in enumerate(labels):
-        response_plot([curves[m] for m in methods] + [sim], amplitude_index=j,
-                      axes=[axes[0, j], axes[1, j]], threshold=False)
+        drawn = [curves[m] for m in methods]
+        if converged[j].any():
+            drawn.append(sim_values)
+        response_plot(drawn, amplitude_index=j, axes=[axes[0, j], axes[1, j]],
+                      threshold=False)
         axes[0, j].set_title(f"({'abcd'[j]}) {label}\nR = {amplitudes[j]:g} m",
                              fontsize="medium")
+        if "idf" in curves:
+            main = [np.atleast_2d(curves[m].magnitude)[j] for m in methods]
+            main.append(np.atleast_2d(sim_values.magnitude)[j])
+            main_top = np.nanmax(np.concatenate(main))
+            where, value = _other_stable(curves["idf"], j)
+            note = _clip_other_branches(axes[0, j], theory_hz[where], np.abs(value),
+                                        main_top, colour="tab:blue")
+            if note:
+                notes[label] = note
+                axes[0, j].set_title(f"{axes[0, j].get_title()}\n{note}",
+                                     fontsize="medium")
+        if not converged[j].all():
+            for ax in axes[:, j]:
+                _band_below(ax, sim_hz[~converged[j]],
+                            label="simulation not periodic (no value)")
         handles, names = axes[0, j].get_legend_handles_labels()
         legend.update(zip(names, handles, strict=True))
         axes[0, j].get_legend().remove()
@@ -162,12 +254,22 @@ def _panel_figure(ctx, model, amplitudes, labels, *, methods, title):
     fig.suptitle(title)
     entry = {"settings": {"model": repr(model), "R": amplitudes,
                           "panels": list(labels),
-                          "frequency_hz": [0.01, 0.5, n_theory],
-                          "simulation_frequency_hz": [0.01, 0.5, n_sim]},
+                          "frequency_hz": [theory_hz[0], theory_hz[-1], n_theory],
+                          "simulation_frequency_hz": [sim_hz[0], sim_hz[-1], n_sim]},
              "errors": errors_against(sim, at_sim),
-             "nonconverged_points": int((~sim.converged).sum()),
-             "multivalued_frequencies": int(np.any(
-                 at_sim["idf"].multivalued, axis=0).sum()) if "idf" in at_sim else 0}
+             "nonconverged_points": int((~converged).sum())}
+    if "idf" in curves:
+        entry.update(
+            idf_multivalued_frequencies=_multivalued_frequencies(curves["idf"]),
+            idf_multivalued_frequencies_at_simulation=_multivalued_frequencies(
+                at_sim["idf"]),
+            idf_no_stable_points=int(np.sum(curves["idf"].no_stable)))
+        if notes:
+            entry["off_scale_branches"] = notes
+        if np.isfinite(model.velocity_saturation.linear_amplitude):
+            entry["max_speed_amplitude_over_bound"] = (
+                np.nanmax(np.atleast_2d(curves["idf"].velocity_amplitude), axis=1)
+                / model.velocity_saturation.linear_amplitude)
     return fig, entry
 
 
@@ -212,12 +314,26 @@ def _state_saturation(ctx):
 @_figure("both_saturations", "Both saturations, four amplitudes (seed Section 6.3)")
 def _both_saturations(ctx):
     ratios = scenarios.BOTH_RATIOS
-    return _panel_figure(
+    fig, entry = _panel_figure(
         ctx, scenarios.default_model(accel=True, velocity=True),
         [a * scenarios.ACCEL_BOUND for a, _ in ratios],
         [f"R/a_bound = {a:g}, R/v~_bound = {v:g}" for a, v in ratios],
         methods=("linear", "idf"),
         title="Both saturations, default controller: linear, IDF and simulation")
+    # At the seed's settings the speed limit hardly acts, so this figure looks
+    # like control_saturation; say so with the number that shows it.
+    reach = float(np.max(entry["max_speed_amplitude_over_bound"]))
+    note = (f"the speed input v~ reaches at most {reach:.2f} x its limit "
+            f"{scenarios.VELOCITY_BOUND:g} m/s (IDF, all panels)")
+    if reach <= 1:
+        note += ": the speed limit never acts, this figure equals control_saturation"
+    elif reach < 1.2:
+        note += ": the speed limit barely acts, this figure nearly equals " \
+                "control_saturation"
+    entry["speed_limit_note"] = note
+    fig.suptitle(f"Both saturations, default controller: linear, IDF and simulation"
+                 f"\n({entry['speed_limit_note']})")
+    return fig, entry
 
 
 def _sensitivity_grid(ctx):
@@ -257,7 +373,8 @@ def _sensitivity_maps(ctx):
         suptitle="Both saturations (|a| <= 5 m/s², |v~| <= 10 m/s), default "
                  "controller: linear vs IDF frequency response")
     entry = {"settings": _map_settings(model, omega, ratio),
-             "multivalued_frequencies": int(np.any(idf.multivalued, axis=0).sum()),
+             "idf_multivalued_frequencies": int(np.any(idf.multivalued, axis=0).sum()),
+             "idf_multivalued_points": int(idf.multivalued.sum()),
              "no_stable_points": int(np.sum(idf.no_stable))}
     return cplt.figure, entry
 
@@ -284,12 +401,15 @@ def _difference_maps(ctx):
 @_figure("misjudged_string_stability", "Misjudged string stability of the linear "
                                        "method (seed Section 6.5)")
 def _misjudged(ctx):
+    from .orbits import periodic_orbit_response
     from .response import frequency_response, response_plot
 
     model, amplitude = scenarios.misjudged_model(), scenarios.misjudged_amplitude()
     n_theory, n_sim = (40, 5) if ctx.quick else (99, 13)
-    theory_w = 2 * np.pi * np.linspace(0.01, 0.5, n_theory)
-    sim_w = 2 * np.pi * np.linspace(0.02, 0.5, n_sim)
+    theory_hz = scenarios.frequency_grid_hz(num=n_theory)
+    sim_hz = scenarios.frequency_grid_hz(*scenarios.MISJUDGED_SIMULATION_FREQUENCY_HZ,
+                                         num=n_sim)
+    theory_w, sim_w = 2 * np.pi * theory_hz, 2 * np.pi * sim_hz
     methods = ("linear", "idf")
     curves = {m: frequency_response(model, theory_w, amplitude, method=m)
               for m in methods}
@@ -299,24 +419,39 @@ def _misjudged(ctx):
     # limits; our reading of that baseline is undefined with two saturations,
     # so it is drawn for the speed limit alone (the one reached everywhere).
     speed_only = model.replace(accel_limits=(-np.inf, np.inf))
-    df_curve = frequency_response(speed_only, theory_w, amplitude,
-                                  method="df_approx")
-    df_curve.label = "DF approx. (speed limit only)"
+    df_label = "DF approx. (speed limit only)"
+    df_curve = frequency_response(speed_only, theory_w, amplitude, method="df_approx")
+    df_curve.label = df_label
+    at_sim[df_label] = frequency_response(speed_only, sim_w, amplitude,
+                                          method="df_approx")
     sim = _simulate(ctx, model, sim_w, amplitude,
                     max_periods=40 if ctx.quick else 300)
-    from .orbits import periodic_orbit_response
-
     exact = periodic_orbit_response(model, sim_w, amplitude, executor=ctx.executor)
-    exact.label = "exact periodic orbit"
     curves["idf"].label = "IDF"
-    cplt = response_plot([curves["linear"], curves["idf"], df_curve, sim, exact])
-    cplt.axes[0, 0].set_yscale("log")
+    drawn = [curves["linear"], curves["idf"], df_curve]
+    if sim.converged.any():
+        drawn.append(_values_only(sim, sim.converged))
+    cplt = response_plot(drawn)
+    ax_mag, ax_phase = cplt.axes[0, 0], cplt.axes[1, 0]
+    ax_mag.set_yscale("log")
+    # Filled diamonds: not to be confused with the crosses of the points
+    # where the simulation has no value.
+    orbit_style = dict(linestyle="none", marker="D", markersize=5, color="black",
+                       zorder=3)
+    ax_mag.plot(exact.frequency_hz, exact.magnitude, label="exact periodic orbit",
+                **orbit_style)
+    ax_phase.plot(exact.frequency_hz, np.degrees(exact.phase), **orbit_style)
+    if not sim.converged.all():
+        label = ("simulation not periodic within the budget (no value)"
+                 if sim.converged.any() else
+                 "simulation: not periodic at any point (no value)")
+        for ax in (ax_mag, ax_phase):
+            _band_below(ax, sim_hz[~sim.converged], label=label)
     cplt.figure.set_size_inches(10, 6.4)
-    cplt.axes[0, 0].legend(loc="upper left", bbox_to_anchor=(1.02, 1.0),
-                           fontsize="small")
+    ax_mag.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize="small")
     slow = exact.max_multiplier[np.isfinite(exact.max_multiplier)]
     if slow.size:
-        cplt.axes[1, 0].annotate(
+        ax_phase.annotate(
             f"Simulation from rest: not periodic within the budget.\n"
             f"The exact orbits attract only with Floquet multipliers\n"
             f"|mu| = {slow.min():.3f} ... {slow.max():.4f} per period (1: neutral;\n"
@@ -329,15 +464,19 @@ def _misjudged(ctx):
         "frequency; line: |F| = 1")
     linear_unstable = curves["linear"].magnitude > 1
     entry = {"settings": {"model": repr(model), "R": amplitude,
-                          "simulation_frequency_hz": [0.02, 0.5, n_sim]},
+                          "frequency_hz": [theory_hz[0], theory_hz[-1], n_theory],
+                          "simulation_frequency_hz": [sim_hz[0], sim_hz[-1], n_sim]},
              "errors": errors_against(sim, at_sim),
              "errors_against_exact_orbits": errors_against(exact, at_sim),
              "exact_orbit_max_multiplier": exact.max_multiplier,
              "nonconverged_points": int((~sim.converged).sum()),
-             "nonconverged_frequencies_hz": (sim_w[~sim.converged]
-                                             / (2 * np.pi)).round(4).tolist(),
+             "nonconverged_frequencies_hz": sim_hz[~sim.converged].round(4).tolist(),
+             "idf_multivalued_frequencies": int(curves["idf"].multivalued.sum()),
+             "idf_multivalued_frequencies_at_simulation": int(
+                 at_sim["idf"].multivalued.sum()),
+             "idf_no_stable_points": int(np.sum(curves["idf"].no_stable)),
              "linear_string_unstable_up_to_hz": float(
-                 theory_w[linear_unstable].max() / (2 * np.pi))
+                 theory_hz[linear_unstable].max())
              if linear_unstable.any() else None,
              "idf_max_magnitude": float(np.nanmax(curves["idf"].magnitude)),
              "exact_orbit_max_magnitude": float(np.nanmax(exact.magnitude))}
@@ -363,6 +502,10 @@ def _locus_examples(ctx):
         locus_plot(model, cand, ax=ax, theta=theta,
                    title=f"{tag}: B_a = {cand.accel_amplitude:.3g} m/s², "
                          f"winding number {cand.winding_number}")
+        # below the axes: inside, the legend covers the locus or -1
+        ax.get_legend().remove()
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncols=3,
+                  fontsize="small")
     fig.suptitle(f"Open-loop incremental locus T_o(jw; theta), theta in [0, pi]: "
                  f"misjudged truck at {omega / (2 * np.pi):.2g} Hz, R = {amplitude} m")
     entry = {"settings": {"model": repr(model), "frequency_hz": omega / (2 * np.pi),
@@ -374,108 +517,151 @@ def _locus_examples(ctx):
     return fig, entry
 
 
-@_figure("idf_error_map", "Beyond the seed: where the IDF method can be trusted "
-                          "(error against simulation)", beyond_seed=True)
-def _idf_error_map(ctx):
+def _error_grid(ctx, n_quick, n_full):
+    """Frequencies [Hz] and R / a_bound of an error map: figure 5's range."""
+    n_freq, n_ratio = n_quick if ctx.quick else n_full
+    return (np.linspace(*scenarios.SENSITIVITY_FREQUENCY_HZ, n_freq),
+            np.linspace(*scenarios.SENSITIVITY_RATIO, n_ratio))
+
+
+def _error_maps(model, freq, ratio, maps, *, marks, suptitle):
+    """Two diverging heat maps (|F| and phase errors) over figure 5's range.
+
+    `maps` is ``[(values, colour-bar label), ...]``; `marks` is a list of
+    ``(mask, style, label)`` drawn on both maps. The legend sits below the
+    maps, off the cells.
+    """
     import matplotlib.pyplot as plt
+    from matplotlib.colors import TwoSlopeNorm
 
     from .plots import _heatmap, saturation_onset
-    from .response import frequency_response
 
-    model = scenarios.default_model(accel=True, velocity=True)
-    n_freq, n_ratio = (4, 4) if ctx.quick else (21, 21)
-    freq = np.linspace(*scenarios.SENSITIVITY_FREQUENCY_HZ, n_freq)
-    ratio = np.linspace(0.5, scenarios.SENSITIVITY_RATIO[1], n_ratio)
-    omega, amplitude = 2 * np.pi * freq, ratio * scenarios.ACCEL_BOUND
-    idf = frequency_response(model, omega, amplitude, method="idf")
-    sim = _simulate(ctx, model, omega, amplitude)
-    magnitude = np.where(sim.converged, idf.magnitude - sim.magnitude, np.nan)
-    with np.errstate(invalid="ignore"):
-        phase = np.where(sim.converged,
-                         _wrapped_degrees(np.angle(idf.complex / sim.complex)), np.nan)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.3), constrained_layout=True)
-    onset = saturation_onset(model, omega) / scenarios.ACCEL_BOUND
-    from matplotlib.colors import TwoSlopeNorm
-    for ax, values, name in ((axes[0], magnitude, "|F|_IDF - |F|_sim  [-]"),
-                             (axes[1], phase, "angle F_IDF - angle F_sim  [deg]")):
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), constrained_layout=True)
+    # the onset on a fine grid, not on the map's (possibly coarse) columns
+    fine_hz = np.linspace(*scenarios.SENSITIVITY_FREQUENCY_HZ, 200)
+    onset = saturation_onset(model, 2 * np.pi * fine_hz) / scenarios.ACCEL_BOUND
+    legend = {}
+    for ax, (values, name) in zip(axes, maps, strict=True):
         finite = values[np.isfinite(values)]
         span = max(float(np.abs(finite).max()) if finite.size else 1.0, 1e-9)
         _heatmap(ax, freq, ratio, values, label=name, cmap="RdBu_r",
                  norm=TwoSlopeNorm(0, -span, span))
-        ax.plot(freq, onset, color="red", linewidth=1.5,
-                label="limits start to be reached")
-        bad = ~sim.converged
-        if bad.any():
-            rows, cols = np.nonzero(bad)
-            ax.plot(freq[cols], ratio[rows], "kx", markersize=5,
-                    label="simulation not periodic")
-        ax.set_ylim(ratio[0] - (ratio[1] - ratio[0]) / 2,
-                    ratio[-1] + (ratio[1] - ratio[0]) / 2)
+        ax.plot(fine_hz, onset, color="red", linewidth=1.5,
+                label="limits start to be reached (linear loop)")
+        for mask, style, label in marks:
+            rows, cols = np.nonzero(mask)
+            if rows.size:
+                ax.plot(freq[cols], ratio[rows], linestyle="none", label=label,
+                        clip_on=False, **style)
+        ax.set_ylim(*scenarios.SENSITIVITY_RATIO)
         ax.set_xlabel("frequency  [Hz]")
         ax.set_ylabel("R / a_bound  [-]")
         ax.set_title(name.split("  ")[0])
-    axes[0].legend(loc="upper right", fontsize="small")
-    fig.suptitle("Error of the IDF method against simulation, both saturations, "
-                 "default controller")
-    entry = {"settings": _map_settings(model, omega, ratio),
-             "errors": errors_against(sim, {"idf": idf}),
-             "nonconverged_points": int((~sim.converged).sum()),
-             "multivalued_frequencies": int(np.any(idf.multivalued, axis=0).sum())}
+        handles, names = ax.get_legend_handles_labels()
+        legend.update(zip(names, handles, strict=True))
+    fig.legend(list(legend.values()), list(legend), loc="outside lower center",
+               ncols=len(legend), fontsize="small")
+    fig.suptitle(suptitle)
+    return fig
+
+
+@_figure("idf_error_map", "Beyond the seed: where the IDF method can be trusted "
+                          "(error against simulation)", beyond_seed=True)
+def _idf_error_map(ctx):
+    from .response import frequency_response
+
+    model = scenarios.default_model(accel=True, velocity=True)
+    freq, ratio = _error_grid(ctx, (3, 5), (21, 21))
+    omega, amplitude = 2 * np.pi * freq, ratio * scenarios.ACCEL_BOUND
+    idf = frequency_response(model, omega, amplitude, method="idf")
+    # R = 0 has no F = p / p_lead to simulate (0 / 0); its limit is the
+    # linear loop, so that row is compared with the transfer function T.
+    simulated = amplitude > 0
+    sim = _simulate(ctx, model, omega, amplitude[simulated])
+    reference = np.empty(idf.shape, dtype=complex)
+    reference[simulated] = sim.complex
+    reference[~simulated] = model.linear_frequency_response(omega)
+    valid = np.ones(idf.shape, dtype=bool)
+    valid[simulated] = sim.converged
+    with np.errstate(invalid="ignore"):
+        magnitude = np.where(valid, idf.magnitude - np.abs(reference), np.nan)
+        phase = np.where(valid, _wrapped_degrees(np.angle(idf.complex / reference)),
+                         np.nan)
+    not_periodic = ~valid
+    fig = _error_maps(
+        model, freq, ratio,
+        [(magnitude, "|F|_IDF - |F|_sim  [-]"),
+         (phase, "angle F_IDF - angle F_sim  [deg]")],
+        marks=[(not_periodic, dict(marker="x", color="black", markersize=5),
+                "simulation not periodic: not compared")],
+        suptitle="Error of the IDF method against simulation, both saturations, "
+                 "default controller\n(row R = 0: the loop is linear there, the IDF "
+                 "is compared with its transfer function T)")
+    linear_row = _array_errors(reference[~simulated], np.ones(omega.size, bool),
+                               idf.complex[~simulated])
+    entry = {"settings": {**_map_settings(model, omega, ratio),
+                          "simulated_rows": "R / a_bound > 0; R = 0 against T"},
+             "errors": errors_against(sim, {"idf": _rows(idf, simulated)}),
+             "errors_against_linear_at_R0": {"idf": linear_row},
+             "nonconverged_points": int(not_periodic.sum()),
+             "idf_multivalued_frequencies": int(np.any(idf.multivalued, axis=0).sum()),
+             "idf_multivalued_points": int(idf.multivalued.sum())}
     return fig, entry
+
+
+def _rows(response, keep):
+    """The rows `keep` (amplitudes) of a 2-D response, as a response."""
+    from .response import NonlinearFrequencyResponse
+
+    return NonlinearFrequencyResponse(response.omega, response.amplitude[keep],
+                                      response.complex[keep], method=response.method,
+                                      label=response.label)
 
 
 @_figure("idf_error_map_exact", "Beyond the seed: IDF error against exact periodic "
                                 "orbits, sensitivity grid", beyond_seed=True)
 def _idf_error_map_exact(ctx):
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import TwoSlopeNorm
-
     from .orbits import periodic_orbit_response
-    from .plots import _heatmap, saturation_onset
     from .response import frequency_response
 
     model = scenarios.default_model(accel=True, velocity=True)
-    n = 11 if ctx.quick else 41
-    freq = np.linspace(*scenarios.SENSITIVITY_FREQUENCY_HZ, n)
-    ratio = np.linspace(*scenarios.SENSITIVITY_RATIO, n)
+    freq, ratio = _error_grid(ctx, (11, 11), (41, 41))
     omega, amplitude = 2 * np.pi * freq, ratio * scenarios.ACCEL_BOUND
     idf = frequency_response(model, omega, amplitude, method="idf")
     # like for like: both take their stable solution of least |F|
     exact = periodic_orbit_response(model, omega, amplitude, primary="smallest",
                                     executor=ctx.executor)
-    trusted = np.isfinite(exact.complex) & ~exact.marginal
+    found = np.isfinite(exact.complex)
+    # with primary='smallest' a point without a Floquet-stable orbit has no
+    # value; tell those with neutral (windup) orbits from those with none
+    any_neutral = np.array([[any(o.marginal for o in point or ()) for point in row]
+                            for row in exact.candidates], dtype=bool)
+    neutral = (found & exact.marginal) | (~found & any_neutral)
+    trusted = found & ~exact.marginal
+    missing = ~found & ~any_neutral
     magnitude = np.where(trusted, idf.magnitude - exact.magnitude, np.nan)
     with np.errstate(invalid="ignore"):
         phase = np.where(trusted, _wrapped_degrees(np.angle(idf.complex
                                                             / exact.complex)), np.nan)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.3), constrained_layout=True)
-    onset = saturation_onset(model, omega) / scenarios.ACCEL_BOUND
-    for ax, values, name in ((axes[0], magnitude, "|F|_IDF - |F|_exact  [-]"),
-                             (axes[1], phase, "angle F_IDF - angle F_exact  [deg]")):
-        finite = values[np.isfinite(values)]
-        span = max(float(np.abs(finite).max()) if finite.size else 1.0, 1e-9)
-        _heatmap(ax, freq, ratio, values, label=name, cmap="RdBu_r",
-                 norm=TwoSlopeNorm(0, -span, span))
-        ax.plot(freq, onset, color="red", linewidth=1.5,
-                label="limits start to be reached")
-        rows, cols = np.nonzero(~trusted)
-        ax.plot(freq[cols], ratio[rows], "k.", markersize=2,
-                label="no Floquet-stable orbit, only neutral ones\n"
-                      "(|mu| = 1, speed windup): not compared")
-        rows, cols = np.nonzero(exact.multivalued)
-        ax.plot(freq[cols], ratio[rows], "o", mfc="none", color="black",
-                markersize=5, label="two stable orbits")
-        ax.set_ylim(ratio[0], ratio[-1])
-        ax.set_xlabel("frequency  [Hz]")
-        ax.set_ylabel("R / a_bound  [-]")
-        ax.set_title(name.split("  ")[0])
-    axes[0].legend(loc="upper right", fontsize="small")
-    fig.suptitle("Error of the IDF method against the exact periodic orbits "
-                 "(Floquet-stable, least |F|), both saturations")
+    fig = _error_maps(
+        model, freq, ratio,
+        [(magnitude, "|F|_IDF - |F|_exact  [-]"),
+         (phase, "angle F_IDF - angle F_exact  [deg]")],
+        marks=[(neutral, dict(marker=".", color="black", markersize=2),
+                "only neutral orbits (|mu| = 1, speed windup): not compared"),
+               (missing, dict(marker="x", color="black", markersize=4),
+                "no stable or neutral orbit found: not compared"),
+               (exact.multivalued, dict(marker="o", mfc="none", color="black",
+                                        markersize=5), "two stable orbits")],
+        suptitle="Error of the IDF method against the exact periodic orbits "
+                 "(Floquet-stable, least |F|), both saturations, default controller")
     entry = {"settings": _map_settings(model, omega, ratio),
-             "errors": errors_against(_masked(exact, trusted), {"idf": idf}),
-             "neutral_points": int((~trusted).sum()),
+             "errors_against_exact_orbits": errors_against(_masked(exact, trusted),
+                                                           {"idf": idf}),
+             "neutral_points": int(neutral.sum()),
+             "points_without_orbit": int(missing.sum()),
              "points_with_two_stable_orbits": int(exact.multivalued.sum()),
+             "idf_multivalued_frequencies": int(np.any(idf.multivalued, axis=0).sum()),
              "idf_multivalued_points": int(idf.multivalued.sum())}
     return fig, entry
 
@@ -503,7 +689,7 @@ def _candidates_vs_orbits(ctx):
     pairs = match_candidates(candidates, orbits)
     period = 2 * np.pi / omega
     t = np.linspace(0, period, 200 if ctx.quick else 400)
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.4), constrained_layout=True)
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.8), constrained_layout=True)
     colours = ("tab:blue", "tab:red", "tab:green")
     entry_pairs = []
     for (cand, orbit), colour in zip(pairs, colours, strict=False):
@@ -514,7 +700,7 @@ def _candidates_vs_orbits(ctx):
         axes[0].plot(t, predicted_p, "--", color=colour, label=label)
         axes[1].plot(t, predicted_a, "--", color=colour)
         axes[2].plot(cand.response.real, cand.response.imag, "o", mfc="none",
-                     color=colour, markersize=9, label=label)
+                     color=colour, markersize=11)
         record = {"accel_amplitude": cand.accel_amplitude, "idf_stable": cand.stable,
                   "F_candidate": [cand.response.real, cand.response.imag]}
         if orbit is not None:
@@ -524,8 +710,8 @@ def _candidates_vs_orbits(ctx):
             olabel = f"exact: max|mu| = {orbit.max_multiplier:.3f}, {floquet}"
             axes[0].plot(t, sig["p"], "-", color=colour, label=olabel)
             axes[1].plot(t, sig["a_cmd"], "-", color=colour)
-            axes[2].plot(orbit.response.real, orbit.response.imag, "x",
-                         color=colour, markersize=9, label=olabel)
+            axes[2].plot(orbit.response.real, orbit.response.imag, "D",
+                         color=colour, markersize=5)
             record.update(floquet_stable=orbit.stable, marginal=orbit.marginal,
                           max_multiplier=orbit.max_multiplier,
                           F_orbit=[orbit.response.real, orbit.response.imag])
@@ -537,7 +723,16 @@ def _candidates_vs_orbits(ctx):
     for ax in axes[:2]:
         ax.set_xlabel("time in the leader's period  [s]")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize="x-small", loc="lower left")
+    # the pairs' legend below the panels, where it covers no curve
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="outside lower center",
+               ncols=3, fontsize="small")
+    from matplotlib.lines import Line2D
+    axes[2].legend(handles=[
+        Line2D([], [], linestyle="none", marker="o", mfc="none", color="0.3",
+               markersize=9, label="DF candidate"),
+        Line2D([], [], linestyle="none", marker="D", color="0.3", markersize=5,
+               label="exact periodic orbit")], fontsize="small", loc="best",
+        title="colour: one candidate-orbit pair", title_fontsize="x-small")
     axes[2].set_xlabel("Re F")
     axes[2].set_ylabel("Im F")
     axes[2].grid(alpha=0.3)
@@ -554,30 +749,84 @@ def _candidates_vs_orbits(ctx):
 
 # -- driver -------------------------------------------------------------------
 
+_TABLE_LABELS = {**_LABELS, "df_approx": "DF approx."}
+
+
+def _rounded(value):
+    """`value` (from summary.json) with floats to 4 significant digits."""
+    if isinstance(value, float):
+        return float(f"{value:.4g}")
+    if isinstance(value, list):
+        return [_rounded(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _rounded(v) for k, v in value.items()}
+    return value
+
+
+_ERROR_COLUMNS = ("magnitude_max", "magnitude_median", "phase_max_deg",
+                  "phase_median_deg")
+
+
+def _error_table(key, errors):
+    """Markdown lines of one errors dict (method -> errors_against entry)."""
+    against = key.removeprefix("errors").removeprefix("_") or "simulation"
+    against = against.removeprefix("against_").replace("_", " ")
+    if not any(err.get("points") for err in errors.values()):
+        return [f"Errors against {against}: none, no point of the {against} has a "
+                "value (not periodic / not converged anywhere).", ""]
+    lines = [f"Errors against {against}:", "",
+             "| method | points | max abs error abs(F) | median abs error abs(F) "
+             "| max phase error [deg] | median phase error [deg] |",
+             "|---|---|---|---|---|---|"]
+    for method, err in errors.items():
+        cells = ["n/a" if err.get(k) is None else f"{err[k]:.4g}"
+                 for k in _ERROR_COLUMNS]
+        name = _TABLE_LABELS.get(method, method)
+        lines.append(f"| {name} | {err.get('points', 0)} | " + " | ".join(cells) + " |")
+    return [*lines, ""]
+
+
+def _records_table(records):
+    """A list of flat-ish dicts as a markdown table (one column per key)."""
+    keys = list(dict.fromkeys(k for record in records for k in record))
+
+    def cell(value):
+        if isinstance(value, float):
+            return f"{value:.4g}"
+        if isinstance(value, (list, dict)):
+            return json.dumps(_rounded(value))
+        return "" if value is None else str(value)
+
+    return (["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
+            + ["| " + " | ".join(cell(r.get(k)) for k in keys) + " |"
+               for r in records] + [""])
+
+
 def _markdown(summary):
+    """summary.md: every field of summary.json, errors and records as tables."""
     lines = [f"# avsat {summary['version']}: reproduction of the seed's study", "",
              f"Mode: {'quick' if summary['quick'] else 'full'}; "
              f"total time {summary['seconds']:.1f} s.", ""]
     for name, entry in summary["figures"].items():
-        lines += [f"## {name}: {entry['title']}", "",
-                  f"![{name}]({name}.png)", "",
+        lines += [f"## {name}: {entry['title']}", "", f"![{name}]({name}.png)", "",
                   "Settings: `" + json.dumps(entry.get("settings", {})) + "`", ""]
-        errors = entry.get("errors")
-        if errors:
-            lines += ["| method | max abs error abs(F) | median abs error abs(F) "
-                      "| max phase error [deg] | median phase error [deg] |",
-                      "|---|---|---|---|---|"]
-            for method, err in errors.items():
-                cells = [err.get(k) for k in ("magnitude_max", "magnitude_median",
-                                              "phase_max_deg", "phase_median_deg")]
-                lines.append(f"| {method} | " + " | ".join(
-                    "n/a" if c is None else f"{c:.4g}" for c in cells) + " |")
-            lines.append("")
-        for key in ("multivalued_frequencies", "nonconverged_points"):
-            if key in entry:
-                lines.append(f"- {key.replace('_', ' ')}: {entry[key]}")
-        if any(k in entry for k in ("multivalued_frequencies", "nonconverged_points")):
-            lines.append("")
+        rest = []
+        for key, value in entry.items():
+            if key in ("title", "settings"):
+                continue
+            if key.startswith("errors") and isinstance(value, dict):
+                lines += _error_table(key, value)
+            elif (isinstance(value, list) and value
+                  and all(isinstance(v, dict) for v in value)):
+                lines += [f"{key.replace('_', ' ')}:", "", *_records_table(value)]
+            elif isinstance(value, float):
+                rest.append(f"- {key.replace('_', ' ')}: {value:.4g}")
+            elif isinstance(value, (list, dict)):
+                rest.append(f"- {key.replace('_', ' ')}: "
+                            f"`{json.dumps(_rounded(value))}`")
+            else:
+                rest.append(f"- {key.replace('_', ' ')}: {value}")
+        lines += [*rest, ""]
     return "\n".join(lines)
 
 
