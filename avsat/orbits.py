@@ -479,19 +479,40 @@ def _fate(loop, x, amplitude, attractors, *, radius=0.02, max_periods=400):
     return None
 
 
-def _edge_shot(loop, amplitude, first, second, *, tol, max_iterations):
+# Fractions of the segment between two attractors from which Newton is tried
+# before edge tracking: the saddle between them is usually within reach.
+_SEGMENT_GUESSES = (0.5, 0.25, 0.75)
+
+
+def _edge_shot(loop, amplitude, first, second, *, tol, max_iterations, guesses=(),
+               marginal_tolerance=MARGINAL_TOLERANCE):
     """Newton on the saddle orbit between two attractors, by edge tracking.
 
-    In the plane of ``(v_tilde, p)`` the basins of two stable orbits are
-    separated by the stable manifold of a saddle orbit. Bisection on the
-    segment between them (classifying points by where their forward orbit
-    goes) gives a point near that manifold (within 1e-3, 1e-5, then 1e-7 of
-    the scaled distance between the attractors, as needed); its forward
-    orbit passes close to the saddle, where Newton converges to it.
+    First, Newton from points of the segment between the attractors
+    (`_SEGMENT_GUESSES`) and from `guesses` (the DF candidates' states): the
+    saddle is often in Newton's basin from one of them, at a cost of a few
+    periods. A shot counts only if it reaches an unstable orbit (neither
+    stable nor marginal), so it cannot stand in for either attractor.
+
+    Otherwise, edge tracking. In the plane of ``(v_tilde, p)`` the basins of
+    two stable orbits are separated by the stable manifold of a saddle
+    orbit. Bisection on the segment between them (classifying points by
+    where their forward orbit goes) gives a point near that manifold
+    (within 1e-3, 1e-5, then 1e-7 of the scaled distance between the
+    attractors, as needed); its forward orbit passes close to the saddle,
+    where Newton converges to it.
     """
     scale = _state_scale(loop, amplitude)
     attractors = (first, second)
     a, b = np.array(first, dtype=float), np.array(second, dtype=float)
+    starts = [a + fraction * (b - a) for fraction in _SEGMENT_GUESSES]
+    for x in [*starts, *guesses]:
+        # The full iteration budget: the trust region makes the approach
+        # slow from a far guess, and hopeless guesses stop by stalling.
+        shot = _newton(loop, x, amplitude, tol=tol, max_iterations=max_iterations)
+        if shot.converged and not any(_verdict(
+                _multipliers(shot.run.transition[:2, :2]), marginal_tolerance)):
+            return shot
     # Coarse first: the forward orbit of a point at distance d from the
     # stable manifold passes within about d**0.6 to d**0.9 of the saddle,
     # which is often already inside Newton's basin.
@@ -507,12 +528,16 @@ def _edge_shot(loop, amplitude, first, second, *, tol, max_iterations):
                 b = middle
         x = 0.5 * (a + b)
         for _ in range(40):
-            shot = _newton(loop, x, amplitude, tol=tol,
-                           max_iterations=min(max_iterations, 12))
-            if shot.converged and all(
-                    np.linalg.norm((shot.state - target) / scale) > 1e-6
-                    for target in attractors):
-                return shot
+            # The full budget: from near a strongly unstable saddle the
+            # trust region needs a dozen steps or so.
+            shot = _newton(loop, x, amplitude, tol=tol, max_iterations=max_iterations)
+            if shot.converged:
+                if all(np.linalg.norm((shot.state - target) / scale) > 1e-6
+                       for target in attractors):
+                    return shot
+                # The forward orbit has reached an attractor's Newton basin
+                # and stays there: try a point nearer the edge.
+                break
             x = loop.propagate(x, amplitude).final_state[:2]
     return None
 
@@ -618,11 +643,14 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
         2 or more: subharmonic ones, which also include the harmonic ones).
     saddles : bool, optional
         When two or more stable orbits but no unstable one were found, look
-        for the unstable orbit between each pair by edge tracking (seed
-        label ``'edge'``): bisection on the segment between them, by the
-        attractor each point's forward orbit reaches, then Newton along the
-        forward orbit of the point found, which passes near the saddle. This
-        costs up to a few thousand periods, only at such points.
+        for the unstable orbit between each pair (seed label ``'edge'``):
+        Newton from the midpoint and the quarter points of the segment
+        between them and from the DF candidates' states, which usually
+        reaches the saddle in a few periods; failing that, edge tracking:
+        bisection on the segment, by the attractor each point's forward
+        orbit reaches, then Newton along the forward orbit of the point
+        found, which passes near the saddle. This costs up to a few hundred
+        periods, only at such points.
     tol : float, optional
         Newton stops when ``max |P(x0) - x0| <= tol (1 + R + max |x0|)``.
     max_iterations : int, optional
@@ -695,7 +723,9 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
         found.append(entry)
         return entry
 
-    for label, seed in _seed_list(model, omega, amplitude, seeds, candidates):
+    seed_list = _seed_list(model, omega, amplitude, seeds, candidates)
+    guesses = [seed for label, seed in seed_list if label.startswith("candidate")]
+    for label, seed in seed_list:
         if isinstance(seed, str):       # 'rest'
             x, done = _iterate(loop, np.zeros(2), amplitude, transient_periods,
                                settle=1e-2)
@@ -726,7 +756,8 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
             stable.sort(key=_harmonic_size)
             for first, second in itertools.pairwise(stable):
                 shot = _edge_shot(loop, amplitude, first.state, second.state,
-                                  **options)
+                                  guesses=guesses,
+                                  marginal_tolerance=marginal_tolerance, **options)
                 if shot is not None:
                     add("edge", shot)
     orbits = [_build_orbit(model, loop, omega, amplitude, shot, labels,

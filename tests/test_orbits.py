@@ -437,3 +437,29 @@ def test_grid_bad_arguments(kwargs, error, message):
     with pytest.raises(error, match=message):
         periodic_orbit_response(args.pop("model"), args.pop("omega"),
                                 args.pop("amplitude"), **args)
+
+
+# --------------------------------------------------------------------------
+# saddles between coexisting stable orbits
+
+
+@pytest.mark.parametrize("model, f_hz, amplitude", [
+    # The DF has one candidate here; Newton from the segment between the
+    # two stable orbits reaches the saddle.
+    (default_model(accel=True, velocity=True), 0.1, 19.0),
+    # No guess reaches the saddle (multiplier 42): found by edge tracking.
+    (CarFollowingModel(1, 0.5, 0.2, accel_limits=(-1, 1),
+                       velocity_limits=(-10, 10)), 0.04, 16.76),
+])
+def test_saddle_between_two_stable_orbits(model, f_hz, amplitude):
+    orbits = periodic_orbits(model, HZ * f_hz, amplitude)
+    assert [orbit.stable for orbit in orbits] == [True, False, True]
+    saddle = orbits[1]
+    assert "edge" in saddle.seeds
+    multipliers = np.abs(saddle.floquet_multipliers)
+    assert multipliers[0] > 1 > multipliers[1]
+    assert_allclose(np.imag(saddle.floquet_multipliers), 0.0, rtol=0, atol=1e-12)
+    assert saddle.residual <= 1e-11 * (1 + amplitude + np.max(np.abs(
+        saddle.initial_state)))
+    without = periodic_orbits(model, HZ * f_hz, amplitude, saddles=False)
+    assert [orbit.stable for orbit in without] == [True, True]
