@@ -4,10 +4,10 @@ import os
 import sys
 from pathlib import Path
 
+# In the [test] extra: a missing one must fail the run, not skip it.
+import nbclient
+import nbformat
 import pytest
-
-nbformat = pytest.importorskip("nbformat")
-nbclient = pytest.importorskip("nbclient")
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
 
