@@ -101,7 +101,7 @@ def _response_command(args, out):
 
     from .orbits import periodic_orbit_response
     from .response import frequency_response
-    from .simulate import simulated_frequency_response
+    from .simulate import frequency_sweep, simulated_frequency_response
 
     factory, default_amplitude = _RESPONSE_SCENARIOS[args.scenario]
     model = factory()
@@ -124,6 +124,11 @@ def _response_command(args, out):
             else:
                 results[method] = frequency_response(model, omega, amplitude,
                                                      method=method, executor=pool)
+        for direction in args.sweep or ():
+            # one sweep is sequential in frequency: nothing to fan out
+            results[f"sweep {direction}"] = frequency_sweep(
+                model, omega, amplitude, direction, backend=args.backend,
+                max_periods=args.max_periods, progress=True)
     finally:
         if pool is not None:
             pool.shutdown()
@@ -219,7 +224,8 @@ def build_parser():
                     "[0, 20] m/s at v_e = 10 m/s; 'both'; 'misjudged': the "
                     "linearly string-unstable truck) at one leader amplitude, by "
                     "the methods asked, including 'simulation' (progress on "
-                    "stderr) and 'orbit' (exact periodic orbits).")
+                    "stderr) and 'orbit' (exact periodic orbits); --sweep adds "
+                    "simulated slow frequency sweeps.")
     resp.add_argument("scenario", choices=sorted(_RESPONSE_SCENARIOS))
     resp.add_argument("--amplitude", type=_positive_float, default=None,
                       help="leader amplitude R [m] (default: the scenario's)")
@@ -232,6 +238,11 @@ def build_parser():
                       help="highest frequency [Hz] (default 0.5)")
     resp.add_argument("--frequencies", type=_count, default=25,
                       help="number of frequencies (default 25)")
+    resp.add_argument("--sweep", nargs="+", choices=["up", "down"], default=None,
+                      metavar="{up,down}",
+                      help="also simulate a slow sweep up and/or down in "
+                           "frequency, each frequency starting from the last "
+                           "one's state (shows jump-resonance hysteresis)")
     resp.add_argument("--backend", choices=["fast", "control"], default="fast",
                       help="simulation backend (default fast)")
     resp.add_argument("--max-periods", type=int, default=400,

@@ -1,8 +1,10 @@
 """Tests of avsat.cli."""
 
 import io
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -48,10 +50,30 @@ def test_bad_arguments(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
-def test_console_script_help():
+def test_module_help():
     done = subprocess.run([sys.executable, "-m", "avsat.cli", "df", "--help"],
                           capture_output=True, text=True, check=True)
     assert "describing functions" in done.stdout
+
+
+def _console_script():
+    # The script installed with this interpreter first (a venv's bin/ need
+    # not be on PATH), then PATH.
+    beside = Path(sys.executable).parent
+    found = shutil.which("avsat", path=str(beside)) or shutil.which("avsat")
+    assert found, (f"the 'avsat' console script is neither in {beside} nor on "
+                   "PATH: install the package (pip install -e '.[test]')")
+    return found
+
+
+def test_console_script_runs():
+    script = _console_script()
+    done = subprocess.run([script, "df", "--help"], capture_output=True,
+                          text=True, check=True)
+    assert "describing functions" in done.stdout
+    done = subprocess.run([script, "df", "--amplitudes", "2", "--frequencies", "2"],
+                          capture_output=True, text=True, check=True)
+    assert "accel saturation, limits [-5, 5] m/s^2" in done.stdout
 
 
 def test_response_compares_methods_and_reports_progress(tmp_path, capsys):
@@ -69,3 +91,26 @@ def test_response_compares_methods_and_reports_progress(tmp_path, capsys):
         np.testing.assert_allclose(float(row[5]), float(row[7]), rtol=1e-4, atol=0)
         np.testing.assert_allclose(float(row[3]), float(row[7]), rtol=0.02, atol=0)
     assert "simulated 3/3 cases" in capsys.readouterr().err
+
+
+def test_response_sweeps_both_ways_with_progress(capsys):
+    # R = 1 m stays below both limits: the sweeps must give the linear response.
+    status, text = run(["response", "both", "--amplitude", "1", "--methods",
+                        "linear", "--sweep", "up", "down", "--frequencies", "2"])
+    assert status == 0
+    header, *rows = [line for line in text.splitlines()
+                     if line.lstrip().startswith("f [Hz]")
+                     or line.strip()[:1].isdigit()]
+    assert "sweep up |F|" in header and "sweep down |F|" in header
+    assert len(rows) == 2
+    for row in (line.split() for line in rows):
+        linear, up, down = float(row[1]), float(row[3]), float(row[5])
+        np.testing.assert_allclose([up, down], linear, rtol=1e-4, atol=0)
+    assert "sweep down: <StringStability" in text
+    assert capsys.readouterr().err.count("swept 2/2 cases") == 2
+
+
+def test_sweep_direction_is_checked(capsys):
+    with pytest.raises(SystemExit):
+        main(["response", "both", "--sweep", "sideways"])
+    assert "invalid choice: 'sideways'" in capsys.readouterr().err
