@@ -103,6 +103,8 @@ class _Mode:
             # Values and slopes of the exit functions, stacked: (2m, n).
             self.exit_rows = np.concatenate([rows, rows @ self.matrix])
             self.exit_grid = np.einsum("mi,kij->kmj", self.exit_rows, powers)
+            # Flat rows: one matrix-vector product per segment (gemv).
+            self.exit_grid_rows = self.exit_grid.reshape(-1, N_STATES)
             self.exit_taylor = np.einsum("mi,kij->kmj", rows, self.taylor)
 
     def transition(self, tau, step, n_steps):
@@ -137,6 +139,9 @@ def _poly(coefs, tau):
     return value, slope
 
 
+_ROOT_EPS = 4 * float(np.finfo(float).eps)
+
+
 def _poly_root(coefs, lo, hi, f_lo, f_hi):
     """Root in [lo, hi] of a polynomial with f(lo) <= 0 < f(hi) (either order).
 
@@ -144,7 +149,7 @@ def _poly_root(coefs, lo, hi, f_lo, f_hi):
     bisection otherwise; converged when the Newton step falls below rounding.
     """
     sign = 1.0 if f_lo <= 0 else -1.0
-    eps = 4 * np.finfo(float).eps
+    eps = _ROOT_EPS
     span = f_hi - f_lo
     tau = lo - f_lo * (hi - lo) / span if span != 0 else 0.5 * (lo + hi)
     if not lo < tau < hi:
@@ -174,7 +179,8 @@ def _derivative(coefs):
 def _trim(coefs, width):
     """Drop trailing Taylor terms below rounding over [0, width]."""
     terms = np.abs(coefs) * width ** _EXPONENTS
-    keep = np.flatnonzero(terms > 1e-18 * terms.max()) if terms.max() > 0 else [0]
+    largest = terms.max()
+    keep = (terms > 1e-18 * largest).nonzero()[0] if largest > 0 else [0]
     return coefs[:keep[-1] + 1].tolist()
 
 
@@ -253,6 +259,7 @@ class PiecewiseLinearLoop:
         self.n_steps = max(16, math.ceil(self.horizon * norm / STEP_NORM))
         self.step = self.horizon / self.n_steps
         self._modes = {}
+        self._command_rows = {}
 
     # -- mode construction ---------------------------------------------------
     def reachable_modes(self):
@@ -284,6 +291,14 @@ class PiecewiseLinearLoop:
         row[STATE_S] += g["p_lead"]
         row[STATE_C] += g["v_lead"] * self.omega
         row[STATE_P] += g["p"]
+        return row
+
+    def _command_row(self, velocity_mode):
+        """`accel_command_row`, cached (`select_mode` runs per propagation)."""
+        row = self._command_rows.get(velocity_mode)
+        if row is None:
+            row = self._command_rows[velocity_mode] = \
+                self.accel_command_row(velocity_mode)
         return row
 
     def accel_row(self, accel_mode, velocity_mode):
@@ -348,7 +363,7 @@ class PiecewiseLinearLoop:
         v_sat = self.velocity_saturation
         v_tilde = y[STATE_V]
         tol = 1e-12 * (1.0 + abs(v_tilde))
-        a_guess = self.accel_saturation(float(self.accel_command_row(LINEAR) @ y))
+        a_guess = self.accel_saturation(float(self._command_row(LINEAR) @ y))
         if v_tilde > v_sat.upper + tol or (
                 abs(v_tilde - v_sat.upper) <= tol and a_guess > 0):
             velocity_mode = UPPER
@@ -358,10 +373,10 @@ class PiecewiseLinearLoop:
         else:
             velocity_mode = LINEAR
         a_sat = self.accel_saturation
-        a_cmd = float(self.accel_command_row(velocity_mode) @ y)
+        command = self._command_row(velocity_mode)
+        a_cmd = float(command @ y)
         tol = 1e-12 * (1.0 + abs(a_cmd))
-        slope = float(self.accel_command_row(velocity_mode)
-                      @ self.mode_matrix(LINEAR, velocity_mode) @ y)
+        slope = float(command @ self.mode(LINEAR, velocity_mode).matrix @ y)
         if a_cmd > a_sat.upper + tol or (abs(a_cmd - a_sat.upper) <= tol and slope > 0):
             accel_mode = UPPER
         elif a_cmd < a_sat.lower - tol or (
@@ -377,25 +392,29 @@ class PiecewiseLinearLoop:
         if not mode.exits:
             return None
         m = len(mode.exits)
-        grid = np.concatenate([mode.exit_grid[:n_full + 1] @ y0,
-                               (mode.exit_rows @ y_end)[None]])   # (n+2, 2m)
+        grid = np.empty((n_full + 2, 2 * m))
+        grid[:-1] = (mode.exit_grid_rows[:(n_full + 1) * 2 * m] @ y0).reshape(
+            n_full + 1, 2 * m)
+        grid[-1] = mode.exit_rows @ y_end
         values, slopes = grid[:, :m], grid[:, m:]
-        widths = np.full((n_full + 1, 1), self.step)
-        widths[-1] = rest
         values[0] = np.minimum(values[0], 0.0)
         rise = values[1:] > 0
-        peak = ((slopes[:-1] > 0) & (slopes[1:] < 0)
-                & (np.minimum(values[:-1] + slopes[:-1] * widths,
-                              values[1:] - slopes[1:] * widths) > 0))
-        flagged = rise | peak
-        for k in np.flatnonzero(flagged.any(axis=1)):
-            width = float(widths[k, 0])
+        # Slope turning from + to - inside an interval: a possible peak,
+        # tested below only in the few intervals where it happens.
+        turn = (slopes[:-1] > 0) & (slopes[1:] < 0)
+        for k in (rise | turn).any(axis=1).nonzero()[0]:
+            width = self.step if k < n_full else rest
             if width <= 0:
+                continue
+            peak = turn[k] & (np.minimum(values[k] + slopes[k] * width,
+                                         values[k + 1] - slopes[k + 1] * width) > 0)
+            flagged = (rise[k] | peak).nonzero()[0]
+            if not flagged.size:
                 continue
             y_k = mode.powers[k] @ y0
             coefs = mode.exit_taylor @ y_k                     # (K+1, m)
             best = None
-            for j in np.flatnonzero(flagged[k]):
+            for j in flagged:
                 tau = self._exit_time(_trim(coefs[:, j], width), width, k == 0)
                 if tau is not None and (best is None or tau < best[0]):
                     best = (tau, j)
