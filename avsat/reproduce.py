@@ -161,13 +161,10 @@ def _band_below(ax, x, *, label, fraction=0.1):
     middle = back((forward(bottom) + forward(low)) / 2)
     line, = ax.plot(x, np.full(len(x), middle), linestyle="none", marker="x",
                     color="0.35", markersize=6, label=label)
-    # the band's caption goes in the widest gap between the marks
-    left, right = ax.get_xlim()
-    at = np.sort(np.concatenate([[0.0, 1.0], (np.asarray(x) - left) / (right - left)]))
-    widest = int(np.argmax(np.diff(at)))
+    # the band's caption sits where the tick labels are, clear of the marks
     tr = blended_transform_factory(ax.transAxes, ax.transData)
-    ax.text((at[widest] + at[widest + 1]) / 2, middle, "no value", transform=tr,
-            ha="center", va="center", fontsize="x-small", color="0.35")
+    ax.text(-0.015, middle, "no value", transform=tr, ha="right", va="center",
+            fontsize="x-small", color="0.35")
     return line
 
 
