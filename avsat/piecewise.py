@@ -518,5 +518,8 @@ class PiecewiseLinearLoop:
             k = np.minimum((tau // self.step).astype(int), self.n_steps)
             grid = mode.powers[k] @ run.segment_states[seg]          # (t, n)
             rest = (tau - k * self.step)[:, None] ** _EXPONENTS      # (t, K+1)
-            out[mask] = np.einsum("tk,kij,tj->ti", rest, mode.taylor, grid)
+            # The flows expm(M rest) as in `_taylor_eval`, one per instant.
+            flows = (rest @ mode.taylor.reshape(TAYLOR_DEGREE + 1, -1)).reshape(
+                -1, N_STATES, N_STATES)
+            out[mask] = (flows @ grid[:, :, None])[:, :, 0]
         return out
