@@ -43,8 +43,14 @@ If Newton fails from a seed other than rest, the seed is advanced by
 `transient_periods` periods and Newton runs once more.
 ``'candidates'`` (the default): rest and, for each DF candidate of
 `avsat.oscillation_candidates`, its predicted state at ``t = 0``
-(``OscillationCandidate.initial_state``). Orbits reached from several seeds are
-merged; each orbit lists the seeds that reached it.
+(``OscillationCandidate.initial_state``), labelled ``'candidate i'``. With
+asymmetric limits (``lower != -upper`` on either saturation) also each
+bias-aware candidate (``describing='bias_aware'``, `avsat.didf`), whose
+state includes the biases, labelled ``'didf candidate i'``: these are often
+much nearer the orbit, and at some points reach orbits that no plain-DF seed
+reaches (tested). Symmetric limits seed from the plain DF only (the two
+agree there). Orbits reached from several seeds are merged; each orbit lists
+the seeds that reached it.
 
 Stability
 ---------
@@ -489,7 +495,7 @@ def _edge_shot(loop, amplitude, first, second, *, tol, max_iterations, guesses=(
     """Newton on the saddle orbit between two attractors, by edge tracking.
 
     First, Newton from points of the segment between the attractors
-    (`_SEGMENT_GUESSES`) and from `guesses` (the DF candidates' states): the
+    (`_SEGMENT_GUESSES`) and from `guesses` (the candidates' states): the
     saddle is often in Newton's basin from one of them, at a cost of a few
     periods. A shot counts only if it reaches an unstable orbit (neither
     stable nor marginal), so it cannot stand in for either attractor.
@@ -551,16 +557,39 @@ def _linear_seed(model, omega, amplitude):
     return np.array([omega * response.real, response.imag])
 
 
+def _asymmetric(model):
+    """Whether a limit pair is not symmetric about 0 (then a DC bias appears)."""
+    return any(sat.lower != -sat.upper
+               for sat in (model.accel_saturation, model.velocity_saturation))
+
+
+def _describing_rules(model):
+    """The DF rules to seed from: the plain DF, and for asymmetric limits the
+    bias-aware one (`avsat.didf`), whose states include the biases."""
+    return ("df", "bias_aware") if _asymmetric(model) else ("df",)
+
+
+# Seed labels by the candidate's describing rule.
+_CANDIDATE_LABELS = {"df": "candidate", "bias_aware": "didf candidate"}
+
+
 def _candidate_seeds(model, omega, amplitude, candidates):
     if candidates is None:
         from .balance import oscillation_candidates
 
-        try:
-            candidates = oscillation_candidates(model, omega, amplitude)
-        except ValueError:      # no bounded candidate at this point
-            return []
-    return [(f"candidate {i}", np.array(c.initial_state, dtype=float))
-            for i, c in enumerate(candidates)]
+        candidates = []
+        for rule in _describing_rules(model):
+            try:
+                candidates += oscillation_candidates(model, omega, amplitude,
+                                                     describing=rule)
+            except ValueError:      # no bounded candidate at this point
+                pass
+    out, counts = [], {}
+    for c in candidates:
+        label = _CANDIDATE_LABELS.get(c.describing, f"{c.describing} candidate")
+        index = counts[label] = counts.get(label, -1) + 1
+        out.append((f"{label} {index}", np.array(c.initial_state, dtype=float)))
+    return out
 
 
 def _seed_list(model, omega, amplitude, seeds, candidates):
@@ -632,12 +661,14 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
     amplitude : float
         Leader amplitude R [m], >= 0.
     seeds : str, sequence of str, or array_like, optional
-        ``'candidates'`` (default: rest and every DF candidate), ``'rest'``,
+        ``'candidates'`` (default: rest and every DF candidate, plus every
+        bias-aware candidate for asymmetric limits), ``'rest'``,
         ``'linear'`` (the linear steady state), a list of these, or initial
         states ``(v_tilde [m/s], p [m])`` shaped ``(n, 2)``.
     candidates : list of OscillationCandidate, optional
-        The DF candidates to seed from with ``'candidates'``; by default
-        `avsat.oscillation_candidates` of this point.
+        The candidates to seed from with ``'candidates'`` (labelled by their
+        `describing` rule); by default `avsat.oscillation_candidates` of this
+        point, with ``describing='bias_aware'`` too for asymmetric limits.
     periods : int, optional
         Look for orbits of this many forcing periods (1: harmonic orbits;
         2 or more: subharmonic ones, which also include the harmonic ones).
@@ -645,7 +676,7 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
         When two or more stable orbits but no unstable one were found, look
         for the unstable orbit between each pair (seed label ``'edge'``):
         Newton from the midpoint and the quarter points of the segment
-        between them and from the DF candidates' states, which usually
+        between them and from the candidates' states, which usually
         reaches the saddle in a few periods; failing that, edge tracking:
         bisection on the segment, by the attractor each point's forward
         orbit reaches, then Newton along the forward orbit of the point
@@ -724,7 +755,7 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
         return entry
 
     seed_list = _seed_list(model, omega, amplitude, seeds, candidates)
-    guesses = [seed for label, seed in seed_list if label.startswith("candidate")]
+    guesses = [seed for label, seed in seed_list if "candidate" in label]
     for label, seed in seed_list:
         if isinstance(seed, str):       # 'rest'
             x, done = _iterate(loop, np.zeros(2), amplitude, transient_periods,
@@ -851,13 +882,17 @@ def match_candidates(candidates, orbits):
 def _orbit_chunk(omegas, amplitudes, model, options):
     candidates = [None] * len(omegas)
     if _uses_candidates(options.get("seeds", "candidates")):
-        # One vectorised harmonic balance for the whole chunk.
+        # One vectorised harmonic balance per describing rule for the chunk.
         from .balance import candidate_lists
 
-        lists, unbounded = candidate_lists(model, np.asarray(omegas, dtype=float),
-                                           np.asarray(amplitudes, dtype=float))
-        candidates = [[] if bad else found
-                      for found, bad in zip(lists, unbounded, strict=True)]
+        candidates = [[] for _ in omegas]
+        for rule in _describing_rules(model):
+            lists, unbounded = candidate_lists(
+                model, np.asarray(omegas, dtype=float),
+                np.asarray(amplitudes, dtype=float), describing=rule)
+            for point, found, bad in zip(candidates, lists, unbounded, strict=True):
+                if not bad:
+                    point.extend(found)
     return [periodic_orbits(model, w, r, candidates=c, **options)
             for w, r, c in zip(omegas, amplitudes, candidates, strict=True)]
 

@@ -463,3 +463,45 @@ def test_saddle_between_two_stable_orbits(model, f_hz, amplitude):
         saddle.initial_state)))
     without = periodic_orbits(model, HZ * f_hz, amplitude, saddles=False)
     assert [orbit.stable for orbit in without] == [True, True]
+
+
+# --------------------------------------------------------------------------
+# bias-aware seeds for asymmetric limits
+
+
+def _same_orbit_in(orbit, orbits):
+    return any(np.allclose(orbit.initial_state, other.initial_state, rtol=0,
+                           atol=1e-7 * (1 + np.max(np.abs(orbit.initial_state))))
+               for other in orbits)
+
+
+@pytest.mark.parametrize("model, f_hz, amplitude, n_df, n_all", [
+    # The seed's truck gains with a in [-4, 1]: the plain DF's three
+    # candidates all lead Newton to the small orbit; the bias-aware large
+    # candidate reaches the large one, and the saddle between them follows.
+    (CarFollowingModel(1, 0.4, 0.4, accel_limits=(-4, 1)), 0.04, 20.0, 1, 3),
+    # v~ in [-18, 2], a in [-4, 1]: one orbit, reached from both kinds.
+    (CarFollowingModel.from_speed_limits(1.0, 2.0, 1.0, speed_limits=(0, 20),
+                                         equilibrium_speed=18,
+                                         accel_limits=(-4, 1)), 0.15, 15.0, 1, 1),
+])
+def test_asymmetric_limits_also_seed_from_bias_aware_candidates(model, f_hz, amplitude,
+                                                                n_df, n_all):
+    omega = HZ * f_hz
+    plain = periodic_orbits(model, omega, amplitude,
+                            candidates=oscillation_candidates(model, omega, amplitude))
+    orbits = periodic_orbits(model, omega, amplitude)
+    assert (len(plain), len(orbits)) == (n_df, n_all)
+    assert all(_same_orbit_in(orbit, orbits) for orbit in plain)
+    assert any(seed.startswith("didf candidate") for orbit in orbits
+               for seed in orbit.seeds)
+    # The grid path seeds the same way.
+    (point,) = periodic_orbit_response(model, [omega], amplitude).candidates
+    assert [o.seeds for o in point] == [o.seeds for o in orbits]
+
+
+def test_symmetric_limits_seed_from_plain_candidates_only():
+    model, omega, amplitude = default_model(accel=True, velocity=True), HZ * 0.3, 20.0
+    orbits = periodic_orbits(model, omega, amplitude)
+    seeds = [seed for orbit in orbits for seed in orbit.seeds]
+    assert seeds == ["rest", "candidate 0"]
