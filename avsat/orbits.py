@@ -471,17 +471,53 @@ def _harmonic_size(shot):
     return abs(complex(y[piecewise.STATE_XP_IM], y[piecewise.STATE_XP_RE]))
 
 
-def _fate(loop, x, amplitude, attractors, *, radius=0.02, max_periods=400):
-    """Index of the attractor the forward orbit of x comes within `radius` of
-    (in `_state_scale` units), or None if it does not within `max_periods`."""
+# Early fate: the step of a point matches the attractor's linearised map to
+# this fraction of its distance, ...
+_LINEAR_AGREEMENT = 0.05
+# ... over this many consecutive periods, ...
+_LINEAR_PERIODS = 3
+# ... within this fraction of the (scaled) distance between the attractors.
+_LINEAR_REACH = 0.5
+
+
+def _fate(loop, x, amplitude, attractors, monodromies=None, *, radius=0.02,
+          max_periods=400):
+    """Index of the attractor the forward orbit of x goes to, or None if
+    undecided after `max_periods` periods.
+
+    Decided when the orbit comes within `radius` of an attractor (in
+    `_state_scale` units), or earlier, given the attractors' `monodromies`,
+    when its steps follow an attractor's linearised period map closely
+    (`_LINEAR_AGREEMENT`) for `_LINEAR_PERIODS` periods in a row while
+    nearer it than `_LINEAR_REACH` times the distance between the
+    attractors: the orbit is then in that attractor's contracting
+    neighbourhood. Near the saddle between them the linearisation about
+    either attractor is off by order one, so such points stay undecided.
+    """
     scale = _state_scale(loop, amplitude)
+    targets = [np.asarray(target, dtype=float) for target in attractors]
+    reach = _LINEAR_REACH * min(
+        (np.linalg.norm((a - b) / scale)
+         for a, b in itertools.combinations(targets, 2)), default=math.inf)
+    streaks = [0] * len(targets)
     for _ in range(max_periods):
-        for index, target in enumerate(attractors):
+        for index, target in enumerate(targets):
             if np.linalg.norm((x - target) / scale) < radius:
                 return index
-        x = loop.propagate(x, amplitude).final_state[:2]
-        if not np.all(np.isfinite(x)):
+        new = loop.propagate(x, amplitude).final_state[:2]
+        if not np.all(np.isfinite(new)):
             return None
+        if monodromies is not None:
+            for index, (target, monodromy) in enumerate(
+                    zip(targets, monodromies, strict=True)):
+                error = x - target
+                distance = np.linalg.norm(error / scale)
+                mismatch = np.linalg.norm((new - target - monodromy @ error) / scale)
+                close = distance < reach and mismatch <= _LINEAR_AGREEMENT * distance
+                streaks[index] = streaks[index] + 1 if close else 0
+                if streaks[index] >= _LINEAR_PERIODS:
+                    return index
+        x = new
     return None
 
 
@@ -491,7 +527,7 @@ _SEGMENT_GUESSES = (0.5, 0.25, 0.75)
 
 
 def _edge_shot(loop, amplitude, first, second, *, tol, max_iterations, guesses=(),
-               marginal_tolerance=MARGINAL_TOLERANCE):
+               monodromies=None, marginal_tolerance=MARGINAL_TOLERANCE):
     """Newton on the saddle orbit between two attractors, by edge tracking.
 
     First, Newton from points of the segment between the attractors
@@ -525,7 +561,7 @@ def _edge_shot(loop, amplitude, first, second, *, tol, max_iterations, guesses=(
     for width in (1e-3, 1e-5, 1e-7):
         while np.linalg.norm((b - a) / scale) > width:
             middle = 0.5 * (a + b)
-            fate = _fate(loop, middle, amplitude, attractors)
+            fate = _fate(loop, middle, amplitude, attractors, monodromies)
             if fate is None:
                 return None
             if fate == 0:
@@ -788,6 +824,8 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
             for first, second in itertools.pairwise(stable):
                 shot = _edge_shot(loop, amplitude, first.state, second.state,
                                   guesses=guesses,
+                                  monodromies=[shot.run.transition[:2, :2]
+                                               for shot in (first, second)],
                                   marginal_tolerance=marginal_tolerance, **options)
                 if shot is not None:
                     add("edge", shot)

@@ -505,3 +505,31 @@ def test_symmetric_limits_seed_from_plain_candidates_only():
     orbits = periodic_orbits(model, omega, amplitude)
     seeds = [seed for orbit in orbits for seed in orbit.seeds]
     assert seeds == ["rest", "candidate 0"]
+
+
+def test_early_fate_agrees_with_reaching_the_attractor():
+    """Edge tracking decides a point's fate once its steps follow an
+    attractor's linearised period map; that must name the attractor its
+    orbit actually reaches (within 0.02 scaled, the plain rule)."""
+    from avsat.orbits import _fate, _loop
+
+    model = CarFollowingModel(1, 0.5, 0.2, accel_limits=(-1, 1),
+                              velocity_limits=(-10, 10))
+    omega, amplitude = HZ * 0.04, 16.76
+    stable = [o for o in periodic_orbits(model, omega, amplitude) if o.stable]
+    attractors = [np.array(o.initial_state) for o in stable]
+    monodromies = [o.monodromy for o in stable]
+    loop = _loop(model, omega, 1)
+    first, second = attractors
+    normal = np.array([first[1] - second[1], second[0] - first[0]])
+    rng = np.random.default_rng(0)
+    fates = {0: 0, 1: 0}
+    # The edge crosses the segment at about 0.11 of the way.
+    for along, across in zip(rng.uniform(-0.3, 0.5, 30), rng.normal(0, 0.1, 30),
+                             strict=True):
+        x = first + along * (second - first) + across * normal
+        fate = _fate(loop, x, amplitude, attractors)
+        assert fate is not None
+        assert _fate(loop, x, amplitude, attractors, monodromies) == fate
+        fates[fate] += 1
+    assert min(fates.values()) >= 3      # both basins sampled
