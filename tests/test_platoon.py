@@ -246,16 +246,27 @@ def test_plot_overlays_methods():
     platoon = Platoon([misjudged_model()] * 4)
     w = HZ * np.linspace(0.05, 0.3, 11)
     profiles = [platoon.amplitude_profile(w, 1.0, method=m) for m in ("linear", "idf")]
-    cplt = profiles[1].plot(profiles[0], vehicles=[2, 4], frequencies=[0.1, 0.2])
+    # the simulation on its own, coarser grid (0.1 and 0.2 Hz are on it)
+    simulated = platoon.amplitude_profile(w[::2], 1.0, method="simulation",
+                                          steps_per_period=64, max_periods=100)
+    cplt = profiles[1].plot(profiles[0], simulated, vehicles=[2, 4],
+                            frequencies=[0.1, 0.2])
     assert isinstance(cplt, ct.ControlPlot)
     assert cplt.axes.shape == (2, 1)
     labels = [t.get_text() for t in cplt.legend.get_texts()]
-    assert labels == ["leader R", "idf", "idf: other stable", "linear"]
+    assert labels == ["leader R", "idf", "idf: other stable", "linear", "simulation"]
     notes = [t.get_text() for t in cplt.axes[0, 0].texts]
     assert notes == ["vehicle 2", "vehicle 4"]
-    # bottom panel: leader + 4 vehicles per line
+    # top panel: the simulated curves are the simulated amplitudes
+    drawn = [line for line in cplt.lines[0, 0] if line.get_label() == "simulation"]
+    assert len(drawn) == 1
+    assert_allclose(drawn[0].get_xdata(), simulated.frequency_hz, rtol=0, atol=0)
+    assert np.array_equal(drawn[0].get_ydata(), simulated.amplitude[1], equal_nan=True)
+    # bottom panel: leader + 4 vehicles per line, 2 frequencies x 3 methods
     assert all(len(line.get_xdata()) == 5 for line in cplt.lines[1, 0])
-    assert len(cplt.lines[1, 0]) == 4
+    assert len(cplt.lines[1, 0]) == 6
+    bottom = [line.get_label() for line in cplt.lines[1, 0]]
+    assert "simulation, 0.1 Hz" in bottom and "simulation, 0.2 Hz" in bottom
 
 
 # --------------------------------------------------------------------------

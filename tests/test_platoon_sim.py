@@ -13,6 +13,7 @@ from avsat.platoon_sim import platoon_steps_per_period
 from avsat.scenarios import (
     default_model,
     misjudged_model,
+    mixed_platoon,
     string_unstable_platoon,
     truck_behind_car,
 )
@@ -29,6 +30,13 @@ TRUCK_AMPLITUDE_RTOL = 0.005
 #: most 2.4 % (at 0.14 Hz); the primary branch alone is off by up to 52 % at
 #: 0.07-0.09 Hz, where the simulation from rest settles on another branch.
 UNSTABLE_AMPLITUDE_RTOL = 0.025
+#: (c) 46 frequencies, 0.05-0.5 Hz: 'idf' at most 22.3 % (vehicle 5 at
+#: 0.09 Hz), 'didf' at most 11.0 % (vehicle 3 at 0.12 Hz). Both errors are
+#: made at the truck (asymmetric limits) and carried along the string; above
+#: 0.3 Hz both fall below 0.05 %, and at 0.4 Hz below 1e-4. Phase: 'idf'
+#: <= 23 deg, 'didf' <= 34 deg (vehicle 3 near 0.08 Hz).
+MIXED_IDF_AMPLITUDE_RTOL = 0.225
+MIXED_DIDF_AMPLITUDE_RTOL = 0.11
 
 
 def _three_vehicles():
@@ -56,7 +64,8 @@ def test_interconnected_system_matches_the_fast_platoon_backend():
     assert ref.state_labels == fast.state_labels
     # every vehicle saturates, so the comparison covers the switching
     for k, bound in ((1, 5.0), (2, 1.0), (3, 0.8)):
-        assert np.max(np.abs(fast.outputs[f"a[{k}]"])) == pytest.approx(bound)
+        # the saturation returns the limit itself: exact equality
+        assert np.max(np.abs(fast.outputs[f"a[{k}]"])) == bound
     assert_allclose(fast.outputs, ref.outputs, rtol=0, atol=1e-4)
     assert_allclose(fast.states, ref.states, rtol=0, atol=1e-4)
 
@@ -84,11 +93,14 @@ def test_one_vehicle_platoon_is_the_single_vehicle_backend(model):
                                           max_periods=60)
     profile = Platoon([model]).amplitude_profile(w, 5.0, method="simulation",
                                                  steps_per_period=64, max_periods=60)
-    # The same RK4 with the same steps and switch splitting (bit for bit
-    # without delay when written; the single-vehicle backend also splits the
-    # step where vehicle 1's start-up jump of a_cmd arrives through the delay)
+    # The same RK4 with the same steps and switch splitting: bit for bit
+    # without delay. With delay the single-vehicle backend also splits the
+    # step where vehicle 1's start-up jump of a_cmd arrives through the delay.
     assert profile.kind[0].tolist() == single.kind.tolist()
     assert_allclose(profile.response[0], single.complex, rtol=1e-7, atol=0)
+    if model.actuation_delay == 0:
+        assert np.array_equal(profile.response[0], single.complex, equal_nan=True)
+        assert np.array_equal(profile.periods, single.periods)
 
 
 def test_linear_platoon_with_delays_settles_on_the_product():
@@ -118,6 +130,30 @@ def test_truck_cascade_agrees_with_simulation():
     linear = platoon.amplitude_profile(omega, amplitude, method="linear")
     assert np.all(linear.accel_amplitude > 1) and np.all(sim.peak_amplitude > 0)
     assert sim.string_stability().stable
+
+
+def test_mixed_platoon_cascades_agree_with_simulation():
+    """Scenario (c) at the worst frequencies of 'idf' (0.09 Hz) and 'didf'
+    (0.12 Hz), and at 0.4 Hz, where both are close to exact."""
+    platoon, omega, amplitude = mixed_platoon(num=46)
+    pick = [int(np.argmin(np.abs(omega - HZ * f))) for f in (0.09, 0.12, 0.4)]
+    w, leader = omega[pick], amplitude[pick]
+    sim = platoon.amplitude_profile(w, leader, method="simulation",
+                                    steps_per_period=128)
+    assert sim.converged.all()
+    errors = {}
+    for method in ("idf", "didf"):
+        cascade = platoon.amplitude_profile(w, leader, method=method)
+        errors[method] = np.abs(cascade.amplitude - sim.amplitude) / sim.amplitude
+    assert np.max(errors["idf"]) <= MIXED_IDF_AMPLITUDE_RTOL
+    assert np.max(errors["didf"]) <= MIXED_DIDF_AMPLITUDE_RTOL
+    # the bias-aware cascade is the better one where the truck saturates ...
+    assert np.all(errors["didf"][1:, :2] < errors["idf"][1:, :2])
+    assert np.max(errors["idf"][1:, 0]) > 2 * MIXED_DIDF_AMPLITUDE_RTOL
+    # ... and both are exact to 1e-4 at 0.4 Hz
+    assert np.max(errors["idf"][:, 2]) <= 1e-4 and np.max(errors["didf"][:, 2]) <= 1e-4
+    # the car at the head is exact at every frequency: its limits are not reached
+    assert np.max(errors["idf"][0]) <= 1e-4
 
 
 def _nearest_branch_error(idf, sim):
