@@ -59,7 +59,11 @@ def one_orbit(model):
         o = orbits[-1]
         print(f"{f_hz:7.2f} {amplitude:6.1f} {len(orbits):6d} {o.max_multiplier:8.4f} "
               f"{o.accel_regime + ', ' + o.velocity_regime:>16} {1e3 * elapsed:10.1f}")
-    print(f"worst: {1e3 * worst:.1f} ms (target < 50 ms)\n")
+    print(f"worst: {1e3 * worst:.1f} ms (target < 50 ms)")
+    # The last row has two stable orbits: the saddle search's share.
+    elapsed, _ = best_of(partial(periodic_orbits, model, omega, amplitude,
+                                 saddles=False))
+    print(f"last row with saddles=False: {1e3 * elapsed:.1f} ms\n")
 
 
 def grid(model, n, workers):
