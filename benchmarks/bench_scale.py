@@ -58,15 +58,16 @@ def simulated_map(size, control_points):
           + ", ".join(f"{k} {int(np.sum(serial.kind == k))}"
                       for k in np.unique(serial.kind)))
     half = -(-size * size // 2)
+    eighth = -(-size * size // 8)
     with ProcessPoolExecutor(2) as pool:
         pooled, t_pool = _timed(lambda: simulated_frequency_response(
             model, omega, amplitude, executor=pool))
-        print(f"ProcessPoolExecutor(2), default chunks (8 x {size * size // 8}): "
+        print(f"ProcessPoolExecutor(2), default (one chunk per worker): "
               f"{t_pool:7.1f} s  ratio serial/pool {t_serial / t_pool:.2f}  "
               f"(identical result: {_same(serial, pooled)})")
         pooled, t_pool = _timed(lambda: simulated_frequency_response(
-            model, omega, amplitude, executor=pool, chunk_size=half))
-        print(f"ProcessPoolExecutor(2), 2 chunks of {half}:      "
+            model, omega, amplitude, executor=pool, chunk_size=eighth))
+        print(f"ProcessPoolExecutor(2), 8 chunks of {eighth}:            "
               f"{t_pool:7.1f} s  ratio serial/pool {t_serial / t_pool:.2f}  "
               f"(identical result: {_same(serial, pooled)})")
     try:
