@@ -186,6 +186,36 @@ ACCURACY_CASES = [
                                           velocity_limits=(-18, 2)), 0.1, 20.0),
     ("asymmetric accel", CarFollowingModel(1, 2, 1, accel_limits=(-2, 1)), 0.2, 10.0),
 ]
+#: With an actuation delay the control backend runs the Padé loop of
+#: `nonlinear_system()`, to its own convergence (rtol 1e-6) from the exact-delay
+#: steady state. Measured, |F| and phase against the exact delay, at Padé order
+#: 2 / 4 / 6 / 8:
+#:   both, delay 0.3 s, 0.15 Hz, R = 10 m: 1.4e-4 / 9.2e-6 / 2.2e-6 / 6.6e-7,
+#:       5.8e-4 / 1.7e-4 / 4.7e-5 / 1.8e-5 rad;
+#:   speed only, delay 0.2 s, 0.15 Hz, R = 20 m: 2.7e-5 / 3.8e-8 / 1.2e-8 /
+#:       3.0e-8, 5.5e-4 / 8.0e-7 / 1.3e-6 / 1.3e-6 rad.
+#: So order 4 is the least that meets 1e-4 and 1e-3 rad; the tests use the
+#: default, 6. These cases settle in 4-8 periods. Where the loop is lightly
+#: damped it does not: at 0.3 Hz, R = 20 m (the first of DELAY_CASES) the Padé
+#: loop started on the exact-delay orbit circles it within 8e-5 in |F| and
+#: 1.6e-4 rad, its period-to-period change falling only from 7e-5 to 1e-5 over
+#: 16 periods, and it had not passed rtol 1e-6 after 10 CPU minutes; that
+#: case is test_exact_delay_matches_pade_in_steady_state.
+PADE_ACCURACY_CASES = [
+    pytest.param("both, delay 0.3 s",
+                 default_model(accel=True, velocity=True, actuation_delay=0.3),
+                 0.15, 10.0, id="both, delay 0.3 s"),
+    # ~20 s: the Padé loop with speed saturation takes small steps
+    pytest.param("speed only, delay 0.2 s",
+                 default_model(velocity=True, actuation_delay=0.2), 0.15, 20.0,
+                 marks=pytest.mark.slow, id="speed only, delay 0.2 s"),
+]
+#: Control backend with the Padé block: RK45 at 1e-9. LSODA (the default)
+#: takes about 5 times longer per period on the Padé loop (it leaves its
+#: non-stiff mode); the two agree to 1e-7 in F over the first periods. 2048
+#: input points per period interpolate the leader to 1.2e-6 of R.
+PADE_SOLVER = {"method": "RK45", "rtol": 1e-9, "atol": 1e-9,
+               "input_points_per_period": 2048}
 DELAY_CASES = [
     ("both, delay 0.3 s", default_model(accel=True, velocity=True,
                                         actuation_delay=0.3), 0.3, 20.0),
@@ -208,10 +238,14 @@ def _fast_against_control(model, frequency, amplitude, rtol=1e-6, **control_opti
     return fast, slow
 
 
-@pytest.mark.parametrize("name, model, frequency, amplitude", ACCURACY_CASES,
-                         ids=[c[0] for c in ACCURACY_CASES])
+@pytest.mark.parametrize("name, model, frequency, amplitude",
+                         [pytest.param(*c, id=c[0]) for c in ACCURACY_CASES]
+                         + PADE_ACCURACY_CASES)
 def test_fast_matches_control_backend(name, model, frequency, amplitude):
-    fast, slow = _fast_against_control(model, frequency, amplitude)
+    options = {}
+    if model.actuation_delay > 0:
+        options = dict(pade_order=6, solver_options=PADE_SOLVER)
+    fast, slow = _fast_against_control(model, frequency, amplitude, **options)
     assert_allclose(fast.magnitude, slow.magnitude, rtol=1e-4, atol=0)
     assert np.all(np.abs(np.angle(fast.complex / slow.complex)) <= 1e-3)
     # Saturation mattered: the response is far from linear.
