@@ -111,3 +111,22 @@ def test_monitor_select_and_running_state():
     for _ in range(5):
         decided = monitor.update({key: value[:2] for key, value in both.items()})
     assert decided.all() and np.all(monitor.status == PERIODIC)
+
+
+def test_recent_windows_hold_the_subharmonic_cycle():
+    """Once a cycle of three periods is recognised, its three first harmonics
+    are the last three windows, oldest first."""
+    cycle = 1 + 0.3 * np.exp(2j * np.pi * np.arange(3) / 3)
+    monitor = SteadyStateMonitor(np.array([1.0]), np.array([1.0]), rtol=1e-5)
+    for k in range(200):
+        if monitor.update(_summary(cycle[k % 3]))[0]:
+            break
+    assert monitor.status[0] == SUBHARMONIC and monitor.order[0] == 3
+    last = (monitor.periods - 1) % 3
+    recent = monitor.recent("p_harmonic", 3)
+    assert recent.shape == (1, 3)
+    assert_allclose(recent[0], np.roll(cycle, 2 - last), rtol=0, atol=0)
+    # More windows than seen (all of them still kept): NaN before the first.
+    assert monitor.periods <= 4 * monitor.max_order + 1
+    padded = monitor.recent("p_harmonic", monitor.periods + 2)
+    assert np.isnan(padded[0, :2]).all() and np.isfinite(padded[0, 2:]).all()
