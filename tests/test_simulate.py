@@ -338,6 +338,19 @@ def test_period_doubling_is_reported_as_subharmonic():
     assert not resp.converged[0] and np.isnan(resp.complex[0])
 
 
+def test_one_subharmonic_orbit_reached_from_two_starts_is_one_state():
+    """The period-doubled orbit of the case above, reached from rest (after
+    about 140 periods) and from the IDF candidate: their per-period F over the
+    cycle agree (up to where the cycle starts), so it is one steady state."""
+    model = CarFollowingModel(1, 2, 1, accel_limits=(-4, 1))
+    resp = simulated_frequency_response(model, HZ * 0.1, 20.0,
+                                        initial_state="candidates")
+    (state,) = resp.candidates[0]
+    assert state.kind == "subharmonic" and state.order == 2
+    assert state.from_rest and state.candidates == (0,)
+    assert not resp.multivalued[0]
+
+
 def test_extra_arrays_and_shapes():
     omega = HZ * np.array([0.2, 0.3])
     amplitude = np.array([2.0, 25.0])
