@@ -19,8 +19,10 @@ from ``t = 0``. Two backends run the same model definition:
     otherwise: ``method='LSODA'``, ``rtol=1e-10``, ``atol=1e-10`` (error
     control rejects the steps that straddle a saturation switch, which is
     what resolves it) and ``max_step = T / 64``. LSODA was the fastest of
-    RK45, DOP853, Radau and LSODA at these tolerances and agrees with DOP853
-    at ``rtol = 1e-12`` to 1e-9. python-control interpolates
+    RK45, DOP853, Radau and LSODA at these tolerances without delay and
+    agrees with DOP853 at ``rtol = 1e-12`` to 1e-9; on the Padé loop of a
+    delayed model RK45 was about 5 times faster (pass
+    ``solver_options={'method': 'RK45'}``). python-control interpolates
     the input linearly between time points, so the leader is given on
     ``input_points_per_period = 8192`` points per period (interpolation error
     ``(2 pi / 8192)^2 / 8 = 7e-8`` of R).
