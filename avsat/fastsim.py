@@ -435,20 +435,15 @@ class BatchIntegrator:
         first = self.sample()
         k = self.step_index
         h = self.step
-        half = 0.5 * h
         mid_delay = end_delay = None
         if self.delay > 0:
             mid_delay, end_delay = self._delayed_stage(1, k), self._delayed_stage(2, k)
         v0, p0 = self.v_tilde, self.p
-        dv1, dp1 = first["d_v_tilde"], first["d_p"]
-        s2 = self._evaluate_grid(2 * k + 1, v0 + half * dv1, p0 + half * dp1, mid_delay)
-        dv2, dp2 = s2["d_v_tilde"], s2["d_p"]
-        s3 = self._evaluate_grid(2 * k + 1, v0 + half * dv2, p0 + half * dp2, mid_delay)
-        dv3, dp3 = s3["d_v_tilde"], s3["d_p"]
-        s4 = self._evaluate_grid(2 * k + 2, v0 + h * dv3, p0 + h * dp3, end_delay)
-        sixth = h / 6
-        self.v_tilde = v0 + sixth * (dv1 + 2 * dv2 + 2 * dv3 + s4["d_v_tilde"])
-        self.p = p0 + sixth * (dp1 + 2 * dp2 + 2 * dp3 + s4["d_p"])
+        self.v_tilde, self.p = rk4_step(
+            first,
+            lambda v, p: self._evaluate_grid(2 * k + 1, v, p, mid_delay),
+            lambda v, p: self._evaluate_grid(2 * k + 2, v, p, end_delay),
+            v0, p0, h)
         self.step_index = k + 1
         self._sample = None
         if self._switches or self.delay > 0:
@@ -533,22 +528,15 @@ class BatchIntegrator:
 
         `s1`, if given, is the first stage (the signals at `start`).
         """
-        h = length * self.step[rows]
-        half = 0.5 * h
         mid = start + 0.5 * length
         side = (k + mid) - self._lag[rows] if self.delay > 0 else None
         if s1 is None:
             s1 = self._evaluate_rows(rows, k, start, v, p, side)
-        dv1, dp1 = s1["d_v_tilde"], s1["d_p"]
-        s2 = self._evaluate_rows(rows, k, mid, v + half * dv1, p + half * dp1, side)
-        dv2, dp2 = s2["d_v_tilde"], s2["d_p"]
-        s3 = self._evaluate_rows(rows, k, mid, v + half * dv2, p + half * dp2, side)
-        dv3, dp3 = s3["d_v_tilde"], s3["d_p"]
-        s4 = self._evaluate_rows(rows, k, start + length, v + h * dv3, p + h * dp3,
-                                 side)
-        sixth = h / 6
-        return (v + sixth * (dv1 + 2 * dv2 + 2 * dv3 + s4["d_v_tilde"]),
-                p + sixth * (dp1 + 2 * dp2 + 2 * dp3 + s4["d_p"]))
+        return rk4_step(
+            s1,
+            lambda vm, pm: self._evaluate_rows(rows, k, mid, vm, pm, side),
+            lambda ve, pe: self._evaluate_rows(rows, k, start + length, ve, pe, side),
+            v, p, length * self.step[rows])
 
     def _resample(self, rows):
         """Recompute the grid sample of some cases after their step was redone."""
@@ -634,6 +622,43 @@ def _one_sided(position, value, history, n_steps, fetch):
     first = (fetch(zero) * (x - 1) * (x - 2) / 2 - fetch(zero + 1) * x * (x - 2)
              + fetch(zero + 2) * x * (x - 1) / 2)
     return np.where(position < 0, before, np.where(position < 1, first, value))
+
+
+def rk4_step(first, middle, end, v_tilde, p, h):
+    """One classical Runge-Kutta step of the loop state ``(v_tilde, p)``.
+
+    The one RK4 of the fast backends (`BatchIntegrator` and
+    `avsat.platoon_sim.PlatoonIntegrator`, on grid steps and on the pieces of
+    a split step), so both take the same arithmetic, in the same order.
+
+    Parameters
+    ----------
+    first : mapping
+        The loop signals at the start of the step (``'d_v_tilde'``,
+        ``'d_p'``), e.g. the integrator's current sample.
+    middle, end : callable
+        ``f(v_tilde, p)``: the signals at the middle and at the end of the
+        step for the given state (the leader, and any delay, evaluated there).
+    v_tilde, p : ndarray
+        State at the start of the step.
+    h : float or ndarray
+        Step length [s] per case.
+
+    Returns
+    -------
+    tuple of ndarray
+        ``(v_tilde, p)`` at the end of the step.
+    """
+    half = 0.5 * h
+    dv1, dp1 = first["d_v_tilde"], first["d_p"]
+    s2 = middle(v_tilde + half * dv1, p + half * dp1)
+    dv2, dp2 = s2["d_v_tilde"], s2["d_p"]
+    s3 = middle(v_tilde + half * dv2, p + half * dp2)
+    dv3, dp3 = s3["d_v_tilde"], s3["d_p"]
+    s4 = end(v_tilde + h * dv3, p + h * dp3)
+    sixth = h / 6
+    return (v_tilde + sixth * (dv1 + 2 * dv2 + 2 * dv3 + s4["d_v_tilde"]),
+            p + sixth * (dp1 + 2 * dp2 + 2 * dp3 + s4["d_p"]))
 
 
 def hermite(theta, step, x0, x1, f0, f1):

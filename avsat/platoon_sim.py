@@ -38,6 +38,7 @@ from .fastsim import (
     _lagrange_weights,
     hermite,
     phase_table,
+    rk4_step,
     steps_per_period,
 )
 from .model import CarFollowingModel
@@ -268,19 +269,13 @@ class PlatoonIntegrator:
         """Take one step for every case, split at switching times where needed."""
         first = self.sample()
         k = self.step_index
-        h = self.step
-        half = 0.5 * h
         mid, end = self._stage_delays(1, k), self._stage_delays(2, k)
         v0, p0 = self.v_tilde, self.p
-        dv1, dp1 = first["d_v_tilde"], first["d_p"]
-        s2 = self._grid(2 * k + 1, v0 + half * dv1, p0 + half * dp1, mid)
-        dv2, dp2 = s2["d_v_tilde"], s2["d_p"]
-        s3 = self._grid(2 * k + 1, v0 + half * dv2, p0 + half * dp2, mid)
-        dv3, dp3 = s3["d_v_tilde"], s3["d_p"]
-        s4 = self._grid(2 * k + 2, v0 + h * dv3, p0 + h * dp3, end)
-        sixth = h / 6
-        self.v_tilde = v0 + sixth * (dv1 + 2 * dv2 + 2 * dv3 + s4["d_v_tilde"])
-        self.p = p0 + sixth * (dp1 + 2 * dp2 + 2 * dp3 + s4["d_p"])
+        self.v_tilde, self.p = rk4_step(
+            first,
+            lambda v, p: self._grid(2 * k + 1, v, p, mid),
+            lambda v, p: self._grid(2 * k + 2, v, p, end),
+            v0, p0, self.step)
         self.step_index = k + 1
         self._sample = None
         if self._switches:
@@ -336,18 +331,12 @@ class PlatoonIntegrator:
 
     def _substep(self, rows, k, start, length, v, p):
         """RK4 over ``[start, start + length]`` steps of step k, for some cases."""
-        h = length * self.step[rows]
-        half = 0.5 * h
-        s1 = self._rows(rows, k, start, v, p)
         mid = start + 0.5 * length
-        s2 = self._rows(rows, k, mid, v + half * s1["d_v_tilde"], p + half * s1["d_p"])
-        s3 = self._rows(rows, k, mid, v + half * s2["d_v_tilde"], p + half * s2["d_p"])
-        s4 = self._rows(rows, k, start + length, v + h * s3["d_v_tilde"],
-                        p + h * s3["d_p"])
-        sixth = h / 6
-        return (v + sixth * (s1["d_v_tilde"] + 2 * s2["d_v_tilde"]
-                             + 2 * s3["d_v_tilde"] + s4["d_v_tilde"]),
-                p + sixth * (s1["d_p"] + 2 * s2["d_p"] + 2 * s3["d_p"] + s4["d_p"]))
+        return rk4_step(
+            self._rows(rows, k, start, v, p),
+            lambda vm, pm: self._rows(rows, k, mid, vm, pm),
+            lambda ve, pe: self._rows(rows, k, start + length, ve, pe),
+            v, p, length * self.step[rows])
 
     def _resample(self, rows):
         """Recompute the grid sample of some cases after their step was redone."""
