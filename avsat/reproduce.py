@@ -120,9 +120,12 @@ _LABELS = {"linear": "linear", "idf": "IDF", "didf": "bias-aware DF"}
 def _simulate(ctx, model, omega, amplitude, **options):
     from .simulate import simulated_frequency_response
 
-    # Quick mode settles to 1e-4 instead of 1e-5: plenty for a figure.
+    # Quick mode settles to 1e-4 instead of 1e-5, on 128 steps per period
+    # (about 1e-6 of F in steady state): plenty for a figure.
     options.setdefault("max_periods", 80 if ctx.quick else 400)
     options.setdefault("rtol", 1e-4 if ctx.quick else 1e-5)
+    if ctx.quick:
+        options.setdefault("steps_per_period", 128)
     return simulated_frequency_response(model, omega, amplitude,
                                         executor=ctx.executor,
                                         progress=ctx.progress, **options)
