@@ -79,8 +79,29 @@ _DUPLICATE_TOLERANCE = 1e-9
 _ROOT_TOLERANCES = dict(xrtol=4 * np.finfo(float).eps, xatol=0.0)
 
 
+class FirstHarmonic:
+    """``magnitude`` and ``phase`` of a record's complex ``response`` F.
+
+    Shared by the records of every method (`OscillationCandidate`,
+    `avsat.PeriodicOrbit`, `avsat.simulate.SimulatedSteadyState`), so that
+    ``|F|`` and ``angle F`` mean the same everywhere.
+    """
+
+    __slots__ = ()
+
+    @property
+    def magnitude(self):
+        """``|F|`` [-]."""
+        return abs(self.response)
+
+    @property
+    def phase(self):
+        """``angle F`` [rad]."""
+        return math.atan2(self.response.imag, self.response.real)
+
+
 @dataclass(frozen=True)
-class OscillationCandidate:
+class OscillationCandidate(FirstHarmonic):
     """One forced-oscillation candidate of the harmonic balance.
 
     Phases are relative to the leader ``p_lead = R sin(wt)``: in steady state
@@ -170,16 +191,6 @@ class OscillationCandidate:
     accel_bias: float = 0.0
     velocity_bias: float = 0.0
     position_offset: float = 0.0
-
-    @property
-    def magnitude(self):
-        """``|F|`` [-]."""
-        return abs(self.response)
-
-    @property
-    def phase(self):
-        """``angle F`` [rad]."""
-        return math.atan2(self.response.imag, self.response.real)
 
     @property
     def accel_phasor(self):

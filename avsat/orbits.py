@@ -113,6 +113,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import piecewise
+from .balance import FirstHarmonic
 from .parallel import map_chunks
 from .piecewise import MODE_NAMES, PiecewiseLinearLoop
 from .response import NonlinearFrequencyResponse
@@ -140,7 +141,7 @@ _THD_SAMPLES = 256
 
 
 @dataclass(frozen=True)
-class PeriodicOrbit:
+class PeriodicOrbit(FirstHarmonic):
     """One exact periodic steady state of the forced loop.
 
     Phases are relative to the leader ``p_lead = R sin(wt)``; phasors follow
@@ -219,16 +220,6 @@ class PeriodicOrbit:
     seeds: tuple = ()
     monodromy: np.ndarray = field(default=None, repr=False, compare=False)
     model: object = field(default=None, repr=False, compare=False)
-
-    @property
-    def magnitude(self):
-        """``|F|`` [-]."""
-        return abs(self.response)
-
-    @property
-    def phase(self):
-        """``angle F`` [rad]."""
-        return math.atan2(self.response.imag, self.response.real)
 
     @property
     def max_multiplier(self):

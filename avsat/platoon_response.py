@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 from control import ControlPlot
 
-from .response import _STYLES
+from .response import _STYLES, _Verdict
 
 __all__ = ["PlatoonBranch", "PlatoonResponse", "PlatoonStringStability", "profile_plot",
            "profile_table"]
@@ -71,7 +71,7 @@ class PlatoonBranch:
 
 
 @dataclass(frozen=True)
-class PlatoonStringStability:
+class PlatoonStringStability(_Verdict):
     """String-stability verdict of a platoon: no vehicle amplifies, ``|F_k| <= 1``.
 
     Attributes
@@ -116,14 +116,6 @@ class PlatoonStringStability:
     branch: object
     tolerance: float
     undefined: int
-
-    @property
-    def worst_frequency_hz(self):
-        """`worst_omega` in [Hz]."""
-        return self.worst_omega / (2 * np.pi)
-
-    def __bool__(self):
-        return self.stable
 
     def __repr__(self):
         verdict = "string stable" if self.stable else "string UNSTABLE"

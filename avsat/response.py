@@ -589,8 +589,23 @@ def _assemble_idf(points, shape, *, biases=False):
 # string stability
 
 
+class _Verdict:
+    """What every string-stability verdict has: truth value and worst
+    frequency in Hz, from its ``stable`` and ``worst_omega`` fields."""
+
+    __slots__ = ()
+
+    @property
+    def worst_frequency_hz(self):
+        """`worst_omega` in [Hz]."""
+        return self.worst_omega / (2 * np.pi)
+
+    def __bool__(self):
+        return self.stable
+
+
 @dataclass(frozen=True)
-class StringStability:
+class StringStability(_Verdict):
     """Verdict ``max |F| <= 1`` over a frequency response.
 
     Attributes
@@ -626,14 +641,6 @@ class StringStability:
     method: str
     tolerance: float
     undefined: int
-
-    @property
-    def worst_frequency_hz(self):
-        """`worst_omega` in [Hz]."""
-        return self.worst_omega / (2 * np.pi)
-
-    def __bool__(self):
-        return self.stable
 
     def __repr__(self):
         verdict = "string stable" if self.stable else "string UNSTABLE"

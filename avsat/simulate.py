@@ -42,6 +42,7 @@ import control as ct
 import numpy as np
 
 from . import steady_state as ss
+from .balance import FirstHarmonic
 from .fastsim import BatchIntegrator, hermite, steps_per_period
 from .parallel import executor_workers, map_chunks
 from .response import NonlinearFrequencyResponse
@@ -657,7 +658,7 @@ def _settings(model, backend, *, rtol, max_periods, max_order, steps_per_period_
 
 
 @dataclass(frozen=True)
-class SimulatedSteadyState:
+class SimulatedSteadyState(FirstHarmonic):
     """One distinct steady state reached by simulation at one grid point.
 
     Attributes
@@ -690,16 +691,6 @@ class SimulatedSteadyState:
     thd: float = math.nan
     dc_offset: float = math.nan
     periods: int = 0
-
-    @property
-    def magnitude(self):
-        """``|F|`` [-]."""
-        return abs(self.response)
-
-    @property
-    def phase(self):
-        """``angle F`` [rad]."""
-        return math.atan2(self.response.imag, self.response.real)
 
 
 def _candidate_starts(model, omega, amplitude):
