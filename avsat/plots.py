@@ -183,14 +183,7 @@ def response_maps_plot(responses, ratio, *, quantities=("magnitude", "phase"),
             ax.set_title(f"{name}: {'|F|' if quantity == 'magnitude' else 'angle F'}")
             ax.set_xlabel("frequency  [Hz]")
             ax.set_ylabel(ylabel)
-    legend = None
-    if onset is not None:
-        # below the maps: on them it would hide cells
-        legend = fig.legend(handles=lines[0, 0], loc="outside lower center",
-                            fontsize="small")
-    if suptitle:
-        fig.suptitle(suptitle)
-    return ControlPlot(lines, axes, fig, legend=legend)
+    return _finish_maps(fig, axes, lines, onset is not None, suptitle)
 
 
 def difference_maps_plot(first, second, ratio, *, onset=None, ylabel="R / a_bound  [-]",
@@ -254,9 +247,14 @@ def difference_maps_plot(first, second, ratio, *, onset=None, ylabel="R / a_boun
         ax.set_title(f"{name}_{labels[0]} - {name}_{labels[1]}")
         ax.set_xlabel("frequency  [Hz]")
         ax.set_ylabel(ylabel)
+    return _finish_maps(fig, axes, lines, onset is not None, suptitle)
+
+
+def _finish_maps(fig, axes, lines, onset_drawn, suptitle):
+    """The `ControlPlot` of a grid of maps, the onset line's legend below them
+    (on them it would hide cells)."""
     legend = None
-    if onset is not None:
-        # below the maps: on them it would hide cells
+    if onset_drawn:
         legend = fig.legend(handles=lines[0, 0], loc="outside lower center",
                             fontsize="small")
     if suptitle:
