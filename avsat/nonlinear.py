@@ -386,9 +386,26 @@ class Saturation(DescribingFunctionNonlinearity):
         slope = np.where((upper_gap > 0) & (lower_gap > 0), 1.0,
                          np.where((upper_gap == 0) | (lower_gap == 0), 0.5, 0.0))
         gain = np.where(arr > 0, gain, slope)
-        dc = bias - _mean_excess(upper_gap, arr) + _mean_excess(lower_gap, arr)
+        with np.errstate(invalid="ignore"):
+            dc = bias - _mean_excess(upper_gap, arr) + _mean_excess(lower_gap, arr)
+        infinite = np.isinf(arr)
+        if infinite.any():
+            # The limits as A -> inf, whatever the bias: the gain of
+            # `describing_function`, and the mean of the square wave between
+            # the limits (E(g, A) = A/pi - g/2 + O(1/A)), or of the unbounded
+            # side when only one limit exists.
+            gain = np.where(infinite, self.describing_function(np.inf), gain)
+            dc = np.where(infinite, self._dc_at_infinite_amplitude(bias), dc)
         scalar = scalar and bias.ndim == 0
         return DualInputDF(_out(dc + 0.0, scalar), _out(gain, scalar))
+
+    def _dc_at_infinite_amplitude(self, bias):
+        upper_finite, lower_finite = np.isfinite(self._upper), np.isfinite(self._lower)
+        if upper_finite and lower_finite:
+            return np.full_like(bias, 0.5 * (self._upper + self._lower))
+        if not (upper_finite or lower_finite):
+            return bias
+        return np.full_like(bias, np.inf if lower_finite else -np.inf)
 
     def zero_mean_bias(self, A):
         """Input bias b for which ``clip(b + A sin(wt))`` has zero mean.

@@ -299,6 +299,30 @@ def test_dual_input_df_at_zero_bias_is_the_df(sat, A):
         sat.describing_function(A), abs=1e-15)
 
 
+@pytest.mark.parametrize("lower, upper, dc_limit", [
+    (-4, 1, -1.5), (-2, 2, 0.0), (-INF, INF, None), (-INF, 1, -INF), (-4, INF, INF)])
+def test_dual_input_df_at_infinite_amplitude_is_the_limit(lower, upper, dc_limit,
+                                                          recwarn):
+    """A = inf gives the limit A -> inf: the DF's gain, and the mean of the
+    square wave between the limits (the bias itself without limits)."""
+    sat = Saturation(lower, upper)
+    bias = np.array([-0.5, 0.0, 0.3])
+    dc, gain = sat.dual_input_describing_function(bias, INF)
+    np.testing.assert_array_equal(gain, sat.describing_function(INF))
+    expected = bias if dc_limit is None else np.full(bias.shape, dc_limit)
+    np.testing.assert_array_equal(dc, expected)
+    # Both converge like 1/A; at 1e6 the closed form still has digits to
+    # spare (its A/pi terms cancel in dc).
+    dc_large, gain_large = sat.dual_input_describing_function(bias, 1e6)
+    np.testing.assert_allclose(gain_large, gain, rtol=0, atol=1e-5)
+    if np.all(np.isfinite(expected)):
+        np.testing.assert_allclose(dc_large, expected, rtol=0, atol=1e-5)
+    else:
+        assert np.all(np.sign(dc_large) == np.sign(expected))
+        assert np.all(np.abs(dc_large) > 1e5)
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
 def test_dual_input_df_at_zero_amplitude_is_static():
     sat = Saturation(-2, 1)
     dc, gain = sat.dual_input_describing_function(np.array([-3.0, -2.0, 0.5, 1.0, 4.0]),
