@@ -204,7 +204,9 @@ class Saturation(DescribingFunctionNonlinearity):
         """Clip ``x`` to ``[lower, upper]``; scalars give floats, arrays arrays."""
         if np.ndim(x) == 0:
             return min(max(float(x), self._lower), self._upper)
-        return np.clip(x, self._lower, self._upper)
+        # The two ufuncs directly: np.clip's Python wrappers cost more than
+        # the clipping for the batch sizes of the fast simulators.
+        return np.minimum(np.maximum(x, self._lower), self._upper)
 
     def _ratios(self, arr):
         # Limit over amplitude; A = 0 maps to +inf (linear), never a 0/0. An
