@@ -583,10 +583,7 @@ def _idf_error_map(ctx):
     reference[~simulated] = model.linear_frequency_response(omega)
     valid = np.ones(idf.shape, dtype=bool)
     valid[simulated] = sim.converged
-    with np.errstate(invalid="ignore"):
-        magnitude = np.where(valid, idf.magnitude - np.abs(reference), np.nan)
-        phase = np.where(valid, _wrapped_degrees(np.angle(idf.complex / reference)),
-                         np.nan)
+    magnitude, phase = _error_values(idf.complex, reference, valid)
     not_periodic = ~valid
     fig = _error_maps(
         model, freq, ratio,
@@ -607,6 +604,15 @@ def _idf_error_map(ctx):
              "idf_multivalued_frequencies": int(np.any(idf.multivalued, axis=0).sum()),
              "idf_multivalued_points": int(idf.multivalued.sum())}
     return fig, entry
+
+
+def _error_values(theory, reference, keep):
+    """``|F| - |F_ref|`` [-] and ``angle(F / F_ref)`` [deg] where `keep`, NaN
+    elsewhere (the two maps of `_error_maps`)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        magnitude = np.where(keep, np.abs(theory) - np.abs(reference), np.nan)
+        phase = np.where(keep, _wrapped_degrees(np.angle(theory / reference)), np.nan)
+    return magnitude, phase
 
 
 def _rows(response, keep):
@@ -639,10 +645,7 @@ def _idf_error_map_exact(ctx):
     neutral = (found & exact.marginal) | (~found & any_neutral)
     trusted = found & ~exact.marginal
     missing = ~found & ~any_neutral
-    magnitude = np.where(trusted, idf.magnitude - exact.magnitude, np.nan)
-    with np.errstate(invalid="ignore"):
-        phase = np.where(trusted, _wrapped_degrees(np.angle(idf.complex
-                                                            / exact.complex)), np.nan)
+    magnitude, phase = _error_values(idf.complex, exact.complex, trusted)
     fig = _error_maps(
         model, freq, ratio,
         [(magnitude, "|F|_IDF - |F|_exact  [-]"),
