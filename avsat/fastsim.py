@@ -43,6 +43,7 @@ Actuation delay
     is split there like a switching time.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -157,16 +158,19 @@ def _cubic_root(values):
     method from the secant estimate, kept inside the bracket.
     """
     y0, y1, y2, y3 = values[:, 0], values[:, 1], values[:, 2], values[:, 3]
-    m = _CUBIC_FROM_THIRDS
-    coef = [m[i, 0] * y0 + m[i, 1] * y1 + m[i, 2] * y2 + m[i, 3] * y3
-            for i in range(4)]
+    coef = [m0 * y0 + m1 * y1 + m2 * y2 + m3 * y3
+            for m0, m1, m2, m3 in _CUBIC_FROM_THIRDS.tolist()]
     theta = y0 / (y0 - y3)
-    for _ in range(4):
-        poly = coef[0] + theta * (coef[1] + theta * (coef[2] + theta * coef[3]))
-        slope = coef[1] + theta * (2 * coef[2] + theta * 3 * coef[3])
-        with np.errstate(divide="ignore", invalid="ignore"):
+    twice = 2 * coef[2]
+    # One errstate for the loop, and minimum/maximum rather than np.clip:
+    # this runs on one or two cases at a time, where call overhead dominates.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for _ in range(4):
+            poly = coef[0] + theta * (coef[1] + theta * (coef[2] + theta * coef[3]))
+            slope = coef[1] + theta * (twice + theta * 3 * coef[3])
             candidate = theta - poly / slope
-        theta = np.where(np.isfinite(candidate), np.clip(candidate, 0.0, 1.0), theta)
+            theta = np.where(np.isfinite(candidate),
+                             np.minimum(np.maximum(candidate, 0.0), 1.0), theta)
     return theta
 
 
@@ -224,6 +228,7 @@ class BatchIntegrator:
         self.model = model
         self.omega = np.asarray(omega, dtype=float).ravel()
         self.amplitude = self._per_case(amplitude, 0.0)
+        self._speed_amplitude = self.amplitude * self.omega
         self.n_steps = int(n_steps)
         self.step = 2 * np.pi / (self.omega * self.n_steps)
         self._sin, self._cos = phase_table(self.n_steps)
@@ -403,17 +408,16 @@ class BatchIntegrator:
         """model.evaluate for all cases at a half-step of the phase table."""
         j = half_step % (2 * self.n_steps)
         return self.model.evaluate(self.amplitude * self._sin[j],
-                                   self.amplitude * self.omega * self._cos[j],
+                                   self._speed_amplitude * self._cos[j],
                                    v_tilde, p, a_cmd_delayed=delayed)
 
     def _evaluate_rows(self, rows, k, theta, v_tilde, p, reference=None):
         """model.evaluate for some cases at ``t = (k + theta) step``."""
         angle = (2 * np.pi / self.n_steps) * ((k % self.n_steps) + theta)
-        amplitude = self.amplitude[rows]
         delayed = (self._delayed_at(rows, k, theta, reference) if self.delay > 0
                    else None)
-        return self.model.evaluate(amplitude * np.sin(angle),
-                                   amplitude * self.omega[rows] * np.cos(angle),
+        return self.model.evaluate(self.amplitude[rows] * np.sin(angle),
+                                   self._speed_amplitude[rows] * np.cos(angle),
                                    v_tilde, p, a_cmd_delayed=delayed)
 
     def sample(self):
@@ -454,11 +458,13 @@ class BatchIntegrator:
         last = self.sample()
         crossed = [(first[name] > bound) != (last[name] > bound)
                    for name, bound in self._switches]
-        onset = np.zeros(self.size, dtype=bool)
-        arrivals = np.ones((self.size, 0))
+        hit = (functools.reduce(np.logical_or, crossed) if crossed
+               else np.zeros(self.size, dtype=bool))
+        arrivals = None
         if self.delay > 0:
             onset = ((self._onset_step == k) & (self._onset_theta > _MIN_PIECE)
                      & (self._onset_theta < 1 - _MIN_PIECE))
+            hit = hit | onset
         if self._live_kinks:
             # Forget kinks whose delayed copy is past every stencil.
             horizon = (k - self._lag - DELAY_STEPS - 2)[:, None]
@@ -468,10 +474,11 @@ class BatchIntegrator:
                         + (self._lag - k)[:, None])
             arrivals = np.where((arrivals > _MIN_PIECE) & (arrivals < 1 - _MIN_PIECE),
                                 arrivals, 1.0)
-        arriving = (arrivals < 1).any(axis=1)
-        rows = np.flatnonzero(np.logical_or.reduce([onset, arriving, *crossed]))
-        if rows.size == 0:
+            hit = hit | (arrivals < 1).any(axis=1)
+        # Most steps switch nothing: count_nonzero is the cheapest test.
+        if not np.count_nonzero(hit):
             return
+        rows = np.flatnonzero(hit)
         self.splits += rows.size
         h = self.step[rows]
         ends = [(v0[rows], last["v_tilde"][rows], first["d_v_tilde"][rows],
@@ -483,7 +490,8 @@ class BatchIntegrator:
         v, p = (hermite(thirds, np.concatenate([h, h]),
                         *(np.concatenate([e, e]) for e in end)) for end in ends)
         inner = self._evaluate_rows(both, k, thirds, v, p)
-        cuts = np.ones((rows.size, len(self._switches) + 1 + arrivals.shape[1]))
+        extra = 0 if arrivals is None else 1 + arrivals.shape[1]
+        cuts = np.ones((rows.size, len(self._switches) + extra))
         # One root solve for every (case, limit) pair that was crossed.
         pairs = [(column, np.flatnonzero(mask[rows]))
                  for column, mask in enumerate(crossed)]
@@ -514,8 +522,9 @@ class BatchIntegrator:
         pieces = np.concatenate([0 * edge, cuts, edge], axis=1)
         used = int(np.max(np.sum(cuts < 1.0, axis=1))) + 1
         v, p = v0[rows], p0[rows]
-        # The first piece starts at the grid point: its first stage is `first`.
-        start = {key: value[rows] for key, value in first.items()}
+        # The first piece starts at the grid point: its first stage is `first`
+        # (of which RK4 reads the derivatives only).
+        start = {key: first[key][rows] for key in ("d_v_tilde", "d_p")}
         for i in range(used):
             v, p = self._substep(rows, k, pieces[:, i], pieces[:, i + 1] - pieces[:, i],
                                  v, p, start)
@@ -550,15 +559,15 @@ class BatchIntegrator:
                 delayed = self._across_kinks(rows, position, position, delayed)
             delayed = self._near_start(rows, position, delayed)
         j = (2 * k) % (2 * self.n_steps)
-        amplitude = self.amplitude[rows]
-        fresh = self.model.evaluate(amplitude * self._sin[j],
-                                    amplitude * self.omega[rows] * self._cos[j],
+        fresh = self.model.evaluate(self.amplitude[rows] * self._sin[j],
+                                    self._speed_amplitude[rows] * self._cos[j],
                                     self.v_tilde[rows], self.p[rows],
                                     a_cmd_delayed=delayed)
+        # In place: this sample was made in this step and nobody holds it
+        # yet, and where two of its signals are one array (an integrator
+        # derivative and its source, a state) the values written are equal.
         for key, value in fresh.items():
-            updated = np.array(self._sample[key], dtype=float)   # never alias the state
-            updated[rows] = value
-            self._sample[key] = updated
+            self._sample[key][rows] = value
         if self.delay > 0:
             self._buffer[rows, k % self._ring] = fresh["a_cmd"]
 
@@ -566,6 +575,7 @@ class BatchIntegrator:
         """Drop every case not in `keep` (an index array or boolean mask)."""
         keep = np.arange(self.size)[keep]
         self.omega, self.amplitude = self.omega[keep], self.amplitude[keep]
+        self._speed_amplitude = self._speed_amplitude[keep]
         self.step = self.step[keep]
         self.v_tilde, self.p = self.v_tilde[keep], self.p[keep]
         if self._sample is not None:

@@ -420,12 +420,25 @@ class CarFollowingModel:
                 raise ValueError(
                     "a_cmd_delayed is required for a model with actuation_delay > 0")
             signals["a_cmd_delayed"] = a_cmd_delayed
-        for block in self.blocks:
-            signals[block.output] = block.function(
-                *(signals[name] for name in block.inputs))
-        for _, source, state in self.integrators:
-            signals["d_" + state] = signals[source]
+        calls, derivatives = self._evaluation_plan
+        for function, inputs, output in calls:
+            signals[output] = function(*[signals[name] for name in inputs])
+        for derivative, source in derivatives:
+            signals[derivative] = signals[source]
         return signals
+
+    @property
+    def _evaluation_plan(self):
+        # `blocks` and `integrators` unpacked once: the batched simulators call
+        # `evaluate` several times per time step, on small arrays, where the
+        # attribute lookups cost as much as the arithmetic.
+        cached = self.__dict__.get("_plan")
+        if cached is None:
+            cached = self._plan = (
+                tuple((block.function, block.inputs, block.output)
+                      for block in self.blocks),
+                tuple(("d_" + state, source) for _, source, state in self.integrators))
+        return cached
 
     # -- python-control systems -------------------------------------------
     def _subsystems(self, *, saturated, pade_order):

@@ -202,10 +202,13 @@ class Saturation(DescribingFunctionNonlinearity):
 
     def __call__(self, x):
         """Clip ``x`` to ``[lower, upper]``; scalars give floats, arrays arrays."""
+        # The two ufuncs directly: np.clip's Python wrappers cost more than
+        # the clipping for the batch sizes of the fast simulators, which call
+        # this with 1-D arrays (checked first, for the same reason).
+        if type(x) is np.ndarray and x.ndim:
+            return np.minimum(np.maximum(x, self._lower), self._upper)
         if np.ndim(x) == 0:
             return min(max(float(x), self._lower), self._upper)
-        # The two ufuncs directly: np.clip's Python wrappers cost more than
-        # the clipping for the batch sizes of the fast simulators.
         return np.minimum(np.maximum(x, self._lower), self._upper)
 
     def _ratios(self, arr):
