@@ -411,14 +411,21 @@ class BatchIntegrator:
                                    self._speed_amplitude * self._cos[j],
                                    v_tilde, p, a_cmd_delayed=delayed)
 
-    def _evaluate_rows(self, rows, k, theta, v_tilde, p, reference=None):
-        """model.evaluate for some cases at ``t = (k + theta) step``."""
+    def _evaluate_rows(self, rows, k, theta, v_tilde, p, reference=None, leader=None):
+        """model.evaluate for some cases at ``t = (k + theta) step``.
+
+        `leader`, if given, is ``(amplitude[rows], (amplitude omega)[rows])``.
+        """
         angle = (2 * np.pi / self.n_steps) * ((k % self.n_steps) + theta)
         delayed = (self._delayed_at(rows, k, theta, reference) if self.delay > 0
                    else None)
-        return self.model.evaluate(self.amplitude[rows] * np.sin(angle),
-                                   self._speed_amplitude[rows] * np.cos(angle),
+        if leader is None:
+            leader = self._leader(rows)
+        return self.model.evaluate(leader[0] * np.sin(angle), leader[1] * np.cos(angle),
                                    v_tilde, p, a_cmd_delayed=delayed)
+
+    def _leader(self, rows):
+        return self.amplitude[rows], self._speed_amplitude[rows]
 
     def sample(self):
         """Loop signals at the current grid point (the ``model.evaluate`` dict).
@@ -481,15 +488,17 @@ class BatchIntegrator:
         rows = np.flatnonzero(hit)
         self.splits += rows.size
         h = self.step[rows]
+        leader = self._leader(rows)
         ends = [(v0[rows], last["v_tilde"][rows], first["d_v_tilde"][rows],
                  last["d_v_tilde"][rows]),
                 (p0[rows], last["p"][rows], first["d_p"][rows], last["d_p"][rows])]
         # The signals at theta = 1/3 and 2/3 from the dense output, in one call.
         both = np.concatenate([rows, rows])
         thirds = np.repeat([1 / 3, 2 / 3], rows.size)
-        v, p = (hermite(thirds, np.concatenate([h, h]),
-                        *(np.concatenate([e, e]) for e in end)) for end in ends)
-        inner = self._evaluate_rows(both, k, thirds, v, p)
+        v, p = (np.concatenate([hermite(1 / 3, h, *end), hermite(2 / 3, h, *end)])
+                for end in ends)
+        inner = self._evaluate_rows(both, k, thirds, v, p,
+                                    leader=[np.concatenate([x, x]) for x in leader])
         extra = 0 if arrivals is None else 1 + arrivals.shape[1]
         cuts = np.ones((rows.size, len(self._switches) + extra))
         # One root solve for every (case, limit) pair that was crossed.
@@ -527,27 +536,29 @@ class BatchIntegrator:
         start = {key: first[key][rows] for key in ("d_v_tilde", "d_p")}
         for i in range(used):
             v, p = self._substep(rows, k, pieces[:, i], pieces[:, i + 1] - pieces[:, i],
-                                 v, p, start)
+                                 v, p, start, leader, h)
             start = None
         self.v_tilde[rows], self.p[rows] = v, p
-        self._resample(rows)
+        self._resample(rows, leader)
 
-    def _substep(self, rows, k, start, length, v, p, s1=None):
+    def _substep(self, rows, k, start, length, v, p, s1, leader, h):
         """RK4 over ``[start, start + length]`` steps of step k, for some cases.
 
-        `s1`, if given, is the first stage (the signals at `start`).
+        `s1`, if not None, is the first stage (the signals at `start`);
+        `leader` is `_leader` of the rows and `h` their step.
         """
         mid = start + 0.5 * length
         side = (k + mid) - self._lag[rows] if self.delay > 0 else None
         if s1 is None:
-            s1 = self._evaluate_rows(rows, k, start, v, p, side)
+            s1 = self._evaluate_rows(rows, k, start, v, p, side, leader)
         return rk4_step(
             s1,
-            lambda vm, pm: self._evaluate_rows(rows, k, mid, vm, pm, side),
-            lambda ve, pe: self._evaluate_rows(rows, k, start + length, ve, pe, side),
-            v, p, length * self.step[rows])
+            lambda vm, pm: self._evaluate_rows(rows, k, mid, vm, pm, side, leader),
+            lambda ve, pe: self._evaluate_rows(rows, k, start + length, ve, pe, side,
+                                               leader),
+            v, p, length * h)
 
-    def _resample(self, rows):
+    def _resample(self, rows, leader):
         """Recompute the grid sample of some cases after their step was redone."""
         k = self.step_index
         delayed = None
@@ -559,8 +570,7 @@ class BatchIntegrator:
                 delayed = self._across_kinks(rows, position, position, delayed)
             delayed = self._near_start(rows, position, delayed)
         j = (2 * k) % (2 * self.n_steps)
-        fresh = self.model.evaluate(self.amplitude[rows] * self._sin[j],
-                                    self._speed_amplitude[rows] * self._cos[j],
+        fresh = self.model.evaluate(leader[0] * self._sin[j], leader[1] * self._cos[j],
                                     self.v_tilde[rows], self.p[rows],
                                     a_cmd_delayed=delayed)
         # In place: this sample was made in this step and nobody holds it
