@@ -157,9 +157,11 @@ def _cubic_root(values):
     ``values[:, 0]`` and ``values[:, 3]`` have opposite signs. Newton's
     method from the secant estimate, kept inside the bracket.
     """
-    y0, y1, y2, y3 = values[:, 0], values[:, 1], values[:, 2], values[:, 3]
-    coef = [m0 * y0 + m1 * y1 + m2 * y2 + m3 * y3
-            for m0, m1, m2, m3 in _CUBIC_FROM_THIRDS.tolist()]
+    y0, y3 = values[:, 0], values[:, 3]
+    # Each coefficient sums its four products left to right.
+    products = values[:, None, :] * _CUBIC_FROM_THIRDS
+    coef = (((products[..., 0] + products[..., 1]) + products[..., 2])
+            + products[..., 3]).T
     theta = y0 / (y0 - y3)
     twice = 2 * coef[2]
     # One errstate for the loop, and minimum/maximum rather than np.clip:
@@ -529,7 +531,8 @@ class BatchIntegrator:
         cuts = np.sort(cuts, axis=1)
         edge = np.ones((rows.size, 1))
         pieces = np.concatenate([0 * edge, cuts, edge], axis=1)
-        used = int(np.max(np.sum(cuts < 1.0, axis=1))) + 1
+        # Pieces needed by the row with the most cuts (each row is sorted).
+        used = np.count_nonzero(np.minimum.reduce(cuts, axis=0) < 1.0) + 1
         v, p = v0[rows], p0[rows]
         # The first piece starts at the grid point: its first stage is `first`
         # (of which RK4 reads the derivatives only).

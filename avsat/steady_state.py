@@ -46,7 +46,7 @@ _DIVERGED = 1e8
 
 
 class PeriodSums:
-    """Running sums over one leader period of N samples, per case.
+    """Sums over one leader period of N samples, per case.
 
     Parameters
     ----------
@@ -65,35 +65,53 @@ class PeriodSums:
     array([2.63274769+1.43827662j])
     """
 
-    _KEYS = ("p_sin", "p_cos", "p_sum", "p_square", "v_sin", "v_cos", "v_sum",
-             "a_sin", "a_cos", "a_sum")
-
     def __init__(self, size, n_samples):
         self.n_samples = int(n_samples)
         angle = 2 * np.pi * np.arange(self.n_samples) / self.n_samples
         self._sin, self._cos = np.sin(angle), np.cos(angle)
+        # Per sample, the weights of p, v_tilde and a_cmd in the sums: the
+        # first harmonic's sin and cos, and 1 for the mean.
+        self._weights = np.stack([self._sin, self._cos, np.ones(self.n_samples)],
+                                 axis=1)
+        self._samples = None
         self.reset(size)
 
     def reset(self, size):
         """Start a new period for `size` cases."""
-        self._sums = {key: np.zeros(size) for key in self._KEYS}
+        # The samples are kept and summed once the period is complete: three
+        # row writes per sample cost the small batches of the fast simulators
+        # less than ten running sums. The sums still run over the samples in
+        # order, from 0, so they are the running sums bit for bit.
+        if self._samples is None or self._samples.shape[2] != size:
+            self._samples = np.empty((self.n_samples, 3, size))
         self.count = 0
 
     def add(self, index, p, v_tilde, a_cmd):
         """Add the samples at phase index `index` of the period."""
-        s, c = self._sin[index], self._cos[index]
-        sums = self._sums
-        sums["p_sin"] += p * s
-        sums["p_cos"] += p * c
-        sums["p_sum"] += p
-        sums["p_square"] += p * p
-        sums["v_sin"] += v_tilde * s
-        sums["v_cos"] += v_tilde * c
-        sums["v_sum"] += v_tilde
-        sums["a_sin"] += a_cmd * s
-        sums["a_cos"] += a_cmd * c
-        sums["a_sum"] += a_cmd
+        row = self._samples[index]
+        row[0], row[1], row[2] = p, v_tilde, a_cmd
         self.count += 1
+
+    def _sums(self):
+        """Sums of the samples times their weights, and of p squared, in order.
+
+        Returns ``(weighted, square)``: ``weighted[i, j]`` sums signal i (p,
+        v_tilde, a_cmd) times weight j (sin, cos, 1) over the period.
+        """
+        size = self._samples.shape[2]
+        weighted, square = np.zeros((3, 3, size)), np.zeros(size)
+        # Products a block of samples at a time (a bounded temporary); each
+        # block is added sample by sample.
+        block = max(1, (1 << 18) // (9 * max(size, 1)))
+        for start in range(0, self.n_samples, block):
+            samples = self._samples[start:start + block]
+            products = samples[:, :, None, :] * self._weights[start:start + block,
+                                                              None, :, None]
+            squares = samples[:, 0] * samples[:, 0]
+            for product, sample_square in zip(products, squares, strict=True):
+                weighted += product
+                square += sample_square
+        return weighted, square
 
     def summary(self):
         """Harmonics of the period just completed.
@@ -109,15 +127,16 @@ class PeriodSums:
         if self.count != self.n_samples:
             raise RuntimeError(f"period incomplete: {self.count} of "
                                f"{self.n_samples} samples")
-        sums, n = self._sums, self.n_samples
+        (p, v, a), square = self._sums()
+        n = self.n_samples
         return {
-            "p_harmonic": 2 * (sums["p_sin"] + 1j * sums["p_cos"]) / n,
-            "p_mean": sums["p_sum"] / n,
-            "p_power": sums["p_square"] / n,
-            "v_harmonic": 2 * (sums["v_sin"] + 1j * sums["v_cos"]) / n,
-            "v_mean": sums["v_sum"] / n,
-            "a_harmonic": 2 * (sums["a_sin"] + 1j * sums["a_cos"]) / n,
-            "a_mean": sums["a_sum"] / n,
+            "p_harmonic": 2 * (p[0] + 1j * p[1]) / n,
+            "p_mean": p[2] / n,
+            "p_power": square / n,
+            "v_harmonic": 2 * (v[0] + 1j * v[1]) / n,
+            "v_mean": v[2] / n,
+            "a_harmonic": 2 * (a[0] + 1j * a[1]) / n,
+            "a_mean": a[2] / n,
         }
 
 
