@@ -239,6 +239,8 @@ class BatchIntegrator:
         self.step_index = 0
         self.splits = 0
         self._sample = None
+        self._grid_leader = (None, None, None)
+        self._sides = None
         self._switches = [
             (block.inputs[0], bound)
             for block in model.blocks if isinstance(block.function, Saturation)
@@ -408,10 +410,14 @@ class BatchIntegrator:
     # -- right-hand side -----------------------------------------------------
     def _evaluate_grid(self, half_step, v_tilde, p, delayed):
         """model.evaluate for all cases at a half-step of the phase table."""
-        j = half_step % (2 * self.n_steps)
-        return self.model.evaluate(self.amplitude * self._sin[j],
-                                   self._speed_amplitude * self._cos[j],
-                                   v_tilde, p, a_cmd_delayed=delayed)
+        # Two stages share each half step (the midpoint's two, and the end's
+        # with the next sample), so the leader is computed once per half step.
+        if self._grid_leader[0] != half_step:
+            j = half_step % (2 * self.n_steps)
+            self._grid_leader = (half_step, self.amplitude * self._sin[j],
+                                 self._speed_amplitude * self._cos[j])
+        _, p_lead, v_lead = self._grid_leader
+        return self.model.evaluate(p_lead, v_lead, v_tilde, p, a_cmd_delayed=delayed)
 
     def _evaluate_rows(self, rows, k, theta, v_tilde, p, reference=None, leader=None):
         """model.evaluate for some cases at ``t = (k + theta) step``.
@@ -465,8 +471,10 @@ class BatchIntegrator:
     # -- switching -------------------------------------------------------------
     def _split_at_switches(self, k, first, v0, p0):
         last = self.sample()
-        crossed = [(first[name] > bound) != (last[name] > bound)
-                   for name, bound in self._switches]
+        # The sides of `first` were found as `last` of the step before.
+        before = self._sides if self._sides is not None else self._switch_sides(first)
+        self._sides = self._switch_sides(last)
+        crossed = [b != a for b, a in zip(before, self._sides, strict=True)]
         hit = (functools.reduce(np.logical_or, crossed) if crossed
                else np.zeros(self.size, dtype=bool))
         arrivals = None
@@ -543,6 +551,11 @@ class BatchIntegrator:
             start = None
         self.v_tilde[rows], self.p[rows] = v, p
         self._resample(rows, leader)
+        self._sides = self._switch_sides(self._sample)
+
+    def _switch_sides(self, sample):
+        """Per (signal, limit) of `_switches`: where the signal is above it."""
+        return [sample[name] > bound for name, bound in self._switches]
 
     def _substep(self, rows, k, start, length, v, p, s1, leader, h):
         """RK4 over ``[start, start + length]`` steps of step k, for some cases.
@@ -589,6 +602,8 @@ class BatchIntegrator:
         keep = np.arange(self.size)[keep]
         self.omega, self.amplitude = self.omega[keep], self.amplitude[keep]
         self._speed_amplitude = self._speed_amplitude[keep]
+        self._grid_leader = (None, None, None)
+        self._sides = None
         self.step = self.step[keep]
         self.v_tilde, self.p = self.v_tilde[keep], self.p[keep]
         if self._sample is not None:

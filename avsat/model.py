@@ -33,6 +33,7 @@ approximant overshoots.
 """
 
 import math
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -422,7 +423,10 @@ class CarFollowingModel:
             signals["a_cmd_delayed"] = a_cmd_delayed
         calls, derivatives = self._evaluation_plan
         for function, inputs, output in calls:
-            signals[output] = function(*[signals[name] for name in inputs])
+            if type(inputs) is str:
+                signals[output] = function(signals[inputs])
+            else:
+                signals[output] = function(*inputs(signals))
         for derivative, source in derivatives:
             signals[derivative] = signals[source]
         return signals
@@ -431,11 +435,15 @@ class CarFollowingModel:
     def _evaluation_plan(self):
         # `blocks` and `integrators` unpacked once: the batched simulators call
         # `evaluate` several times per time step, on small arrays, where the
-        # attribute lookups cost as much as the arithmetic.
+        # attribute lookups cost as much as the arithmetic. A block's inputs
+        # are its one signal's name, or an itemgetter of its signals.
         cached = self.__dict__.get("_plan")
         if cached is None:
             cached = self._plan = (
-                tuple((block.function, block.inputs, block.output)
+                tuple((block.function,
+                       block.inputs[0] if len(block.inputs) == 1
+                       else operator.itemgetter(*block.inputs),
+                       block.output)
                       for block in self.blocks),
                 tuple(("d_" + state, source) for _, source, state in self.integrators))
         return cached
