@@ -499,16 +499,6 @@ class BatchIntegrator:
         self.splits += rows.size
         h = self.step[rows]
         leader = self._leader(rows)
-        ends = [(v0[rows], last["v_tilde"][rows], first["d_v_tilde"][rows],
-                 last["d_v_tilde"][rows]),
-                (p0[rows], last["p"][rows], first["d_p"][rows], last["d_p"][rows])]
-        # The signals at theta = 1/3 and 2/3 from the dense output, in one call.
-        both = np.concatenate([rows, rows])
-        thirds = np.repeat([1 / 3, 2 / 3], rows.size)
-        v, p = (np.concatenate([hermite(1 / 3, h, *end), hermite(2 / 3, h, *end)])
-                for end in ends)
-        inner = self._evaluate_rows(both, k, thirds, v, p,
-                                    leader=[np.concatenate([x, x]) for x in leader])
         extra = 0 if arrivals is None else 1 + arrivals.shape[1]
         cuts = np.ones((rows.size, len(self._switches) + extra))
         # One root solve for every (case, limit) pair that was crossed.
@@ -516,6 +506,9 @@ class BatchIntegrator:
                  for column, mask in enumerate(crossed)]
         pairs = [(column, at) for column, at in pairs if at.size]
         if pairs:
+            inner = self._inner_signals(rows, k, h, leader, first, last, v0, p0,
+                                        {self._switches[column][0]
+                                         for column, _ in pairs})
             values = np.concatenate([
                 np.stack([first[name][rows[at]], inner[name][at],
                           inner[name][rows.size + at], last[name][rows[at]]],
@@ -552,6 +545,23 @@ class BatchIntegrator:
         self.v_tilde[rows], self.p[rows] = v, p
         self._resample(rows, leader)
         self._sides = self._switch_sides(self._sample)
+
+    def _inner_signals(self, rows, k, h, leader, first, last, v0, p0, names):
+        """Signals at theta = 1/3 then 2/3 of step k, from the dense output.
+
+        The states come from the Hermite interpolant; the other signals of
+        `names` need one `model.evaluate` (for both thirds at once).
+        """
+        ends = [(v0[rows], last["v_tilde"][rows], first["d_v_tilde"][rows],
+                 last["d_v_tilde"][rows]),
+                (p0[rows], last["p"][rows], first["d_p"][rows], last["d_p"][rows])]
+        v, p = (np.concatenate([hermite(1 / 3, h, *end), hermite(2 / 3, h, *end)])
+                for end in ends)
+        if names <= {"v_tilde", "p"}:
+            return {"v_tilde": v, "p": p}
+        return self._evaluate_rows(np.concatenate([rows, rows]), k,
+                                   np.repeat([1 / 3, 2 / 3], rows.size), v, p,
+                                   leader=[np.concatenate([x, x]) for x in leader])
 
     def _switch_sides(self, sample):
         """Per (signal, limit) of `_switches`: where the signal is above it."""
