@@ -6,7 +6,11 @@ Run with ``python benchmarks/bench_simulate.py [--grid 10] [--control-every 1]
 1. The simulated frequency response of a grid x grid of (omega, R) with both
    saturations (the seed's default model, 0.1-0.5 Hz, R/a_bound 0.8-8), by
    ``simulated_frequency_response(backend='fast')``, serially and with a
-   2-process pool.
+   2-process pool. The serial run is timed three times: before the
+   python-control loop, halfway through it and after it. The loop's time is
+   a sum over many minutes, so the speed of the machine at those moments
+   averages out of it; the median of three fast runs spread over the same
+   minutes is the matching figure (all three are printed).
 2. The same points one at a time with ``backend='control'``: a loop of
    `control.input_output_response` on `CarFollowingModel.nonlinear_system()`
    (LSODA, rtol = atol = 1e-9, the leader on 2048 points per period), with
@@ -63,6 +67,17 @@ def fast_section(model, omega, amplitude):
     return fast, serial
 
 
+def timed_fast_run(model, omega, amplitude, reference):
+    """Time the serial fast run again; it must repeat `reference` exactly."""
+    start = time.perf_counter()
+    again = simulated_frequency_response(model, omega, amplitude)
+    elapsed = time.perf_counter() - start
+    if not (np.array_equal(again.complex, reference.complex, equal_nan=True)
+            and np.array_equal(again.periods, reference.periods)):
+        raise RuntimeError("the fast backend did not repeat its result")
+    return elapsed
+
+
 def control_section(model, omega, amplitude, fast, fast_time, every):
     n_points = fast.complex.size
     flat = list(np.ndindex(fast.shape))
@@ -75,7 +90,10 @@ def control_section(model, omega, amplitude, fast, fast_time, every):
     elapsed = 0.0
     worst_magnitude = worst_phase = 0.0
     compared = agree = 0
-    for i, j in chosen:
+    fast_times = [fast_time]
+    for count, (i, j) in enumerate(chosen):
+        if count == len(chosen) // 2:
+            fast_times.append(timed_fast_run(model, omega, amplitude, fast))
         start = time.perf_counter()
         slow = simulated_frequency_response(model, omega[j], amplitude[i],
                                             backend="control",
@@ -87,12 +105,18 @@ def control_section(model, omega, amplitude, fast, fast_time, every):
             ratio = fast.complex[i, j] / slow.complex[0]
             worst_magnitude = max(worst_magnitude, abs(abs(ratio) - 1))
             worst_phase = max(worst_phase, abs(np.angle(ratio)))
+    fast_times.append(timed_fast_run(model, omega, amplitude, fast))
     total = elapsed * n_points / len(chosen)
     word = "measured" if every == 1 else "extrapolated"
     print(f"control loop: {elapsed:8.1f} s for {len(chosen)} points "
           f"({elapsed / len(chosen):.2f} s/point); grid {word}: {total:8.1f} s")
-    print(f"fast backend (serial, whole grid, measured): {fast_time:8.2f} s")
-    print(f"ratio control / fast: {total / fast_time:8.1f} x  (goal >= 100 x)")
+    median = float(np.median(fast_times))
+    print("fast backend (serial, whole grid, measured before, halfway through and "
+          "after the loop): " + ", ".join(f"{t:.2f}" for t in fast_times)
+          + f" s; median {median:.2f} s")
+    print(f"ratio control / fast: {total / median:8.1f} x  (goal >= 100 x; "
+          f"{total / max(fast_times):.1f} x against the slowest fast run, "
+          f"{total / min(fast_times):.1f} x against the fastest)")
     print(f"same kind of response at {agree}/{len(chosen)} points; first harmonic "
           f"at the {compared} points periodic in both: max | |F_fast| / "
           f"|F_control| - 1 | = {worst_magnitude:.1e}, max |phase difference| = "
