@@ -43,6 +43,8 @@ _RHO_MAX = 1 - 1e-3
 _SUBHARMONIC_MARGIN = 100.0
 #: Beyond this many R, a case counts as diverged.
 _DIVERGED = 1e8
+#: Largest number of floats `PeriodSums` buffers before adding to its sums.
+_BUFFER_FLOATS = 1 << 17
 
 
 class PeriodSums:
@@ -73,45 +75,45 @@ class PeriodSums:
         # first harmonic's sin and cos, and 1 for the mean.
         self._weights = np.stack([self._sin, self._cos, np.ones(self.n_samples)],
                                  axis=1)
-        self._samples = None
+        self._buffer = None
         self.reset(size)
 
     def reset(self, size):
         """Start a new period for `size` cases."""
-        # The samples are kept and summed once the period is complete: three
-        # row writes per sample cost the small batches of the fast simulators
-        # less than ten running sums. The sums still run over the samples in
-        # order, from 0, so they are the running sums bit for bit.
-        if self._samples is None or self._samples.shape[2] != size:
-            self._samples = np.empty((self.n_samples, 3, size))
+        # Samples wait in a buffer of at most _BUFFER_FLOATS and are summed a
+        # buffer at a time: three row writes per sample cost the small batches
+        # of the fast simulators less than ten running sums, and a big batch
+        # buffers as little as one sample. Either way the sums run over the
+        # samples in order, from 0: the running sums, bit for bit.
+        rows = max(1, min(self.n_samples, _BUFFER_FLOATS // (3 * max(size, 1))))
+        if self._buffer is None or self._buffer.shape != (rows, 3, size):
+            self._buffer = np.empty((rows, 3, size))
+            self._phases = np.empty(rows, dtype=np.int64)
+        self._filled = 0
+        self._weighted, self._square = np.zeros((3, 3, size)), np.zeros(size)
         self.count = 0
 
     def add(self, index, p, v_tilde, a_cmd):
         """Add the samples at phase index `index` of the period."""
-        row = self._samples[index]
+        if self._filled == self._buffer.shape[0]:
+            self._flush()
+        row = self._buffer[self._filled]
         row[0], row[1], row[2] = p, v_tilde, a_cmd
+        self._phases[self._filled] = index
+        self._filled += 1
         self.count += 1
 
-    def _sums(self):
-        """Sums of the samples times their weights, and of p squared, in order.
-
-        Returns ``(weighted, square)``: ``weighted[i, j]`` sums signal i (p,
-        v_tilde, a_cmd) times weight j (sin, cos, 1) over the period.
-        """
-        size = self._samples.shape[2]
-        weighted, square = np.zeros((3, 3, size)), np.zeros(size)
-        # Products a block of samples at a time (a bounded temporary); each
-        # block is added sample by sample.
-        block = max(1, (1 << 18) // (9 * max(size, 1)))
-        for start in range(0, self.n_samples, block):
-            samples = self._samples[start:start + block]
-            products = samples[:, :, None, :] * self._weights[start:start + block,
-                                                              None, :, None]
-            squares = samples[:, 0] * samples[:, 0]
-            for product, sample_square in zip(products, squares, strict=True):
-                weighted += product
-                square += sample_square
-        return weighted, square
+    def _flush(self):
+        """Add the buffered samples to the sums, in order, and empty the buffer."""
+        samples = self._buffer[:self._filled]
+        # weighted[i, j] sums signal i (p, v_tilde, a_cmd) times weight j.
+        products = (samples[:, :, None, :]
+                    * self._weights[self._phases[:self._filled], None, :, None])
+        squares = samples[:, 0] * samples[:, 0]
+        for product, sample_square in zip(products, squares, strict=True):
+            self._weighted += product
+            self._square += sample_square
+        self._filled = 0
 
     def summary(self):
         """Harmonics of the period just completed.
@@ -127,7 +129,8 @@ class PeriodSums:
         if self.count != self.n_samples:
             raise RuntimeError(f"period incomplete: {self.count} of "
                                f"{self.n_samples} samples")
-        (p, v, a), square = self._sums()
+        self._flush()
+        (p, v, a), square = self._weighted, self._square
         n = self.n_samples
         return {
             "p_harmonic": 2 * (p[0] + 1j * p[1]) / n,

@@ -41,6 +41,40 @@ def test_harmonics_of_sampled_sinusoids_are_exact():
     assert_allclose(thd, 0.5 / 3, rtol=1e-10, atol=0)
 
 
+@pytest.mark.parametrize(("size", "n_samples"), [(1, 64), (3, 8), (10000, 16),
+                                               (50000, 4)])
+def test_sums_equal_running_sums_bit_for_bit(size, n_samples):
+    # The sums of the buffered samples are the running sums (from 0, in
+    # sample order) exactly, whatever the batch size: 10000 cases fill the
+    # buffer (2**17 floats) after 4 samples, 50000 cases after each one.
+    rng = np.random.default_rng(size)
+    samples = rng.standard_normal((n_samples, 3, size)) * 10.0 ** rng.integers(
+        -6, 6, (n_samples, 3, size))
+    sums = PeriodSums(size, n_samples)
+    angle = 2 * np.pi * np.arange(n_samples) / n_samples
+    running = {key: np.zeros(size) for key in ("ps", "pc", "p", "pp", "vs", "vc", "v",
+                                               "as", "ac", "a")}
+    for j, (p, v, a) in enumerate(samples):
+        sums.add(j, p, v, a)
+        s, c = np.sin(angle)[j], np.cos(angle)[j]
+        for key, term in (("ps", p * s), ("pc", p * c), ("p", p), ("pp", p * p),
+                          ("vs", v * s), ("vc", v * c), ("v", v),
+                          ("as", a * s), ("ac", a * c), ("a", a)):
+            running[key] += term
+    summary = sums.summary()
+    n = n_samples
+    expected = {
+        "p_harmonic": 2 * (running["ps"] + 1j * running["pc"]) / n,
+        "p_mean": running["p"] / n, "p_power": running["pp"] / n,
+        "v_harmonic": 2 * (running["vs"] + 1j * running["vc"]) / n,
+        "v_mean": running["v"] / n,
+        "a_harmonic": 2 * (running["as"] + 1j * running["ac"]) / n,
+        "a_mean": running["a"] / n}
+    assert summary.keys() == expected.keys()
+    for key, value in expected.items():
+        assert np.array_equal(summary[key], value), key
+
+
 def test_incomplete_period_is_an_error():
     sums = PeriodSums(1, 4)
     sums.add(0, np.zeros(1), np.zeros(1), np.zeros(1))
