@@ -204,12 +204,10 @@ class Saturation(DescribingFunctionNonlinearity):
         """Clip ``x`` to ``[lower, upper]``; scalars give floats, arrays arrays."""
         # The two ufuncs directly: np.clip's Python wrappers cost more than
         # the clipping for the batch sizes of the fast simulators, which call
-        # this with 1-D arrays (checked first, for the same reason).
-        if type(x) is np.ndarray and x.ndim:
+        # this with 1-D arrays (tested first, before the slower np.ndim).
+        if (type(x) is np.ndarray and x.ndim) or np.ndim(x):
             return np.minimum(np.maximum(x, self._lower), self._upper)
-        if np.ndim(x) == 0:
-            return min(max(float(x), self._lower), self._upper)
-        return np.minimum(np.maximum(x, self._lower), self._upper)
+        return min(max(float(x), self._lower), self._upper)
 
     def _ratios(self, arr):
         # Limit over amplitude; A = 0 maps to +inf (linear), never a 0/0. An

@@ -70,11 +70,10 @@ class PeriodSums:
     def __init__(self, size, n_samples):
         self.n_samples = int(n_samples)
         angle = 2 * np.pi * np.arange(self.n_samples) / self.n_samples
-        self._sin, self._cos = np.sin(angle), np.cos(angle)
         # Per sample, the weights of p, v_tilde and a_cmd in the sums: the
         # first harmonic's sin and cos, and 1 for the mean.
-        self._weights = np.stack([self._sin, self._cos, np.ones(self.n_samples)],
-                                 axis=1)
+        self._weights = np.stack([np.sin(angle), np.cos(angle),
+                                  np.ones(self.n_samples)], axis=1)
         self._buffer = None
         self.reset(size)
 

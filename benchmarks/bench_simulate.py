@@ -49,9 +49,7 @@ def grid(n):
 
 def fast_section(model, omega, amplitude):
     print(f"## 1. fast backend, {amplitude.size} x {omega.size} grid")
-    start = time.perf_counter()
-    fast = simulated_frequency_response(model, omega, amplitude)
-    serial = time.perf_counter() - start
+    fast, serial = serial_fast_run(model, omega, amplitude)
     print(f"serial:                 {serial:8.2f} s  "
           f"({1e3 * serial / fast.complex.size:7.1f} ms/point, "
           f"{int(fast.periods.sum())} periods simulated)")
@@ -67,11 +65,16 @@ def fast_section(model, omega, amplitude):
     return fast, serial
 
 
+def serial_fast_run(model, omega, amplitude):
+    """The fast backend's response on the grid, serially, and its time [s]."""
+    start = time.perf_counter()
+    response = simulated_frequency_response(model, omega, amplitude)
+    return response, time.perf_counter() - start
+
+
 def timed_fast_run(model, omega, amplitude, reference):
     """Time the serial fast run again; it must repeat `reference` exactly."""
-    start = time.perf_counter()
-    again = simulated_frequency_response(model, omega, amplitude)
-    elapsed = time.perf_counter() - start
+    again, elapsed = serial_fast_run(model, omega, amplitude)
     if not (np.array_equal(again.complex, reference.complex, equal_nan=True)
             and np.array_equal(again.periods, reference.periods)):
         raise RuntimeError("the fast backend did not repeat its result")
