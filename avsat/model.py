@@ -1,46 +1,27 @@
-"""The car-following loop of one automated vehicle, defined once.
+"""The seed's car-following loop as a `SaturatedLoop`, defined once.
 
-The loop, in the oscillatory coordinates of the seed's Section 2::
-
-    v       = sat_v(v_tilde)                            velocity_saturation
-    a_cmd   = k1 (p_lead - p) + k2 v_lead + k3 v        controller
-    a       = sat_a(a_cmd(t - delay))                   [delay], accel_saturation
-    dv_tilde/dt = a                                     speed_integrator
-    dp/dt       = v                                     position_integrator
-
-with ``k1 = kd``, ``k2 = kv`` and ``k3 = -kv - kd * time_gap`` (seed eq. (new
-linear generic control)). ``v_tilde`` keeps integrating while ``v`` is held at
-a limit (windup), exactly as in the seed's model.
+`CarFollowingModel` builds the blocks of the seed's loop (seed Section 2)
+and, beyond the seed, an actuator lag, CACC feed-forward and a jerk limit;
+`avsat.SaturatedLoop` takes any loop composed from python-control LTI
+systems, saturations and delays. Every analysis reads the loop through its
+compiled view (`avsat.loopview.LoopView`): the linear views, the harmonic
+balance, the simulators and the exact orbits take the same matrices and the
+very `Saturation` objects of the blocks.
 
 The controller law is written once, in `CarFollowingModel.controller`; its
 gains (`CarFollowingModel.controller_gains`, hence ``k1, k2, k3`` and the
-controller block's linear gains) are read off it at unit inputs.
-
-The static blocks live in one table, `CarFollowingModel.blocks`. Every
-consumer is built from it: `CarFollowingModel.nonlinear_system` turns each
-block into a python-control system and interconnects them by signal name,
-`CarFollowingModel.linear_system` does the same with the saturations replaced
-by unit gains, `CarFollowingModel.transfer_function` is read off the linear
-system, and `CarFollowingModel.evaluate` walks the same table on numpy arrays
-for batched simulators. The saturation blocks call the very `Saturation`
-objects whose describing functions the harmonic balance uses.
-
-The actuation delay sits between the controller and the acceleration
-saturation. A pure delay commutes with a memoryless saturation, so the exact
-model does not care; placing the Padé approximant *before* the saturation
-keeps the saturated acceleration inside its limits even though a Padé
-approximant overshoots.
+controller block) are read off it at unit inputs. ``k1, k2, k3`` remain as
+the seed's parameters; no method reads them.
 """
 
 import math
-import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import control as ct
 import numpy as np
-from scipy import signal as sps
 
+from .loop import DelayBlock, SaturatedLoop, SaturationBlock
 from .nonlinear import Saturation
 
 __all__ = ["Block", "CarFollowingModel"]
@@ -135,8 +116,46 @@ def _speed_limits(limits):
     return v_min, v_max
 
 
-class CarFollowingModel:
-    """Linear feedback car-following controller with acceleration and speed limits.
+def _real(name, value):
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    return value
+
+
+def _integrator(source, state, name):
+    return ct.ss(0.0, 1.0, 1.0, 0.0, inputs=source, outputs=state, states=state,
+                 name=name)
+
+
+def _gains(inputs, output, gains, name):
+    return ct.ss(np.zeros((0, 0)), np.zeros((0, len(inputs))), np.zeros((1, 0)),
+                 [list(gains)], inputs=list(inputs), outputs=[output], name=name)
+
+
+class CarFollowingModel(SaturatedLoop):
+    """The seed's car-following loop, with actuator lag, feed-forward and jerk limits.
+
+    A constructor of one `SaturatedLoop`: every method of avsat reads the
+    loop through its blocks (`loop_blocks`), and the seed's closed forms
+    (``k1``, ``k2``, ``k3``) are kept for reference only. The loop, in the
+    oscillatory coordinates of the seed's Section 2::
+
+        v        = sat_v(v_tilde)                                   velocity_saturation
+        a_cmd    = k1 (p_lead - p) + k2 v_lead + k3 v + kff a_lead  controller
+        a_sat    = sat_a(a_cmd(t - delay))                          [delay], accel_saturation
+        a        = a_sat                                     (actuator_lag = 0), or
+        da/dt    = sat_j((a_sat - a) / tau_a)         lag_gain, jerk_saturation, lag_integrator
+        dv_tilde/dt = a                                             speed_integrator
+        dp/dt       = v                                             position_integrator
+
+    with ``k1 = kd``, ``k2 = kv`` and ``k3 = -kv - kd * time_gap`` (seed eq.
+    (new linear generic control)). ``v_tilde`` keeps integrating while ``v``
+    is held at a limit (windup), as in the seed's model; ``a`` is the
+    realised acceleration, the rate of ``v_tilde``.
 
     Parameters
     ----------
@@ -156,6 +175,16 @@ class CarFollowingModel:
         speed limits and an equilibrium speed instead.
     actuation_delay : float, optional
         Pure delay on the acceleration path [s], ``>= 0``.
+    actuator_lag : float, optional
+        Time constant tau_a of a first-order lag from the saturated command
+        to the realised acceleration [s], ``>= 0`` (0: no lag, the seed's
+        loop).
+    feedforward_gain : float, optional
+        Gain kff on the predecessor's acceleration ``a_lead`` [-], added to
+        the command (CACC feed-forward); finite, 0 by default.
+    jerk_limits : (float, float), optional
+        ``(j_min, j_max)`` [m/s^3]: a saturation on the lag's rate,
+        ``a' = sat_j((a_sat - a) / tau_a)``; needs ``actuator_lag > 0``.
     name : str, optional
         Used as the name of the python-control systems.
 
@@ -164,10 +193,22 @@ class CarFollowingModel:
     ValueError
         For any parameter out of range; the message names the parameter.
 
+    Notes
+    -----
+    The controller law is written once, in `controller`; its gains
+    (`controller_gains`, hence ``k1, k2, k3`` and the controller block) are
+    read off it at unit inputs. The actuation delay sits between the
+    controller and the acceleration saturation: a pure delay commutes with a
+    memoryless saturation, so the exact model does not care, and placing the
+    Padé approximant *before* the saturation keeps the saturated acceleration
+    inside its limits although a Padé approximant overshoots.
+
     Examples
     --------
     The seed's default controller with its acceleration limits:
 
+    >>> import numpy as np
+    >>> from avsat import CarFollowingModel
     >>> model = CarFollowingModel(1.0, 2.0, 1.0, accel_limits=(-5, 5))
     >>> model.k1, model.k2, model.k3
     (1.0, 2.0, -3.0)
@@ -176,37 +217,64 @@ class CarFollowingModel:
     (array([2., 1.]), array([1., 3., 1.]))
     >>> round(float(abs(model.linear_frequency_response(2 * np.pi * 0.1))), 4)
     0.8112
+
+    With a 0.5 s actuator lag the same controller is linearly string
+    unstable at 0.32 Hz (``T = (k2 s + k1) / (tau_a s^3 + s^2 - k3 s + k1)``):
+
+    >>> lagged = model.replace(actuator_lag=0.5)
+    >>> lagged.view.state_labels
+    ('v_tilde', 'p', 'a')
+    >>> round(float(abs(lagged.linear_frequency_response(2 * np.pi * 0.32))), 4)
+    1.1436
     """
 
+    #: Roles of the saturations, by block name (`avsat.loopview.LoopView.roles`).
+    saturation_roles = {"accel": "accel_saturation",
+                        "velocity": "velocity_saturation",
+                        "jerk": "jerk_saturation"}
+
     def __init__(self, kd, kv, time_gap, *, accel_limits=(-INF, INF),
-                 velocity_limits=(-INF, INF), actuation_delay=0.0, name=None):
+                 velocity_limits=(-INF, INF), actuation_delay=0.0, actuator_lag=0.0,
+                 feedforward_gain=0.0, jerk_limits=(-INF, INF), name=None):
         self._kd = _positive("kd", kd)
         self._kv = _positive("kv", kv)
         self._time_gap = _positive("time_gap", time_gap, strict=False)
         self._delay = _positive("actuation_delay", actuation_delay, strict=False)
+        self._lag = _positive("actuator_lag", actuator_lag, strict=False)
+        self._feedforward = _real("feedforward_gain", feedforward_gain)
         self._accel_saturation = _limits("accel_limits", accel_limits)
         self._velocity_saturation = _limits("velocity_limits", velocity_limits)
+        self._jerk_saturation = _limits("jerk_limits", jerk_limits)
+        if self._jerk_saturation.is_bounded and self._lag == 0:
+            raise ValueError("jerk_limits need actuator_lag > 0: the jerk is the "
+                             "rate of the lag's state a' = (a_sat - a) / tau_a")
         if name is not None and not isinstance(name, str):
             raise ValueError(f"name must be a string or None, got {name!r}")
         self._name = name or "car_following"
+        # The blocks are built at first use, from `controller`, so that a
+        # subclass's law is read when it is needed (and refused there).
+        self._compiled = None
 
     @classmethod
     def from_speed_limits(cls, kd, kv, time_gap, *, speed_limits,
-                          equilibrium_speed, accel_limits=(-INF, INF),
-                          actuation_delay=0.0, name=None):
+                          equilibrium_speed, **options):
         """Build a model from absolute speed limits and an equilibrium speed.
 
         The oscillatory speed limits are ``(v_min - v_e, v_max - v_e)``.
 
         Parameters
         ----------
+        kd, kv, time_gap : float
+            As for `CarFollowingModel`.
         speed_limits : (float, float)
             ``(v_min, v_max)`` [m/s], not NaN, ``v_min < v_max``; ``v_min``
             may be ``-inf`` and ``v_max`` may be ``inf``.
         equilibrium_speed : float
             ``v_e`` [m/s], finite and strictly inside ``(v_min, v_max)``.
-
-        Other parameters are those of `CarFollowingModel`.
+        **options
+            The other keywords of `CarFollowingModel` (``accel_limits``,
+            ``actuation_delay``, ``actuator_lag``, ``feedforward_gain``,
+            ``jerk_limits``, ``name``).
 
         Raises
         ------
@@ -215,11 +283,15 @@ class CarFollowingModel:
 
         Examples
         --------
+        >>> from avsat import CarFollowingModel
         >>> m = CarFollowingModel.from_speed_limits(
         ...     1, 2, 1, speed_limits=(0, 20), equilibrium_speed=18)
         >>> m.velocity_saturation
         Saturation(lower=-18.0, upper=2.0)
         """
+        if "velocity_limits" in options:
+            raise TypeError("from_speed_limits() takes speed_limits, not "
+                            "velocity_limits")
         v_min, v_max = _speed_limits(speed_limits)
         try:
             v_e = float(equilibrium_speed)
@@ -232,25 +304,32 @@ class CarFollowingModel:
             raise ValueError(
                 f"equilibrium_speed must lie strictly inside speed_limits "
                 f"({v_min}, {v_max}), got {v_e!r}")
-        return cls(kd, kv, time_gap, accel_limits=accel_limits,
-                   velocity_limits=(v_min - v_e, v_max - v_e),
-                   actuation_delay=actuation_delay, name=name)
+        return cls(kd, kv, time_gap, velocity_limits=(v_min - v_e, v_max - v_e),
+                   **options)
+
+    def _arguments(self):
+        def pair(sat):
+            return (sat.lower, sat.upper)
+
+        return dict(
+            kd=self._kd, kv=self._kv, time_gap=self._time_gap,
+            accel_limits=pair(self._accel_saturation),
+            velocity_limits=pair(self._velocity_saturation),
+            actuation_delay=self._delay, actuator_lag=self._lag,
+            feedforward_gain=self._feedforward,
+            jerk_limits=pair(self._jerk_saturation), name=self._name)
 
     def replace(self, **changes):
         """Return a copy with some constructor arguments changed.
 
         Examples
         --------
+        >>> from avsat import CarFollowingModel
         >>> m = CarFollowingModel(1, 2, 1)
         >>> m.replace(accel_limits=(-1, 1)).accel_saturation
         Saturation(lower=-1.0, upper=1.0)
         """
-        args = dict(
-            kd=self._kd, kv=self._kv, time_gap=self._time_gap,
-            accel_limits=(self.accel_saturation.lower, self.accel_saturation.upper),
-            velocity_limits=(self.velocity_saturation.lower,
-                             self.velocity_saturation.upper),
-            actuation_delay=self._delay, name=self._name)
+        args = self._arguments()
         unknown = set(changes) - set(args)
         if unknown:
             raise TypeError(f"replace() got unexpected keyword(s) {sorted(unknown)}")
@@ -263,33 +342,41 @@ class CarFollowingModel:
     kv = property(lambda self: self._kv, doc="Speed-difference gain kv [1/s].")
     time_gap = property(lambda self: self._time_gap, doc="Time gap tau [s].")
     actuation_delay = property(lambda self: self._delay, doc="Delay [s].")
-    name = property(lambda self: self._name, doc="System name.")
+    delay = actuation_delay
+    actuator_lag = property(lambda self: self._lag,
+                            doc="Actuator lag tau_a [s] (0: none).")
+    feedforward_gain = property(lambda self: self._feedforward,
+                                doc="Feed-forward gain kff on a_lead [-].")
     accel_saturation = property(
         lambda self: self._accel_saturation,
         doc="`Saturation` on the commanded acceleration [m/s^2].")
     velocity_saturation = property(
         lambda self: self._velocity_saturation,
         doc="`Saturation` on the oscillatory speed [m/s].")
+    jerk_saturation = property(
+        lambda self: self._jerk_saturation,
+        doc="`Saturation` on the lag's rate, the jerk [m/s^3].")
 
     @property
     def controller_gains(self):
         """Gains of `controller` on ``(p_lead, v_lead, p, v)``, read off it.
 
         The controller is linear, so its values at the unit input vectors
-        are its gains. They feed the python-control controller block
-        (`Block.linear_gain`), `k1`, `k2` and `k3`, and through those every
-        closed form (transfer function, harmonic balance, stability), so a
-        subclass that redefines `controller` changes all of them at once.
+        are its gains. They feed the python-control controller block, and
+        `k1`, `k2` and `k3`, so a subclass that redefines `controller`
+        changes every view at once. The feed-forward gain on ``a_lead`` is
+        `feedforward_gain`.
 
         Raises
         ------
         ValueError
             If `controller` is not linear, or does not act on the spacing
             ``p_lead - p`` (gain on ``p`` other than minus that on
-            ``p_lead``), which the closed forms assume.
+            ``p_lead``).
 
         Examples
         --------
+        >>> from avsat import CarFollowingModel
         >>> CarFollowingModel(1, 2, 1).controller_gains
         (1.0, 2.0, -1.0, -3.0)
         """
@@ -320,34 +407,33 @@ class CarFollowingModel:
         """Gain on the follower's speed [1/s]: ``-kv - kd * time_gap``."""
         return self.controller_gains[3]
 
-    @property
-    def saturations(self):
-        """``{'accel': Saturation, 'velocity': Saturation}``."""
-        return {"accel": self._accel_saturation,
-                "velocity": self._velocity_saturation}
-
     def __repr__(self):
         parts = [f"kd={self._kd!r}", f"kv={self._kv!r}",
                  f"time_gap={self._time_gap!r}"]
         for label, sat in (("accel_limits", self._accel_saturation),
-                           ("velocity_limits", self._velocity_saturation)):
+                           ("velocity_limits", self._velocity_saturation),
+                           ("jerk_limits", self._jerk_saturation)):
             if sat.is_bounded:
                 parts.append(f"{label}=({sat.lower!r}, {sat.upper!r})")
-        if self._delay:
-            parts.append(f"actuation_delay={self._delay!r}")
+        for label, value in (("actuation_delay", self._delay),
+                             ("actuator_lag", self._lag),
+                             ("feedforward_gain", self._feedforward)):
+            if value:
+                parts.append(f"{label}={value!r}")
         return f"CarFollowingModel({', '.join(parts)})"
 
     # -- the one definition -----------------------------------------------
     def controller(self, p_lead, v_lead, p, v):
         """Commanded acceleration [m/s^2] (seed eq. (AV model3)); broadcasts.
 
-        ``kd (p_lead - p) + kv v_lead + (-kv - kd time_gap) v``. The only
-        place the law is written: `evaluate`, the batched simulators, the
-        python-control systems and `controller_gains` (hence `k1`, `k2`,
-        `k3` and the closed forms) all take it from here.
+        ``kd (p_lead - p) + kv v_lead + (-kv - kd time_gap) v``, without the
+        feed-forward term ``kff a_lead`` (`feedforward_gain`). The only place
+        the law is written: the controller block of `loop_blocks` and
+        `controller_gains` (hence `k1`, `k2`, `k3`) take it from here.
 
         Examples
         --------
+        >>> from avsat import CarFollowingModel
         >>> CarFollowingModel(1, 2, 1).controller(5.0, 1.0, 2.0, 1.0)
         2.0
         """
@@ -360,36 +446,111 @@ class CarFollowingModel:
         return "a_cmd_delayed" if self._delay > 0 else "a_cmd"
 
     @property
+    def accel_output(self):
+        """Output of the acceleration saturation: ``'a'``, or ``'a_sat'`` with a lag."""
+        return "a_sat" if self._lag > 0 else "a"
+
+    @property
+    def controller_inputs(self):
+        """Inputs of the controller block (``a_lead`` with feed-forward)."""
+        return CONTROLLER_INPUTS + (("a_lead",) if self._feedforward else ())
+
+    def _build_loop_blocks(self):
+        gains = self.controller_gains
+        if self._feedforward:
+            gains = (*gains, self._feedforward)
+        blocks = [
+            _integrator("a", "v_tilde", "speed_integrator"),
+            _integrator("v", "p", "position_integrator"),
+            _gains(self.controller_inputs, "a_cmd", gains, "controller"),
+            SaturationBlock(self._velocity_saturation, "v_tilde", "v",
+                            name="velocity_saturation"),
+        ]
+        if self._delay > 0:
+            blocks.append(DelayBlock(self._delay, "a_cmd", "a_cmd_delayed",
+                                     name="delay"))
+        blocks.append(SaturationBlock(self._accel_saturation, self.accel_input,
+                                      self.accel_output, name="accel_saturation"))
+        if self._lag > 0:
+            blocks += [
+                _gains(("a_sat", "a"), "j_cmd", (1 / self._lag, -1 / self._lag),
+                       "lag_gain"),
+                SaturationBlock(self._jerk_saturation, "j_cmd", "j",
+                                name="jerk_saturation"),
+                _integrator("j", "a", "lag_integrator"),
+            ]
+        return blocks
+
+    @property
     def blocks(self):
-        """The static blocks, in evaluation order (tuple of `Block`)."""
-        # Built once: the model is immutable, and batched simulators walk
-        # this table several times per time step.
+        """The memoryless blocks of the seed's loop, in evaluation order.
+
+        A description of the loop's static part as `Block` records (name,
+        inputs, output, elementwise function, linear gains); the loop itself
+        is `loop_blocks`.
+        """
         cached = self.__dict__.get("_blocks")
         if cached is not None:
             return cached
-        self._blocks = (
+        controller = self.controller
+        if self._feedforward:
+            kff = self._feedforward
+
+            def controller(p_lead, v_lead, p, v, a_lead, law=self.controller):
+                return law(p_lead, v_lead, p, v) + kff * a_lead
+
+        gains = self.controller_gains + ((self._feedforward,)
+                                         if self._feedforward else ())
+        table = [
             Block("velocity_saturation", ("v_tilde",), "v",
                   self._velocity_saturation, (1.0,)),
-            Block("controller", CONTROLLER_INPUTS, "a_cmd", self.controller,
-                  self.controller_gains),
-            Block("accel_saturation", (self.accel_input,), "a",
+            Block("controller", self.controller_inputs, "a_cmd", controller, gains),
+            Block("accel_saturation", (self.accel_input,), self.accel_output,
                   self._accel_saturation, (1.0,)),
-        )
+        ]
+        if self._lag > 0:
+            lag = self._lag
+            table += [
+                Block("lag_gain", ("a_sat", "a"), "j_cmd",
+                      lambda a_sat, a: (a_sat - a) / lag, (1 / lag, -1 / lag)),
+                Block("jerk_saturation", ("j_cmd",), "j", self._jerk_saturation,
+                      (1.0,)),
+            ]
+        self._blocks = tuple(table)
         return self._blocks
 
-    #: Integrators as ``(name, input signal, state/output signal)``.
-    integrators = (("speed_integrator", "a", "v_tilde"),
-                   ("position_integrator", "v", "p"))
+    @property
+    def integrators(self):
+        """Integrators as ``(name, input signal, state/output signal)``."""
+        out = (("speed_integrator", "a", "v_tilde"),
+               ("position_integrator", "v", "p"))
+        if self._lag > 0:
+            out += (("lag_integrator", "j", "a"),)
+        return out
 
-    #: External inputs and the outputs of the python-control systems.
-    inputs = ("p_lead", "v_lead")
-    outputs = ("p", "v", "a_cmd", "a", "v_tilde")
+    @property
+    def inputs(self):
+        """External inputs of the python-control systems."""
+        return ("p_lead", "v_lead") + (("a_lead",) if self._feedforward else ())
 
-    def evaluate(self, p_lead, v_lead, v_tilde, p, a_cmd_delayed=None):
-        """All loop signals and state derivatives from the block table.
+    @property
+    def exogenous_inputs(self):
+        return self.inputs
 
-        The numpy counterpart of `nonlinear_system`, for batched simulators:
-        every argument may be an array, and they broadcast.
+    @property
+    def outputs(self):
+        """Outputs of the python-control systems."""
+        extra = ("a_sat", "j_cmd", "j") if self._lag > 0 else ()
+        return ("p", "v", "a_cmd", "a", "v_tilde") + extra
+
+    system_outputs = outputs
+
+    def evaluate(self, p_lead, v_lead, v_tilde, p, a_cmd_delayed=None, *, a=None,
+                 a_lead=None):
+        """All loop signals and state derivatives (numpy, broadcasting).
+
+        The numpy counterpart of `nonlinear_system`, from the same compiled
+        view (`view`) as the fast simulator and the exact orbits.
 
         Parameters
         ----------
@@ -401,170 +562,55 @@ class CarFollowingModel:
         a_cmd_delayed : array_like, optional
             ``a_cmd(t - actuation_delay)`` [m/s^2]; required when the model
             has a delay (the caller owns the history).
+        a : array_like, optional
+            The lag's state, the realised acceleration [m/s^2]; required
+            when ``actuator_lag > 0``.
+        a_lead : array_like, optional
+            Leader's acceleration [m/s^2]; 0 by default.
 
         Returns
         -------
         dict
-            Signals ``'v', 'a_cmd', 'a'`` (and the arguments), plus
-            ``'d_v_tilde'`` and ``'d_p'``, the integrator derivatives.
+            Every signal of the loop (``'v', 'a_cmd', 'a'``, ...), the
+            arguments, and ``'d_v_tilde'``, ``'d_p'`` (and ``'d_a'``), the
+            integrator derivatives.
 
         Examples
         --------
+        >>> from avsat import CarFollowingModel
         >>> m = CarFollowingModel(1, 2, 1, accel_limits=(-1, 1))
         >>> s = m.evaluate(p_lead=5.0, v_lead=0.0, v_tilde=0.0, p=0.0)
         >>> s['a_cmd'], s['a'], s['d_p']
         (5.0, 1.0, 0.0)
         """
-        signals = {"p_lead": p_lead, "v_lead": v_lead, "v_tilde": v_tilde, "p": p}
-        if self._delay > 0:
-            if a_cmd_delayed is None:
-                raise ValueError(
-                    "a_cmd_delayed is required for a model with actuation_delay > 0")
-            signals["a_cmd_delayed"] = a_cmd_delayed
-        calls, derivatives = self._evaluation_plan
-        for function, inputs, output in calls:
-            if type(inputs) is str:
-                signals[output] = function(signals[inputs])
-            else:
-                signals[output] = function(*inputs(signals))
-        for derivative, source in derivatives:
-            signals[derivative] = signals[source]
+        if self._delay > 0 and a_cmd_delayed is None:
+            raise ValueError(
+                "a_cmd_delayed is required for a model with actuation_delay > 0")
+        if self._lag > 0 and a is None:
+            raise ValueError("a (the lag's state) is required for a model with "
+                             "actuator_lag > 0")
+        view = self.view
+        states = {"v_tilde": v_tilde, "p": p, "a": a}
+        arrays = np.broadcast_arrays(
+            *(np.asarray(states[label], dtype=float) for label in view.state_labels),
+            np.asarray(p_lead, dtype=float), np.asarray(v_lead, dtype=float),
+            np.asarray(0.0 if a_lead is None else a_lead, dtype=float),
+            *(() if a_cmd_delayed is None else (np.asarray(a_cmd_delayed, float),)))
+        n = view.n_states
+        x = np.stack(arrays[:n])
+        leader = np.stack(arrays[n:n + 3])
+        delayed = np.stack(arrays[n + 3:]) if view.q else None
+        names = [s for s in self.signals if s not in view.state_labels]
+        out = view.evaluate(x, leader, delayed, signals=names)
+        signals = {"p_lead": arrays[n], "v_lead": arrays[n + 1]}
+        if a_lead is not None or self._feedforward:
+            signals["a_lead"] = arrays[n + 2]
+        for i, label in enumerate(view.state_labels):
+            signals[label] = arrays[i]
+        for name in names:
+            signals[name] = out[name]
+        for i, label in enumerate(view.state_labels):
+            signals["d_" + label] = out["dx"][i]
+        if np.ndim(signals["p"]) == 0:
+            signals = {key: float(value) for key, value in signals.items()}
         return signals
-
-    @property
-    def _evaluation_plan(self):
-        # `blocks` and `integrators` unpacked once: the batched simulators call
-        # `evaluate` several times per time step, on small arrays, where the
-        # attribute lookups cost as much as the arithmetic. A block's inputs
-        # are its one signal's name, or an itemgetter of its signals.
-        cached = self.__dict__.get("_plan")
-        if cached is None:
-            cached = self._plan = (
-                tuple((block.function,
-                       block.inputs[0] if len(block.inputs) == 1
-                       else operator.itemgetter(*block.inputs),
-                       block.output)
-                      for block in self.blocks),
-                tuple(("d_" + state, source) for _, source, state in self.integrators))
-        return cached
-
-    # -- python-control systems -------------------------------------------
-    def _subsystems(self, *, saturated, pade_order):
-        systems = [ct.ss(0.0, 1.0, 1.0, 0.0, inputs=source, outputs=state,
-                         states=state, name=name)
-                   for name, source, state in self.integrators]
-        for block in self.blocks:
-            if saturated and isinstance(block.function, Saturation):
-                fn = block.function
-                systems.append(ct.nlsys(
-                    None, lambda t, x, u, params, fn=fn: np.array([fn(u[0])]),
-                    inputs=list(block.inputs), outputs=[block.output],
-                    name=block.name))
-            else:
-                systems.append(ct.ss(
-                    np.zeros((0, 0)), np.zeros((0, len(block.inputs))),
-                    np.zeros((1, 0)), [list(block.linear_gain)],
-                    inputs=list(block.inputs), outputs=[block.output],
-                    name=block.name))
-        if self._delay > 0:
-            systems.append(self._pade_block(pade_order))
-        return systems
-
-    def _pade_block(self, order):
-        if not (isinstance(order, (int, np.integer)) and order >= 1):
-            raise ValueError(f"pade_order must be an integer >= 1, got {order!r}")
-        num, den = ct.pade(self._delay, int(order))
-        delay = ct.ss(ct.tf(num, den))
-        n = delay.nstates
-        return ct.ss(delay.A, delay.B, delay.C, delay.D, inputs="a_cmd",
-                     outputs="a_cmd_delayed",
-                     states=[f"delay[{i}]" for i in range(n)], name="delay")
-
-    def _interconnect(self, *, saturated, pade_order, name):
-        systems = self._subsystems(saturated=saturated, pade_order=pade_order)
-        states = [label for sys in systems for label in sys.state_labels]
-        return ct.interconnect(
-            systems, inputs=list(self.inputs), outputs=list(self.outputs),
-            states=states, name=name)
-
-    def nonlinear_system(self, *, pade_order=4, name=None):
-        """The saturated loop as a `control.InterconnectedSystem`.
-
-        Built with `control.interconnect` from the named blocks of
-        `blocks` and `integrators` (plus a Padé block ``'delay'`` of order
-        `pade_order` when there is an actuation delay). Inputs ``p_lead``
-        [m] and ``v_lead`` [m/s]; outputs ``p`` [m], ``v`` (saturated
-        oscillatory speed) [m/s], ``a_cmd`` (unsaturated) and ``a``
-        (saturated) [m/s^2], and ``v_tilde`` [m/s]. States ``v_tilde``,
-        ``p``, then the delay states.
-
-        Examples
-        --------
-        >>> m = CarFollowingModel(1, 2, 1, accel_limits=(-1, 1))
-        >>> sys = m.nonlinear_system()
-        >>> sys.state_labels
-        ['v_tilde', 'p']
-        >>> t = np.linspace(0, 10, 101)
-        >>> resp = ct.input_output_response(sys, t, [10 * np.sin(t), 10 * np.cos(t)])
-        >>> bool(np.all(np.abs(resp.outputs[3]) <= 1))
-        True
-        """
-        return self._interconnect(saturated=True, pade_order=pade_order,
-                                  name=name or self._name)
-
-    def linear_system(self, *, pade_order=4, name=None):
-        """The same interconnection without saturations (a `control.StateSpace`).
-
-        Examples
-        --------
-        >>> CarFollowingModel(1, 2, 1).linear_system().A
-        array([[-3., -1.],
-               [ 1.,  0.]])
-        """
-        return self._interconnect(saturated=False, pade_order=pade_order,
-                                  name=name or self._name + "_linear")
-
-    def transfer_function(self, *, pade_order=4):
-        """Linear transfer function T(s) from ``p_lead`` to ``p``.
-
-        ``v_lead`` is the derivative of ``p_lead``, so
-        ``T = G_{p, p_lead} + s G_{p, v_lead}``, read off `linear_system`.
-        Without delay this is ``(k2 s + k1) / (s^2 - k3 s + k1)``; with a
-        delay the delay is replaced by a Padé approximant of `pade_order`.
-
-        Returns
-        -------
-        control.TransferFunction
-        """
-        lin = self.linear_system(pade_order=pade_order)
-        out = lin.output_labels.index("p")
-        num_p, den = sps.ss2tf(lin.A, lin.B, lin.C[[out]], lin.D[[out]], input=0)
-        num_v, _ = sps.ss2tf(lin.A, lin.B, lin.C[[out]], lin.D[[out]], input=1)
-        num = np.polyadd(num_p[0], np.polymul([1.0, 0.0], num_v[0]))
-        num = np.trim_zeros(np.where(np.abs(num) < 1e-12 * np.abs(num).max(),
-                                     0.0, num), "f")
-        return ct.tf(num, den, inputs="p_lead", outputs="p",
-                     name=self._name + "_T")
-
-    def linear_frequency_response(self, omega):
-        """Exact linear frequency response T(j omega), delay included.
-
-        ``T = D (k1 + j w k2) / (-w^2 + D (k1 - j w k3))`` with
-        ``D = exp(-j w delay)``.
-
-        Parameters
-        ----------
-        omega : float or array_like
-            Frequency [rad/s], finite and ``>= 0``.
-
-        Returns
-        -------
-        complex or ndarray of complex
-        """
-        w = np.asarray(omega, dtype=float)
-        if not np.all(np.isfinite(w)) or np.any(w < 0):
-            raise ValueError("omega must be finite and >= 0 [rad/s]")
-        delay = np.exp(-1j * w * self._delay)
-        value = (delay * (self.k1 + 1j * w * self.k2)
-                 / (-w**2 + delay * (self.k1 - 1j * w * self.k3)))
-        return value[()] if value.ndim == 0 else value
