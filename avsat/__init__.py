@@ -10,9 +10,13 @@ Public API
 Saturation
     Saturation nonlinearity; a `control.DescribingFunctionNonlinearity` with
     exact DF, dN/dA and incremental-input DF for asymmetric limits.
+SaturatedLoop, SaturationBlock, DelayBlock
+    Any AV loop composed from python-control LTI blocks, saturations and
+    delays, connected by signal name; every method reads its compiled view.
 CarFollowingModel
-    The car-following loop, defined once: transfer function, linear and
-    nonlinear python-control systems, numpy block evaluation.
+    The seed's car-following loop as a SaturatedLoop, with actuator lag,
+    feed-forward and jerk limits: transfer function, linear and nonlinear
+    python-control systems, numpy evaluation.
 NonlinearFrequencyResponse
     Amplitude-dependent frequency response with ``.plot()``.
 oscillation_candidates, OscillationCandidate
@@ -49,6 +53,7 @@ __version__ = "0.1.0"
 from . import plots as plots  # submodules users reach as avsat.plots, ...
 from . import scenarios as scenarios
 from .balance import OscillationCandidate, oscillation_candidates
+from .loop import DelayBlock, SaturatedLoop, SaturationBlock
 from .model import Block, CarFollowingModel
 from .nonlinear import BiasAwareDF, DualInputDF, Saturation
 from .orbits import (
@@ -85,6 +90,7 @@ __all__ = [
     "BiasAwareDF",
     "Block",
     "CarFollowingModel",
+    "DelayBlock",
     "DualInputDF",
     "LimitCycle",
     "NonlinearFrequencyResponse",
@@ -94,7 +100,9 @@ __all__ = [
     "PlatoonBranch",
     "PlatoonResponse",
     "PlatoonStringStability",
+    "SaturatedLoop",
     "Saturation",
+    "SaturationBlock",
     "SimulatedSteadyState",
     "StringStability",
     "__version__",

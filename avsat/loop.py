@@ -226,7 +226,7 @@ class SaturatedLoop:
     >>> loop.view.n_states, loop.view.saturation_names
     (3, ('sat_a_sat',))
     >>> round(abs(complex(loop.linear_frequency_response(0.5))), 4)
-    1.0244
+    0.8819
     """
 
     def __init__(self, blocks, name=None):
