@@ -510,19 +510,39 @@ def _pade_block(block, order):
     if block.seconds == 0:
         return _static_gain(block.input, block.output, block.name)
     num, den = ct.pade(block.seconds, int(order))
-    a, b, c, d = sps.tf2ss(num, den)
-    # tf2ss gives the companion form, whose output row grows like
-    # (order / delay)^order; a diagonal similarity that balances A brings
-    # every entry to the scale of the poles (issue: linearize at the
-    # default step was off by the size of that row).
-    _, (scale, _) = linalg.matrix_balance(a, permute=False, separate=True)
-    a = a * scale[None, :] / scale[:, None]
-    b = b / scale[:, None]
-    c = c * scale[None, :]
+    a, b, c, d = _balanced(*sps.tf2ss(num, den))
     states = [f"{block.name}[{i}]" if block.name != "delay" else f"delay[{i}]"
               for i in range(a.shape[0])]
     return ct.ss(a, b, c, d, inputs=[block.input], outputs=[block.output],
                  states=states, name=block.name)
+
+
+def _balanced(a, b, c, d):
+    """Balanced realisation (equal, diagonal Gramians) of a stable system.
+
+    tf2ss gives the companion form, whose output row grows like
+    (order / delay)^order, so `control.linearize` at its default step was off
+    by the size of that row. A Padé approximant is all-pass, so its Hankel
+    singular values are all 1 and the balanced realisation has entries of
+    the size of its poles.
+    """
+    # A diagonal similarity first (the companion form's scales are far apart),
+    # then the square-root balancing on the better conditioned Gramians.
+    _, (scale, _) = linalg.matrix_balance(a, permute=False, separate=True)
+    a, b, c = a * scale[None, :] / scale[:, None], b / scale[:, None], c * scale[None, :]
+    try:
+        with np.errstate(all="raise"):
+            controllability = linalg.solve_continuous_lyapunov(a, -b @ b.T)
+            observability = linalg.solve_continuous_lyapunov(a.T, -c.T @ c)
+            lc = linalg.cholesky(controllability, lower=True)
+            lo = linalg.cholesky(observability, lower=True)
+            u, hankel, vt = linalg.svd(lo.T @ lc)
+            root = 1 / np.sqrt(hankel)
+    except (linalg.LinAlgError, FloatingPointError):
+        return a, b, c, d
+    forward = lc @ vt.T * root[None, :]
+    back = (root[:, None] * u.T) @ lo.T
+    return back @ a @ forward, back @ b, c @ forward, d
 
 
 def _check_algebraic_loops(structure):
