@@ -242,6 +242,25 @@ class SaturatedLoop:
         self._compiled = None
         self._structure()      # refuse a bad loop now, not at first use
 
+    # -- pickling (process pools) ----------------------------------------------
+    _CACHES = ("_loop_blocks", "_structure_cache", "_compiled", "_blocks",
+               "_controller_gains")
+
+    def __getstate__(self):
+        # python-control systems do not pickle (they hold lambdas), and the
+        # caches are rebuilt on first use: keep the blocks as plain matrices.
+        state = {key: value for key, value in self.__dict__.items()
+                 if key not in self._CACHES}
+        if "_given_blocks" in state:
+            state["_given_blocks"] = tuple(_portable(b) for b in state["_given_blocks"])
+        state["_compiled"] = None
+        return state
+
+    def __setstate__(self, state):
+        if "_given_blocks" in state:
+            state["_given_blocks"] = tuple(_restored(b) for b in state["_given_blocks"])
+        self.__dict__.update(state)
+
     # -- the blocks ----------------------------------------------------------
     @property
     def name(self):
@@ -497,6 +516,24 @@ class SaturatedLoop:
                      name=self._name + "_T")
 
 
+def _portable(block):
+    """A picklable stand-in for a python-control LTI block."""
+    if isinstance(block, (SaturationBlock, DelayBlock)):
+        return block
+    system = ct.ss(block) if isinstance(block, ct.TransferFunction) else block
+    return ("lti", system.A, system.B, system.C, system.D,
+            list(system.input_labels), list(system.output_labels),
+            list(system.state_labels), block.name, system.dt)
+
+
+def _restored(block):
+    if isinstance(block, tuple) and block and block[0] == "lti":
+        _, A, B, C, D, inputs, outputs, states, name, dt = block
+        return ct.ss(A, B, C, D, dt, inputs=inputs, outputs=outputs, states=states,
+                     name=name)
+    return block
+
+
 def _static_gain(source, target, name):
     return ct.ss(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), [[1.0]],
                  inputs=[source], outputs=[target], name=name)
@@ -529,7 +566,8 @@ def _balanced(a, b, c, d):
     # A diagonal similarity first (the companion form's scales are far apart),
     # then the square-root balancing on the better conditioned Gramians.
     _, (scale, _) = linalg.matrix_balance(a, permute=False, separate=True)
-    a, b, c = a * scale[None, :] / scale[:, None], b / scale[:, None], c * scale[None, :]
+    a = a * scale[None, :] / scale[:, None]
+    b, c = b / scale[:, None], c * scale[None, :]
     try:
         with np.errstate(all="raise"):
             controllability = linalg.solve_continuous_lyapunov(a, -b @ b.T)

@@ -84,7 +84,7 @@ class LoopView:
     """
 
     def __init__(self, loop):
-        from .loop import _static_gain, _Lti
+        from .loop import _Lti, _static_gain
 
         lti, saturations, delays, _, _ = loop._structure()
         lti = list(lti)
@@ -240,8 +240,9 @@ class LoopView:
             if delayed is None:
                 raise ValueError("the delay outputs are required for a loop "
                                  "with delays (the caller owns the history)")
-            delayed = np.broadcast_to(np.asarray(delayed, dtype=float),
-                                      (self.q, *shape))
+            delayed = np.asarray(delayed, dtype=float)
+            if delayed.shape != (self.q, *shape):
+                delayed = np.array(np.broadcast_to(delayed, (self.q, *shape)))
             if self.m:
                 base = base + np.tensordot(self.D_y[:, self.delay_slice], delayed,
                                            axes=(1, 0))
@@ -263,9 +264,22 @@ class LoopView:
         if self.q:
             out["r"] = (np.tensordot(self.C_r, x, axes=(1, 0))
                         + np.tensordot(self.D_r, s, axes=(1, 0)))
+        # a saturation's input and output, and a delay's input, are reported
+        # as the very arrays used above, so that u == sat(y) holds exactly
+        exact = {name: y[i] for i, name in enumerate(self.saturation_inputs)}
+        exact.update((name, u[i]) for i, name in enumerate(self.saturation_outputs))
+        if self.q:
+            exact.update((name, out["r"][k])
+                         for k, name in enumerate(self.delay_inputs))
+            exact.update((name, delayed[k])
+                         for k, name in enumerate(self.delay_outputs))
         for name in signals:
+            if name in exact:
+                out[name] = exact[name]
+                continue
             c, d = self.signal_rows[name]
-            out[name] = np.tensordot(c, x, axes=(0, 0)) + np.tensordot(d, s, axes=(0, 0))
+            out[name] = (np.tensordot(c, x, axes=(0, 0))
+                         + np.tensordot(d, s, axes=(0, 0)))
         return out
 
     # -- frequency domain ------------------------------------------------------
@@ -392,7 +406,7 @@ class LoopView:
         if len(mode) != self.m or any(v not in (-1, 0, 1) for v in mode):
             raise ValueError(f"mode must give -1, 0 or 1 for each of the {self.m} "
                              f"saturations, got {mode!r}")
-        n, m, q = self.n_states, self.m, self.q
+        m, q = self.m, self.q
         lead, sat, dly = self.leader_slice, self.saturation_slice, self.delay_slice
         # u_i = s_i y_i + (1 - s_i) L_i,  y = Cy x + Dyw w + Dyu u + Dye e
         linear = np.array([v == 0 for v in mode], dtype=float)

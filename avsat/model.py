@@ -15,6 +15,7 @@ the seed's parameters; no method reads them.
 """
 
 import math
+import types
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -144,13 +145,15 @@ class CarFollowingModel(SaturatedLoop):
     (``k1``, ``k2``, ``k3``) are kept for reference only. The loop, in the
     oscillatory coordinates of the seed's Section 2::
 
-        v        = sat_v(v_tilde)                                   velocity_saturation
-        a_cmd    = k1 (p_lead - p) + k2 v_lead + k3 v + kff a_lead  controller
-        a_sat    = sat_a(a_cmd(t - delay))                          [delay], accel_saturation
-        a        = a_sat                                     (actuator_lag = 0), or
-        da/dt    = sat_j((a_sat - a) / tau_a)         lag_gain, jerk_saturation, lag_integrator
-        dv_tilde/dt = a                                             speed_integrator
-        dp/dt       = v                                             position_integrator
+        v        = sat_v(v_tilde)                           velocity_saturation
+        a_cmd    = k1 (p_lead - p) + k2 v_lead + k3 v
+                   + kff a_lead                             controller
+        a_sat    = sat_a(a_cmd(t - delay))                  [delay], accel_saturation
+        a        = a_sat                                    (actuator_lag = 0), or
+        da/dt    = sat_j((a_sat - a) / tau_a)               lag_gain, jerk_saturation,
+                                                            lag_integrator
+        dv_tilde/dt = a                                     speed_integrator
+        dp/dt       = v                                     position_integrator
 
     with ``k1 = kd``, ``k2 = kv`` and ``k3 = -kv - kd * time_gap`` (seed eq.
     (new linear generic control)). ``v_tilde`` keeps integrating while ``v``
@@ -229,9 +232,9 @@ class CarFollowingModel(SaturatedLoop):
     """
 
     #: Roles of the saturations, by block name (`avsat.loopview.LoopView.roles`).
-    saturation_roles = {"accel": "accel_saturation",
-                        "velocity": "velocity_saturation",
-                        "jerk": "jerk_saturation"}
+    saturation_roles = types.MappingProxyType({"accel": "accel_saturation",
+                                               "velocity": "velocity_saturation",
+                                               "jerk": "jerk_saturation"})
 
     def __init__(self, kd, kv, time_gap, *, accel_limits=(-INF, INF),
                  velocity_limits=(-INF, INF), actuation_delay=0.0, actuator_lag=0.0,
@@ -541,7 +544,7 @@ class CarFollowingModel(SaturatedLoop):
     def outputs(self):
         """Outputs of the python-control systems."""
         extra = ("a_sat", "j_cmd", "j") if self._lag > 0 else ()
-        return ("p", "v", "a_cmd", "a", "v_tilde") + extra
+        return ("p", "v", "a_cmd", "a", "v_tilde", *extra)
 
     system_outputs = outputs
 
@@ -602,11 +605,22 @@ class CarFollowingModel(SaturatedLoop):
         delayed = np.stack(arrays[n + 3:]) if view.q else None
         names = [s for s in self.signals if s not in view.state_labels]
         out = view.evaluate(x, leader, delayed, signals=names)
-        signals = {"p_lead": arrays[n], "v_lead": arrays[n + 1]}
+        given = dict(states, p_lead=p_lead, v_lead=v_lead, a_lead=a_lead)
+
+        def own(label, array):
+            # the caller's array where it has the full shape (as the block
+            # walk did), else a writeable copy of the broadcast view
+            value = given[label]
+            if isinstance(value, np.ndarray) and value.shape == array.shape:
+                return value
+            return np.array(array)
+
+        signals = {"p_lead": own("p_lead", arrays[n]),
+                   "v_lead": own("v_lead", arrays[n + 1])}
         if a_lead is not None or self._feedforward:
-            signals["a_lead"] = arrays[n + 2]
+            signals["a_lead"] = own("a_lead", arrays[n + 2])
         for i, label in enumerate(view.state_labels):
-            signals[label] = arrays[i]
+            signals[label] = own(label, arrays[i])
         for name in names:
             signals[name] = out[name]
         for i, label in enumerate(view.state_labels):

@@ -150,8 +150,8 @@ class Platoon:
     @property
     def output_labels(self):
         """``'p[1]', 'v[1]', 'a_cmd[1]', 'a[1]', 'v_tilde[1]', 'p[2]', ...``."""
-        return [f"{signal}[{k}]" for k in range(1, self.n_vehicles + 1)
-                for signal in CarFollowingModel.outputs]
+        return [f"{signal}[{k}]" for k, model in enumerate(self._models, start=1)
+                for signal in model.outputs]
 
     def nonlinear_system(self, *, pade_order=4, name=None):
         """The saturated string as a `control.InterconnectedSystem`.
@@ -187,15 +187,18 @@ class Platoon:
         systems = [model.nonlinear_system(pade_order=pade_order, name=label)
                    for model, label in zip(self._models, names, strict=True)]
         connections = []
-        for ahead, behind in itertools.pairwise(names):
-            connections += [[f"{behind}.p_lead", f"{ahead}.p"],
-                            [f"{behind}.v_lead", f"{ahead}.v"]]
-        outlist = [f"{label}.{signal}" for label in names
-                   for signal in CarFollowingModel.outputs]
+        pairs = zip(itertools.pairwise(names), self._models[1:], strict=True)
+        for (ahead, behind), follower in pairs:
+            connections += [[f"{behind}.{lead}", f"{ahead}.{lead[0]}"]
+                            for lead in follower.inputs]
+        outlist = [f"{label}.{signal}" for label, model in zip(names, self._models,
+                                                                strict=True)
+                   for signal in model.outputs]
+        first = self._models[0].inputs
         return ct.interconnect(
             systems, connections=connections or None,
-            inplist=[[f"{names[0]}.p_lead"], [f"{names[0]}.v_lead"]],
-            inputs=list(CarFollowingModel.inputs), outlist=outlist,
+            inplist=[[f"{names[0]}.{lead}"] for lead in first],
+            inputs=list(first), outlist=outlist,
             outputs=self.output_labels, name=name or self._name)
 
     def _vehicle_index(self, vehicle):

@@ -41,7 +41,6 @@ from .fastsim import (
     rk4_step,
     steps_per_period,
 )
-from .model import CarFollowingModel
 from .nonlinear import Saturation
 from .parallel import executor_workers, map_chunks
 
@@ -692,7 +691,7 @@ def simulate_platoon(platoon, omega, amplitude, timepts=None, *, periods=10,
             delayed = run.delayed_command(k, t[None, :], record["a_cmd"][k][None, :])[0]
         signals = model.evaluate(ahead_p, ahead_v, v_now[k], p_now[k],
                                  a_cmd_delayed=delayed)
-        outputs += [signals[name] for name in CarFollowingModel.outputs]
+        outputs += [signals[name] for name in model.outputs]
         ahead_p, ahead_v = signals["p"], signals["v"]
     states = np.stack([x for k in range(len(models)) for x in (v_now[k], p_now[k])])
     return ct.TimeResponseData(
@@ -700,5 +699,5 @@ def simulate_platoon(platoon, omega, amplitude, timepts=None, *, periods=10,
         output_labels=platoon.output_labels,
         state_labels=[f"{name}_{state}" for name in platoon.vehicle_names
                       for state in ("v_tilde", "p")],
-        input_labels=list(CarFollowingModel.inputs), sysname=platoon.name,
+        input_labels=list(models[0].inputs), sysname=platoon.name,
         title=f"Sinusoidal-leader response of {platoon.name} (fast platoon backend)")

@@ -1,4 +1,4 @@
-"""Tests of avsat.loop: SaturatedLoop from blocks, its checks and its python-control views."""
+"""Tests of avsat.loop: SaturatedLoop from blocks, its checks, python-control views."""
 
 import math
 
@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 
 import avsat
-from avsat import CarFollowingModel, DelayBlock, SaturatedLoop, Saturation, SaturationBlock
+from avsat import (
+    CarFollowingModel,
+    DelayBlock,
+    SaturatedLoop,
+    Saturation,
+    SaturationBlock,
+)
 
 INF = math.inf
 
@@ -205,8 +211,8 @@ BAD = [
                         _tf("speed", "a_s", "v")],
      r"algebraic loop through block .* and signal"),
     ("not LTI", [_tf("pos", "v", "p"), _tf("speed", "a", "v"),
-                 ct.nlsys(lambda t, x, u, p: -x, lambda t, x, u, p: x, inputs=["p_lead"],
-                          outputs=["a"], states=1, name="odd")],
+                 ct.nlsys(lambda t, x, u, p: -x, lambda t, x, u, p: x,
+                          inputs=["p_lead"], outputs=["a"], states=1, name="odd")],
      r"block 'odd' \(NonlinearIOSystem\) is neither a python-control LTI"),
     ("discrete", [_tf("pos", "v", "p"), ct.tf([1], [1, -0.5], dt=0.1, inputs="a",
                                               outputs="v", name="speed"),
@@ -305,3 +311,16 @@ def test_pade_block_is_well_scaled():
                                        atol=1e-9)
         pade = next(s for s in sys.syslist if s.name == "delay")
         assert np.abs(pade.C).max() < 1e3
+
+
+def test_loops_pickle_for_process_pools():
+    import pickle
+
+    composed = SaturatedLoop(seed_blocks(**CASES["lag_jerk"]))
+    for loop in (composed, model_for("lag_jerk")):
+        loop.view  # noqa: B018  (caches are dropped, then rebuilt)
+        copy = pickle.loads(pickle.dumps(loop))
+        w = np.array([0.3, 1.7])
+        np.testing.assert_allclose(copy.linear_frequency_response(w),
+                                   loop.linear_frequency_response(w), rtol=0, atol=0)
+        assert copy.view.state_labels == loop.view.state_labels
