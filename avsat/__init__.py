@@ -30,12 +30,10 @@ frequency_response, string_stability, StringStability
     F = p / p_lead by the 'linear', 'idf', 'didf' (bias-aware, for
     asymmetric limits; `avsat.didf`) and 'df_approx' methods on an
     (R, omega) grid, and the verdict max |F| <= 1.
-periodic_orbits, PeriodicOrbit, periodic_orbit_response, primary_orbit,
-match_candidates
+periodic_orbits, PeriodicOrbit, periodic_orbit_response, primary_orbit, match_candidates
     Exact periodic orbits of the saturated loop (shooting on the exact
     piecewise-linear flow) with Floquet multipliers; their grid response.
-simulate_sinusoid, simulated_frequency_response, frequency_sweep,
-SimulatedSteadyState
+simulate_sinusoid, simulated_frequency_response, frequency_sweep, SimulatedSteadyState
     Nonlinear simulation of the same block table (batched fast RK4 with
     switch-split steps and the exact delay, or control.input_output_response),
     run to a detected periodic steady state; coexisting states; sweeps.

@@ -140,7 +140,7 @@ class Platoon:
 
     @property
     def vehicle_names(self):
-        """Subsystem names ``vehicle1 .. vehicleN``."""
+        """Subsystem names ``vehicle1``, ``vehicle2``, ..., one per vehicle."""
         return [f"vehicle{k}" for k in range(1, self.n_vehicles + 1)]
 
     def __repr__(self):
