@@ -58,6 +58,7 @@ templates_path = ["_templates"]
 # -- markdown and notebooks ---------------------------------------------------
 myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence"]
 myst_heading_anchors = 3
+myst_update_mathjax = False  # the MathJax 2 configuration below is the one
 nb_execution_mode = "off"
 nb_merge_streams = True
 
@@ -84,11 +85,14 @@ html_show_sourcelink = False
 
 # MathJax 2 from the jupyter-server-mathjax package, copied into the site.
 _MATHJAX_DIR = "mathjax"
-mathjax_path = f"{_MATHJAX_DIR}/MathJax.js?config=TeX-AMS-MML_HTMLorMML"
+mathjax_path = f"{_MATHJAX_DIR}/MathJax.js?config=TeX-AMS-MML_HTMLorMML-full"
 mathjax2_config = {
     "tex2jax": {"inlineMath": [["\\(", "\\)"]], "displayMath": [["\\[", "\\]"]],
                 "processEscapes": True},
     "showMathMenu": False,
+    # the package ships the STIX-Web fonts only (no TeX fonts)
+    "HTML-CSS": {"availableFonts": [], "preferredFont": None,
+                 "webFont": "STIX-Web", "imageFont": None},
 }
 
 
