@@ -245,7 +245,7 @@ def main(argv=None):
         description="Execute the notebooks and store their outputs, or check them.")
     action = parser.add_mutually_exclusive_group(required=True)
     action.add_argument("--execute", action="store_true",
-                        help="execute and write back, recording each cell's source hash")
+                        help="execute and write back, with each cell's source hash")
     action.add_argument("--check", action="store_true",
                         help="report stale, unexecuted or image-less notebooks")
     parser.add_argument("paths", nargs="*", type=Path,

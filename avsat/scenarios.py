@@ -1,6 +1,6 @@
 """The seed's named settings, the single source for the CLI, notebooks and tests.
 
-All values follow the seed's Section 6 (see ``shared/NOTES.md`` section 7).
+All values follow the seed's Section 6.
 """
 
 import math
@@ -128,7 +128,7 @@ def misjudged_model(**kwargs):
     1.03 at 0.0099 Hz to 5.3 at 0.002 Hz (and an unstable one between
     them). So the DF itself calls the truck slightly string unstable below
     about 0.0102 Hz. Between 0.0102 and 0.03 Hz its single candidate has
-    windup of the speed state; NOTES.md section 6 reports that simulation
+    windup of the speed state; simulation (`avsat.simulate`) reports that it
     finds no periodic steady state there (at 0.02 Hz), so those DF values
     are not backed by a simulation.
 

@@ -316,7 +316,7 @@ def test_misjudged_example_has_no_periodic_steady_state_quick():
 
 @pytest.mark.slow
 def test_misjudged_example_not_settled_over_the_default_budget():
-    """NOTES.md 6: over hundreds of periods the first harmonic keeps cycling.
+    """No periodic steady state: over hundreds of periods the harmonic cycles.
 
     (The exact orbits there are neutral, avsat.orbits: nearby motions
     neither decay nor grow.)

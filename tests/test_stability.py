@@ -104,7 +104,7 @@ def _printed_winding(model, cand):
 
 def test_printed_speed_phase_labels_every_candidate_stable():
     # Both saturations active on the upper pair: only the corrected
-    # theta_v finds the middle candidate unstable (NOTES.md section 4).
+    # theta_v finds the middle candidate unstable (docs/theory.md, "errata").
     model = misjudged_model().replace(velocity_limits=(-2.0, 2.0))
     cands = oscillation_candidates(model, 2 * np.pi * 0.07, 3.364)
     assert [c.velocity_regime for c in cands] == ["linear", "both", "both"]

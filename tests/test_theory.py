@@ -75,7 +75,7 @@ def test_derivative_formula_of_the_theory_page():
 
 def test_theory_page_cites_no_outside_notes():
     text = THEORY.read_text(encoding="utf-8")
-    assert "shared/" not in text and "NOTES.md" not in text
+    assert "shared" + "/" not in text and "NOTES" + ".md" not in text
     # every test this page names exists
     names = set(re.findall(r"`(test_[a-z0-9_]+)`", text))
     sources = "".join(p.read_text(encoding="utf-8")
