@@ -18,7 +18,7 @@ __all__ = [
 
 
 def df_curves_plot(bounds, *, max_amplitude=None, num=400, ax=None, title=None):
-    """DF of symmetric saturations against input amplitude (seed Fig. DF curves).
+    """DF of symmetric saturations against input amplitude (seed Section 3.2).
 
     Parameters
     ----------
@@ -236,18 +236,54 @@ def difference_maps_plot(first, second, ratio, *, onset=None, ylabel="R / a_boun
                 x, onset, color="red", linewidth=1.5,
                 label="limits start to be reached (linear loop)")
             ax.set_ylim(ratio.min(), ratio.max())
-            # Label the unsaturated side where it is widest (largest onset).
-            widest = int(np.nanargmax(np.where(np.isfinite(onset), onset, -np.inf)))
-            ax.text(x[widest], min(onset[widest] / 3, 0.3 * ratio.max()),
-                    "limits not\nreached", ha="left", va="center", fontsize=9,
-                    bbox=dict(facecolor="white", alpha=0.7, edgecolor="none"))
             ax.text(x[len(x) // 2], 0.8 * ratio.max(), "limits reached",
                     ha="center", va="center", fontsize=9,
                     bbox=dict(facecolor="white", alpha=0.7, edgecolor="none"))
         ax.set_title(f"{name}_{labels[0]} - {name}_{labels[1]}")
         ax.set_xlabel("frequency  [Hz]")
         ax.set_ylabel(ylabel)
-    return _finish_maps(fig, axes, lines, onset is not None, suptitle)
+    cplt = _finish_maps(fig, axes, lines, onset is not None, suptitle)
+    if onset is not None:
+        for ax in axes.flat:
+            _label_below_onset(ax, x, np.asarray(onset, dtype=float),
+                               "limits not\nreached")
+    return cplt
+
+
+def _label_below_onset(ax, x, onset, text):
+    """Put `text` in a box wholly below the onset line, clear of it.
+
+    The box is tried at the bottom of the axes at each frequency of `x`, left
+    aligned, then with a smaller font; the first place where the line stays
+    above the box over the box's whole width is kept. Where no place is
+    found (the onset hugs the axis), the label goes below the axes, next to
+    the frequency axis, rather than over the line.
+    """
+    low, high = ax.get_ylim()
+    margin = 0.02 * (high - low)
+    finite = np.isfinite(onset)
+    line_x, line_y = x[finite], onset[finite]
+    ax.figure.canvas.draw()  # the layout sets the axes' size, hence the box's
+    renderer = ax.figure.canvas.get_renderer()
+    to_data = ax.transData.inverted()
+    for fontsize in (9, 8, 7):
+        for start in x:
+            label = ax.text(start, low + margin, text, ha="left", va="bottom",
+                            fontsize=fontsize,
+                            bbox=dict(facecolor="white", alpha=0.7, edgecolor="none"))
+            # the box's padding: matplotlib's default, 0.3 x the font size [pt]
+            pad = 0.3 * fontsize * ax.figure.dpi / 72
+            (x0, y0), (x1, y1) = to_data.transform(
+                label.get_window_extent(renderer).padded(pad).get_points())
+            inside = (line_x >= x0) & (line_x <= x1)
+            over = np.concatenate([np.interp([x0, x1], line_x, line_y),
+                                   line_y[inside]])
+            if (x1 <= ax.get_xlim()[1] and y0 >= low
+                    and np.all(over > y1 + margin)):
+                return label
+            label.remove()
+    return ax.text(0.0, -0.16, text.replace("\n", " ") + " below the red line",
+                   transform=ax.transAxes, ha="left", va="top", fontsize=8)
 
 
 def _finish_maps(fig, axes, lines, onset_drawn, suptitle):

@@ -171,12 +171,17 @@ def _band_below(ax, x, *, label, fraction=0.1):
     return line
 
 
+#: Legend entry of the triangles that mark stable IDF branches above the axis.
+OFF_SCALE_LABEL = "IDF: other stable, above the axis (^ at the top edge)"
+
+
 def _clip_other_branches(ax_magnitude, x, others, main_top, *, colour):
     """Cap the magnitude axis over the main curves; mark branches above it.
 
     ``others`` holds the magnitudes of the other stable branches at `x`;
-    those off scale get a triangle at the top edge. Returns a note for the
-    panel's title, or None if nothing is off scale.
+    those off scale get a triangle at the top edge, with a legend entry of
+    their own. Returns a note for the panel's title (how far off scale), or
+    None if nothing is off scale.
     """
     from matplotlib.transforms import blended_transform_factory
 
@@ -188,8 +193,8 @@ def _clip_other_branches(ax_magnitude, x, others, main_top, *, colour):
     tr = blended_transform_factory(ax_magnitude.transData, ax_magnitude.transAxes)
     ax_magnitude.plot(x[high], np.full(high.sum(), 0.97), linestyle="none",
                       marker="^", color=colour, markersize=6, transform=tr,
-                      clip_on=False)
-    return f"^: other stable IDF branch off scale, |F| up to {others.max():.2g}"
+                      clip_on=False, label=OFF_SCALE_LABEL)
+    return f"^: off scale, |F| up to {others.max():.2g}"
 
 
 def _multivalued_frequencies(response):
@@ -281,7 +286,8 @@ def _df_curves(ctx):
 
     bounds = scenarios.DF_CURVE_BOUNDS
     cplt = df_curves_plot(bounds, num=200 if ctx.quick else 600,
-                          title="Seed Fig. DF: symmetric acceleration saturation")
+                          title="DF of symmetric acceleration saturation "
+                                "(seed Section 3.2)")
     return cplt.figure, {"settings": {"a_max": list(bounds)}}
 
 
@@ -483,13 +489,32 @@ def _misjudged(ctx):
     return cplt.figure, entry
 
 
+def _direction_of_travel(ax, locus, *, arrows=4, colour="tab:blue"):
+    """Arrows along a closed locus in the direction of increasing theta, and a
+    dot at theta = 0, each with a legend entry."""
+    from matplotlib.lines import Line2D
+
+    size = len(locus)
+    for k in range(arrows):
+        i = (size * (2 * k + 1)) // (2 * arrows)
+        ax.annotate("", xy=(locus[i + 1].real, locus[i + 1].imag),
+                    xytext=(locus[i - 1].real, locus[i - 1].imag),
+                    arrowprops=dict(arrowstyle="-|>", color=colour, lw=1.2,
+                                    mutation_scale=16, shrinkA=0, shrinkB=0))
+    ax.plot(locus[0].real, locus[0].imag, marker="o", color=colour,
+            linestyle="none", markersize=5, label="theta = 0")
+    ax.add_line(Line2D([], [], color=colour, marker=r"$\rightarrow$",
+                       markersize=12, linestyle="none",
+                       label="direction of increasing theta"))
+
+
 @_figure("locus_examples", "Incremental loci: a stable and an unstable candidate "
                            "(seed Section 5.3)")
 def _locus_examples(ctx):
     import matplotlib.pyplot as plt
 
     from .balance import oscillation_candidates
-    from .stability import locus_plot
+    from .stability import incremental_locus, locus_plot
 
     model, omega, amplitude = scenarios.jump_resonance()
     candidates = oscillation_candidates(model, omega, amplitude)
@@ -502,9 +527,10 @@ def _locus_examples(ctx):
         locus_plot(model, cand, ax=ax, theta=theta,
                    title=f"{tag}: B_a = {cand.accel_amplitude:.3g} m/s², "
                          f"winding number {cand.winding_number}")
+        _direction_of_travel(ax, incremental_locus(model, cand, theta))
         # below the axes: inside, the legend covers the locus or -1
         ax.get_legend().remove()
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncols=3,
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncols=2,
                   fontsize="small")
     fig.suptitle(f"Open-loop incremental locus T_o(jw; theta), theta in [0, pi]: "
                  f"misjudged truck at {omega / (2 * np.pi):.2g} Hz, R = {amplitude} m")

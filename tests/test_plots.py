@@ -75,3 +75,36 @@ def test_map_legends_name_the_onset_line_off_the_cells():
         (legend,) = cplt.figure.legends
         assert [t.get_text() for t in legend.get_texts()] == [
             "limits start to be reached (linear loop)"]
+
+
+@pytest.mark.parametrize("onset", [
+    np.linspace(3.1, 0.2, 21) ** 2 / 3.1,   # steep, like the seed's map
+    np.full(21, 6.0),                       # a wide unsaturated region
+    np.full(21, 0.3),                       # hugging the axis: no room
+], ids=["steep", "wide", "no room"])
+def test_limits_not_reached_label_stays_clear_of_the_onset_line(onset):
+    from avsat import NonlinearFrequencyResponse
+    from avsat.plots import difference_maps_plot
+
+    w = 2 * np.pi * np.linspace(0.1, 0.5, 21)
+    ratio = np.linspace(0, 8, 9)
+    ones = np.ones((9, 21), dtype=complex)
+    first = NonlinearFrequencyResponse(w, 5 * ratio, ones, method="linear")
+    second = NonlinearFrequencyResponse(w, 5 * ratio, 0.9 * ones, method="idf")
+    cplt = difference_maps_plot(first, second, ratio, onset=onset)
+    cplt.figure.canvas.draw()
+    renderer = cplt.figure.canvas.get_renderer()
+    for ax in cplt.axes.flat:
+        (label,) = [t for t in ax.texts if t.get_text().startswith("limits not")]
+        patch = label.get_bbox_patch()
+        box = (patch or label).get_window_extent(renderer)
+        (x0, y0), (x1, y1) = ax.transData.inverted().transform(box.get_points())
+        if label.get_transform() == ax.transData:
+            # inside the map: the line runs above the whole box
+            x = w / (2 * np.pi)
+            inside = (x >= x0) & (x <= x1)
+            over = np.concatenate([np.interp([x0, x1], x, onset), onset[inside]])
+            assert np.all(over > y1) and y0 >= 0
+        else:
+            # no room below the line: the label sits under the axes
+            assert y1 < ax.get_ylim()[0] and "below the red line" in label.get_text()

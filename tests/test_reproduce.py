@@ -180,3 +180,56 @@ def test_summary_md_prints_every_field(quick_run):
         assert "Errors against simulation: none" in misjudged
         assert "n/a" not in misjudged
     assert "DF approx. (speed limit only)" in misjudged
+
+
+# -- figure details (issue 14) -------------------------------------------------
+
+def test_df_curves_is_titled_by_the_seed_section():
+    from avsat.reproduce import Context
+
+    fig, _ = FIGURES["df_curves"].function(Context(quick=True, log=print))
+    (title,) = [ax.get_title() for ax in fig.axes]
+    assert "Section 3.2" in title and "Fig." not in title
+
+
+def test_off_scale_branches_have_a_legend_entry():
+    import matplotlib.pyplot as plt
+
+    from avsat.reproduce import OFF_SCALE_LABEL, _clip_other_branches
+
+    _, ax = plt.subplots()
+    ax.plot([0, 1], [0.5, 1.0], label="IDF")
+    x = np.array([0.1, 0.2, 0.3])
+    note = _clip_other_branches(ax, x, np.array([0.9, 3.0, 5.1]), 1.0,
+                                colour="tab:blue")
+    assert note == "^: off scale, |F| up to 5.1"
+    handles, labels = ax.get_legend_handles_labels()
+    assert labels == ["IDF", OFF_SCALE_LABEL]
+    np.testing.assert_allclose(handles[1].get_xdata(), [0.2, 0.3], rtol=0, atol=0)
+    assert handles[1].get_marker() == "^"
+    # nothing off scale: no mark, no entry
+    _, ax = plt.subplots()
+    assert _clip_other_branches(ax, x, np.array([0.9, 1.0, 1.1]), 1.0,
+                                colour="tab:blue") is None
+    assert ax.get_legend_handles_labels() == ([], [])
+
+
+def test_locus_arrows_point_in_the_direction_of_increasing_theta():
+    import matplotlib.pyplot as plt
+
+    from avsat.reproduce import _direction_of_travel
+
+    theta = np.linspace(0, np.pi, 201)
+    locus = -0.5 + 0.3 * np.exp(2j * theta)  # counter-clockwise, period pi
+    _, ax = plt.subplots()
+    _direction_of_travel(ax, locus, arrows=4)
+    arrows = [child for child in ax.texts if child.arrow_patch is not None]
+    assert len(arrows) == 4
+    for arrow in arrows:
+        tail, head = np.array(arrow.xyann), np.array(arrow.xy)
+        (i,) = np.flatnonzero(np.isclose(locus.real, head[0], rtol=0, atol=1e-15)
+                              & np.isclose(locus.imag, head[1], rtol=0, atol=1e-15))
+        np.testing.assert_allclose(tail, [locus[i - 2].real, locus[i - 2].imag],
+                                   rtol=0, atol=1e-15)
+    assert {"theta = 0", "direction of increasing theta"} <= set(
+        ax.get_legend_handles_labels()[1])
