@@ -53,6 +53,7 @@ __version__ = "0.1.0"
 from . import plots as plots  # submodules users reach as avsat.plots, ...
 from . import scenarios as scenarios
 from .balance import OscillationCandidate, oscillation_candidates
+from .linear_stability import LinearStability, linear_stability
 from .loop import DelayBlock, SaturatedLoop, SaturationBlock
 from .model import Block, CarFollowingModel
 from .nonlinear import BiasAwareDF, DualInputDF, Saturation
@@ -93,6 +94,7 @@ __all__ = [
     "DelayBlock",
     "DualInputDF",
     "LimitCycle",
+    "LinearStability",
     "NonlinearFrequencyResponse",
     "OscillationCandidate",
     "PeriodicOrbit",
@@ -111,6 +113,7 @@ __all__ = [
     "frequency_sweep",
     "incremental_locus",
     "limit_cycles",
+    "linear_stability",
     "locus_plot",
     "match_candidates",
     "oscillation_candidates",

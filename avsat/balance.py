@@ -1,82 +1,51 @@
-"""Harmonic balance of the forced loop: every oscillation candidate.
+"""Harmonic balance of the forced loop: every oscillation candidate, on any loop.
 
-For the leader ``p_lead = R sin(wt)``, let ``A = B_a exp(j phi_a)`` be the
-phasor of the commanded acceleration ``a_cmd`` (``x(t) = Im(X exp(jwt))``
-throughout), ``N = N_a(B_a) N_v(B_v)`` the product of the two describing
-functions with ``B_v = B_a N_a(B_a) / w`` (an absent limit has N = 1) and
-``Nd = N exp(-j w d)`` with the actuation delay d. Following the signal round
-the loop (controller, saturation, delay, two integrators) gives the balance
-of the seed's Section 4.2 in phasor form (``shared/NOTES.md`` section 3)::
+Phasors: ``x(t) = Im(X exp(jwt))``. For the leader ``p_lead = R sin(wt)``
+the leader vector is ``W = R (1, jw, -w^2)`` (`LoopView.leader_vector`), and
+with ``G = view.frequency_matrices(omega)`` (delays closed exactly) the m
+bounded saturations' input phasors Y and output phasors ``U = diag(N(|Y|)) Y``
+satisfy::
 
-    A (1 - Nd k1/w^2 + j Nd k3/w) = R (k1 + j w k2),
-    F = p / p_lead = -Nd A / (w^2 R).
+    Y = G_yw W + G_yu U,      P = G_pw W + G_pu U,      F = P / R,
 
-Write ``c = exp(-j w d) (k1/w^2 - j k3/w)`` and ``Q = k1 + j w k2``. Taking
-moduli leaves one real equation in ``B_a``::
+so the harmonic balance is m real equations ``B_i = |Y_i(N(B))|`` with
+``Y(N) = (I - G_yu diag N)^{-1} G_yw W``. Two solvers find every root:
 
-    g(B_a) = B_a |1 - N(B_a) c| - R |Q| = 0,
+* the **chain path** (`avsat.chainbalance`), when the saturations form one
+  driven cycle (`LoopView.chain`): one real equation in the root's input
+  amplitude, with a proven root range, a scan containing every regime
+  boundary, and a bracketing solver. This is the seed's loop (Section 4.2)
+  with or without delay, actuator lag and feed-forward;
+* the **general path** (`avsat.multibalance`), on any loop: the fixed points
+  ``n = Phi(n) = N(|Y(n)|)`` of the gains on an extended box, found on a
+  simplicial triangulation and checked complete by their indices (their sum
+  is the Brouwer degree, 1).
 
-and the phase follows: ``phi_a = angle Q - angle(1 - N c)``. This is the
-seed's eqs. (control triag1)-(both triag2) for all four cases at once, and
-with the delay. The seed's two-case ``tan^-1`` form is replaced by ``angle``,
-which needs no case split.
-
-All roots, with a proof of the search range
----------------------------------------------
-N is real and lies in ``[N_inf, 1]``, where ``N_inf`` is its large-amplitude
-limit (0 for a two-sided limit, 1/2 one-sided, 1 none). So
-
-* ``|1 - N c| <= max(|1 - N_inf c|, |1 - c|)`` (convex in N), hence every
-  root has ``B_a >= R|Q| / max(...)``;
-* ``|1 - N c| >= delta``, the distance from 1 to the segment
-  ``[N_inf c, c]``, hence every root has ``B_a <= R|Q| / delta``;
-* ``B (N - N_inf) <= Y``, a bound on the first harmonic of the clipped part
-  (each finite limit ``L`` contributes at most ``2 |L| / pi``), hence
-  ``g >= B |1 - N_inf c| - Y |c| - R|Q|`` and every root has
-  ``B_a <= (R|Q| + Y|c|) / |1 - N_inf c|``.
-
-``delta = 0`` means that ``1 - N c = 0`` for some admissible N: the
-first-harmonic condition of a self-sustained oscillation of the unforced
-loop (see `avsat.limit_cycles`), possible only with delay. Then the third
-bound still holds unless ``N_inf c = 1`` as well; where no bound holds, the
-point is flagged ``unbounded`` and gets no candidate, never a number.
-
-Inside the range, ``g`` is evaluated on a logarithmic scan that also
-contains the regime boundaries (``B_a`` at the acceleration limits, and the
-``B_a`` at which ``B_v`` reaches a speed limit), where g has kinks. Sign
-changes give brackets; local extrema of g without a sign change (two roots
-closer than the scan step, nearly tangent) are refined with a bracketing
-minimiser and split into two brackets when they cross zero, or kept as one
-double root when they touch it. All brackets of a whole grid are refined in
-one call to `scipy.optimize.elementwise.find_root` (Chandrupatla's method, a
-Brent-class bracketing solver), so a scalar call is a one-point grid of the
-same solver.
+Each candidate is then labelled stable or not (`avsat.stability`). The
+derivations are in the theory page (``docs/theory.md``, sections "Harmonic
+balance" and "Harmonic balance on any loop"). The general fields of a
+candidate (amplitudes, phases, gains, regimes, biases, state and delay
+phasors) follow the loop's ``view`` order; the legacy fields ``accel_*`` and
+``velocity_*`` are those of the signals of the ``'accel'`` and
+``'velocity'`` roles (``a_cmd`` and ``v_tilde`` for a `CarFollowingModel`).
 """
 
 import math
+import warnings
 from dataclasses import dataclass, field
-from functools import partial
 
 import numpy as np
-from scipy.optimize import elementwise
 
+from . import chainbalance as chainmod
 from .didf import PLAIN, describing_rule
-from .stability import MARGINAL_TOLERANCE, candidate_verdicts
+from .phasors import _check_bias_aware, _Fields, role_table
+from .stability import MARGINAL_TOLERANCE, chain_verdicts, determinant_verdicts
 
-__all__ = ["OscillationCandidate", "oscillation_candidates"]
+__all__ = ["OscillationCandidate", "oscillation_candidates", "role_table"]
 
-#: Points of the logarithmic scan of B_a per grid point (regime boundaries
-#: are added to these).
+#: Points of the logarithmic scan of the chain variable per grid point
+#: (regime boundaries are added to these).
 N_SCAN = 96
-
-# Relative widening of the proven root range, so that roots never sit on its
-# ends; and the relative size under which a local extremum of g counts as a
-# double (tangent) root.
-_RANGE_MARGIN = 1e-6
-_TANGENT_TOLERANCE = 1e-12
-# Relative distance under which two roots are the same root.
-_DUPLICATE_TOLERANCE = 1e-9
-_ROOT_TOLERANCES = dict(xrtol=4 * np.finfo(float).eps, xatol=0.0)
 
 
 class FirstHarmonic:
@@ -156,9 +125,27 @@ class OscillationCandidate(FirstHarmonic):
         b_v, mean of ``v~`` [m/s]: the bias that gives the saturated speed
         zero mean. 0.0 for ``'df'``.
     position_offset : float
-        Mean of the follower's oscillatory position p [m], ``-b_a / k1``
-        (from ``mean a_cmd = -k1 mean p + k3 mean v`` with ``mean v = 0``).
-        0.0 for ``'df'``.
+        Mean of the follower's oscillatory position p [m]; for the seed's
+        loop ``-b_a / k1`` (from ``mean a_cmd = -k1 mean p + k3 mean v``
+        with ``mean v = 0``). 0.0 for ``'df'``.
+    saturation_names : tuple of str
+        The loop's bounded saturations, in ``loop.view`` order; the general
+        fields below follow it.
+    input_amplitudes, input_phases : tuple of float
+        B_i and the phase of each saturation's input phasor Y_i
+        (``y_i(t) = Im(Y_i exp(jwt))``) [unit of the signal], [rad].
+    gains : tuple of float
+        N_i(B_i) (the rule's gain, `describing`).
+    regimes : tuple of str
+        Which limits each saturation's (biased) input reaches.
+    input_biases : tuple of float
+        Mean of each saturation's input (0.0 for ``'df'``).
+    state_phasors : tuple of complex
+        X, the first harmonic of the state, in ``view.state_labels`` order.
+    state_offsets : tuple of float
+        The state's mean (0.0 for ``'df'``).
+    delay_phasors : tuple of complex
+        Phasors of the delay *inputs* r_k (the history before t = 0).
 
     Examples
     --------
@@ -191,6 +178,15 @@ class OscillationCandidate(FirstHarmonic):
     accel_bias: float = 0.0
     velocity_bias: float = 0.0
     position_offset: float = 0.0
+    saturation_names: tuple = field(default=(), compare=False)
+    input_amplitudes: tuple = field(default=(), compare=False)
+    input_phases: tuple = field(default=(), compare=False)
+    gains: tuple = field(default=(), compare=False)
+    regimes: tuple = field(default=(), compare=False)
+    input_biases: tuple = field(default=(), compare=False)
+    state_phasors: tuple = field(default=(), compare=False)
+    state_offsets: tuple = field(default=(), compare=False)
+    delay_phasors: tuple = field(default=(), compare=False)
 
     @property
     def accel_phasor(self):
@@ -211,19 +207,22 @@ class OscillationCandidate(FirstHarmonic):
 
     @property
     def initial_state(self):
-        """``(v~(0), p(0))`` on the predicted orbit at ``t = 0`` [m/s, m].
+        """The state on the predicted orbit at ``t = 0`` (n-tuple, view state order).
 
-        The imaginary parts of `velocity_phasor` and `position_phasor`
-        (``p_lead(0) = 0``), plus the means `velocity_bias` and
-        `position_offset` (zero for ``'df'``). With a limit reached the true
-        orbit is not a sinusoid, so this state is close to it, not on it.
+        ``Im(state_phasors) + state_offsets`` (``p_lead(0) = 0``); for the
+        seed's loop this is ``(v~(0), p(0))`` [m/s, m]. With a limit reached
+        the true orbit is not a sinusoid, so this state is close to it, not
+        on it. A record built without `state_phasors` falls back to the
+        seed's two states from `velocity_phasor` and `position_phasor`.
         """
+        if self.state_phasors:
+            return tuple(x.imag + offset for x, offset in
+                         zip(self.state_phasors, self.state_offsets, strict=True))
         velocity, position = self.velocity_phasor.imag, self.position_phasor.imag
         if self.velocity_bias or self.position_offset:
             velocity, position = (velocity + self.velocity_bias,
                                   position + self.position_offset)
         return velocity, position
-
 
 # --------------------------------------------------------------------------
 # validation
@@ -252,304 +251,103 @@ def _check_amplitude(amplitude):
 
 
 # --------------------------------------------------------------------------
-# the loop seen by the first harmonic
+# the chain's coefficients (kept under the seed's names)
+
+
+def _require_chain(model):
+    view = chainmod.chain_view(model)
+    if view is None:
+        raise ValueError(
+            f"the saturations of {model.name!r} do not form one driven cycle "
+            "(LoopView.chain is None): the one-amplitude balance does not "
+            "apply; use oscillation_candidates or avsat.multibalance")
+    return view
 
 
 def loop_coefficients(model, omega):
-    """``c = exp(-jwd)(k1/w^2 - j k3/w)`` and ``Q = k1 + j w k2`` (arrays)."""
-    w = np.asarray(omega, dtype=float)
-    c = np.exp(-1j * w * model.actuation_delay) * (model.k1 / w**2
-                                                    - 1j * model.k3 / w)
-    return c, model.k1 + 1j * w * model.k2
+    """``(c, f)``: the chain's cycle gain and the root's forcing per unit R.
+
+    ``c = prod g_k`` round the chain and ``f = G_yw[root] W`` (the root's
+    input phasor per unit leader amplitude with every saturation output at
+    zero), from the loop's view (`avsat.chainbalance`). For the seed's loop
+    ``c = exp(-jwd)(k1/w^2 - j k3/w)`` and ``f = exp(-jwd)(k1 + j w k2)``, so
+    the balance is ``B_a |1 - N c| = R |f|``.
+    """
+    chain = chainmod.ChainLoop(_require_chain(model), np.atleast_1d(omega))
+    shape = np.shape(omega)
+    return chain.c.reshape(shape), chain.forcing.reshape(shape)
 
 
 def loop_gains(model, omega, accel_amplitude, *, describing="df"):
-    """``(N_a, B_v, N_v)`` for accel amplitudes B_a [m/s^2] (broadcasting).
+    """``(N_0, B_1, N_1)`` along the chain for root amplitudes (broadcasting).
 
-    `describing` is ``'df'`` (the seed's DF) or ``'bias_aware'`` (the gains
-    at the zero-mean biases, `avsat.didf`), or a rule object from there.
+    For the seed's loop these are ``(N_a, B_v, N_v)`` with ``B_v = B_a N_a /
+    w``. A chain of one saturation gives ``(N_0, nan, 1.0)``.
     """
     rule = describing_rule(describing)
-    accel_amplitude = np.asarray(accel_amplitude, dtype=float)
-    accel_gain = rule.gain(model.accel_saturation, accel_amplitude)
-    velocity_amplitude = accel_amplitude * accel_gain / omega
-    velocity_gain = rule.gain(model.velocity_saturation, velocity_amplitude)
-    return accel_gain, velocity_amplitude, velocity_gain
-
-
-def _residual(model, rule, accel_amplitude, omega, c_real, c_imag, forcing):
-    """g(B_a) = B_a |1 - N c| - R|Q|, elementwise (the solvers' callback)."""
-    accel_gain, _, velocity_gain = loop_gains(model, omega, accel_amplitude,
-                                              describing=rule)
-    gain = accel_gain * velocity_gain
-    return accel_amplitude * np.hypot(1 - gain * c_real, gain * c_imag) - forcing
+    chain = chainmod.ChainLoop(_require_chain(model), np.atleast_1d(omega))
+    scale = [s.reshape(np.shape(omega)) for s in chain.scale.T]
+    amplitudes, gains = chainmod.chain_amplitudes(chain.saturations, rule,
+                                                  accel_amplitude, scale)
+    if len(gains) == 1:
+        return gains[0], np.full_like(gains[0], np.nan), np.ones_like(gains[0])
+    return gains[0], amplitudes[1], gains[1]
 
 
 def _root_range(model, omega, forcing, c, rule=PLAIN):
-    """Proven bounds ``(lower, upper)`` on every root of g; upper may be inf.
+    """Proven bounds ``(lower, upper, delta)`` on every root of the chain's g.
 
-    Uses the rule's ``(N_inf, Y)`` per saturation: N in [N_inf, 1] and
-    ``B (N(B) - N_inf) <= Y``.
+    See `avsat.chainbalance` for the proof; `forcing` is ``R |f|`` and `c`
+    the cycle gain (`loop_coefficients`).
     """
-    na_inf, ya = rule.bounds(model.accel_saturation)
-    nv_inf, yv = rule.bounds(model.velocity_saturation)
-    n_inf = na_inf * nv_inf
-    # B (N_a N_v - N_inf) = B N_a (N_v - N_v,inf) + N_v,inf B (N_a - N_a,inf)
-    # and B N_a = w B_v, so it is at most w Y_v + N_v,inf Y_a.
-    clipped = omega * yv + nv_inf * ya
-    far = n_inf * c
-    # distance from 1 to the segment [far, c] of admissible N c
-    span = c - far
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = np.clip(np.real((1 - far) * np.conj(span)) / np.abs(span)**2, 0, 1)
-    t = np.where(np.abs(span) > 0, t, 0.0)
-    delta = np.abs(1 - far - t * span)
-    far_gap = np.abs(1 - far)
-    with np.errstate(divide="ignore"):
-        upper = np.minimum(np.where(delta > 0, forcing / delta, np.inf),
-                           np.where(far_gap > 0,
-                                    (forcing + clipped * np.abs(c)) / far_gap,
-                                    np.inf))
-        lower = forcing / np.maximum(far_gap, np.abs(1 - c))
-    return lower, upper, delta
-
-
-def _velocity_breakpoints(model, omega, upper, rule=PLAIN):
-    """B_a at which B_v = B_a N_a(B_a)/w reaches each speed regime boundary."""
-    sat_a, sat_v = model.accel_saturation, model.velocity_saturation
-    limits = rule.breakpoints(sat_v)
-    if sat_v.lower == -sat_v.upper:
-        limits = limits[:1]
-    linear_edge = sat_a.linear_amplitude
-    points = []
-    for limit in limits:
-        target = omega * limit
-        point = np.where(target <= linear_edge, target, np.nan)
-        need = (target > linear_edge) & np.isfinite(upper)
-        if need.any():
-            lo = np.full(need.sum(), linear_edge)
-            hi = upper[need]
-            tgt = target[need]
-            ok = hi * rule.gain(sat_a, hi) > tgt
-            if ok.any():
-                res = elementwise.find_root(
-                    lambda b, tg: b * rule.gain(sat_a, b) - tg,
-                    (lo[ok], hi[ok]), args=(tgt[ok],),
-                    tolerances=_ROOT_TOLERANCES)
-                sub = np.full(need.sum(), np.nan)
-                sub[ok] = res.x
-                point[need] = sub
-        points.append(point)
-    return points
-
-
-def _scan_points(model, omega, lower, upper, n_scan, rule=PLAIN):
-    """Logarithmic scan of [lower, upper] plus the regime boundaries, sorted.
-
-    One more point on each side, outside the proven range, makes the two end
-    intervals interior: an extremum of g (a nearly tangent root pair) just
-    inside an end of the range is then a strict local extremum of the scan.
-    Outside the range g keeps its sign, so no root is found there.
-    """
-    lo = lower * (1 - _RANGE_MARGIN)
-    hi = upper * (1 + _RANGE_MARGIN)
-    steps = np.arange(-1, n_scan + 1) / (n_scan - 1)
-    scan = lo[:, None] * (hi / lo)[:, None] ** steps[None, :]
-    breaks = [np.full_like(lo, x) for x in rule.breakpoints(model.accel_saturation)]
-    breaks += _velocity_breakpoints(model, omega, upper, rule)
-    if breaks:
-        extra = np.stack(breaks, axis=1)
-        inside = (extra > lo[:, None]) & (extra < hi[:, None])
-        # Breakpoints outside the range become copies of the outermost scan
-        # point: equal neighbours at the end make neither a sign change nor
-        # a strict extremum.
-        extra = np.where(inside, extra, scan[:, -1:])
-        scan = np.sort(np.concatenate([scan, extra], axis=1), axis=1)
-    return scan
-
-
-def _refine_roots(model, rule, omega, c, forcing, rows, left, right):
-    """Roots of g in the brackets ``(left, right)`` of grid points ``rows``."""
-    if rows.size == 0:
-        return np.empty(0)
-    res = elementwise.find_root(
-        partial(_residual, model, rule), (left, right),
-        args=(omega[rows], c.real[rows], c.imag[rows], forcing[rows]),
-        tolerances=_ROOT_TOLERANCES)
-    return res.x
+    chain = chainmod.ChainLoop(_require_chain(model), np.atleast_1d(omega))
+    scale = [s for s in chain.scale.T]
+    return chainmod.chain_root_range(chain.saturations, rule,
+                                     np.asarray(forcing, dtype=float),
+                                     np.asarray(c, dtype=complex), scale)
 
 
 def solve_balance(model, omega, amplitude, *, n_scan=N_SCAN, describing="df"):
-    """All roots B_a of the amplitude balance on a flat grid of points.
+    """All roots of the chain's one-amplitude balance on a flat grid of points.
 
-    The one solver behind `oscillation_candidates` and
-    `avsat.frequency_response`, for both describing rules.
+    The chain path behind `oscillation_candidates` and
+    `avsat.frequency_response` (loops whose saturations form one driven
+    cycle; the general path is `avsat.multibalance.fixed_points`).
 
     Parameters
     ----------
-    model : CarFollowingModel
+    model : SaturatedLoop
     omega, amplitude : ndarray
         Aligned 1-D arrays [rad/s], [m] (already validated).
     n_scan : int
         Scan points per grid point.
     describing : {'df', 'bias_aware'}
-        Which describing function the balance uses (`avsat.didf`): the
-        seed's (``'idf'``) or the gains at the zero-mean biases (``'didf'``).
-        The amplitude equation, its proven range and the scan are the same.
+        The describing rule (`avsat.didf`).
 
     Returns
     -------
     roots : ndarray, shape (n_points, max_roots)
-        The roots B_a [m/s^2] of each point in increasing order, NaN-padded.
-        ``R = 0`` gives the single root 0.
+        The roots B_r (the root saturation's input amplitude; B_a for the
+        seed's loop) of each point in increasing order, NaN-padded. ``R = 0``
+        gives the single root 0.
     unbounded : ndarray of bool
         Points without a proven bound on the roots (no candidate returned).
     tangent : ndarray of bool, shape like `roots`
         Roots found as a double root (g touches zero without crossing).
+
+    Raises
+    ------
+    ValueError
+        If the loop is not a chain.
     """
     rule = describing_rule(describing)
-    omega = np.asarray(omega, dtype=float)
-    amplitude = np.asarray(amplitude, dtype=float)
-    c, q = loop_coefficients(model, omega)
-    forcing = amplitude * np.abs(q)
-    lower, upper, _ = _root_range(model, omega, forcing, c, rule)
-    unbounded = ~np.isfinite(upper) & (forcing > 0)
-    active = np.flatnonzero((forcing > 0) & ~unbounded)
-    zero = np.flatnonzero(forcing == 0)
-    found = [(zero, np.zeros(zero.size), np.zeros(zero.size, dtype=bool))]
-    if active.size:
-        found += _roots_of_active(model, rule, omega, c, forcing, active,
-                                  lower[active], upper[active], n_scan)
-    rows = np.concatenate([f[0] for f in found]).astype(int)
-    roots = np.concatenate([f[1] for f in found])
-    tangent = np.concatenate([f[2] for f in found])
-    return _collect(omega.size, rows, roots, tangent, unbounded)
-
-
-def _roots_of_active(model, rule, omega, c, forcing, active, lower, upper, n_scan):
-    """Scan, bracket and refine; a list of (rows, roots, tangent) triples."""
-    w, cc, f = omega[active], c[active], forcing[active]
-    scan = _scan_points(model, w, lower, upper, n_scan, rule)
-    values = _residual(model, rule, scan, w[:, None], cc.real[:, None],
-                       cc.imag[:, None], f[:, None])
-    found = []
-    # exact zeros on the scan are roots already
-    zr, zc = np.nonzero(values == 0)
-    found.append((active[zr], scan[zr, zc], np.zeros(zr.size, dtype=bool)))
-    # sign changes
-    sr, sc = np.nonzero(values[:, :-1] * values[:, 1:] < 0)
-    found.append((active[sr],
-                  _refine_roots(model, rule, omega, c, forcing, active[sr],
-                                scan[sr, sc], scan[sr, sc + 1]),
-                  np.zeros(sr.size, dtype=bool)))
-    # strict local extrema without a sign change: nearly tangent root pairs
-    mid, prev, nxt = values[:, 1:-1], values[:, :-2], values[:, 2:]
-    is_min = (mid > 0) & (mid < prev) & (mid < nxt)
-    is_max = (mid < 0) & (mid > prev) & (mid > nxt)
-    er, ec = np.nonzero(is_min | is_max)
-    if er.size:
-        found += _split_extrema(
-            model, rule, omega, c, forcing, active[er], scan[er, ec], scan[er, ec + 1],
-            scan[er, ec + 2], np.where(is_min[er, ec], 1.0, -1.0))
-    return found
-
-
-def _split_extrema(model, rule, omega, c, forcing, rows, left, middle, right, sign):
-    """Refine extrema of g; where they cross zero, return the two roots."""
-    def objective(b, w, cr, ci, f, s):
-        return s * _residual(model, rule, b, w, cr, ci, f)
-
-    args = (omega[rows], c.real[rows], c.imag[rows], forcing[rows], sign)
-    res = elementwise.find_minimum(objective, (left, middle, right), args=args)
-    extreme, value = res.x, res.f_x  # value = sign * g at the extremum
-    touch = np.abs(value) <= _TANGENT_TOLERANCE * forcing[rows]
-    cross = (value < 0) & ~touch
-    found = [(rows[touch], extreme[touch], np.ones(touch.sum(), dtype=bool))]
-    if cross.any():
-        r = rows[cross]
-        for lo, hi in ((left[cross], extreme[cross]), (extreme[cross], right[cross])):
-            found.append((r, _refine_roots(model, rule, omega, c, forcing, r, lo, hi),
-                          np.zeros(r.size, dtype=bool)))
-    return found
-
-
-def _collect(n, rows, roots, tangent, unbounded):
-    """Sort roots per point, drop duplicates, pad with NaN."""
-    order = np.lexsort((roots, rows))
-    rows, roots, tangent = rows[order], roots[order], tangent[order]
-    if rows.size:
-        same_row = np.r_[False, rows[1:] == rows[:-1]]
-        close = np.r_[False, np.abs(np.diff(roots))
-                      <= _DUPLICATE_TOLERANCE * np.abs(roots[1:])]
-        keep = ~(same_row & close)
-        rows, roots, tangent = rows[keep], roots[keep], tangent[keep]
-    counts = np.bincount(rows, minlength=n)
-    width = max(1, int(counts.max()) if counts.size else 1)
-    starts = np.r_[0, np.cumsum(counts)[:-1]]
-    column = np.arange(rows.size) - starts[rows]
-    out = np.full((n, width), np.nan)
-    out_tangent = np.zeros((n, width), dtype=bool)
-    out[rows, column] = roots
-    out_tangent[rows, column] = tangent
-    return out, unbounded, out_tangent
-
-
-# --------------------------------------------------------------------------
-# candidate fields, vectorised
+    chain = chainmod.ChainLoop(_require_chain(model), np.asarray(omega, dtype=float))
+    return chainmod.solve_chain(chain, amplitude, n_scan=n_scan, rule=rule)
 
 
 def _wrap(phase):
     """Wrap to (-pi, pi]."""
     return np.pi - np.mod(np.pi - phase, 2 * np.pi)
-
-
-def candidate_fields(model, omega, amplitude, accel_amplitude, *, describing="df"):
-    """Every field of the candidates given their B_a, vectorised.
-
-    Parameters
-    ----------
-    omega, amplitude : ndarray, shape (n,)
-    accel_amplitude : ndarray, shape (n, m)
-        Roots B_a, NaN where a point has fewer than m.
-    describing : {'df', 'bias_aware'}
-        The describing rule the roots were found with.
-
-    Returns
-    -------
-    dict of ndarray, shape (n, m)
-    """
-    rule = describing_rule(describing)
-    sat_a, sat_v = model.accel_saturation, model.velocity_saturation
-    w = omega[:, None]
-    b = accel_amplitude
-    valid = np.isfinite(b)
-    b0 = np.where(valid, b, 0.0)
-    accel_gain, accel_bias = rule.gain_and_bias(sat_a, b0)
-    velocity_amplitude = b0 * accel_gain / w
-    velocity_gain, velocity_bias = rule.gain_and_bias(sat_v, velocity_amplitude)
-    gain = accel_gain * velocity_gain
-    c, q = loop_coefficients(model, omega)
-    balance = 1 - gain * c[:, None]
-    delay = np.exp(-1j * w * model.actuation_delay)
-    accel_phase = _wrap(np.angle(q)[:, None] - np.angle(balance))
-    response = -gain * delay * q[:, None] / (w**2 * balance)
-    nan = np.nan
-    return dict(
-        accel_amplitude=np.where(valid, b, nan),
-        accel_phase=np.where(valid, accel_phase, nan),
-        velocity_amplitude=np.where(valid, velocity_amplitude, nan),
-        velocity_phase=np.where(
-            valid, _wrap(accel_phase - w * model.actuation_delay - np.pi / 2), nan),
-        response=np.where(valid, response, nan + 0j),
-        accel_gain=np.where(valid, accel_gain, nan),
-        velocity_gain=np.where(valid, velocity_gain, nan),
-        accel_regime=rule.regime(sat_a, b0, accel_bias),
-        velocity_regime=rule.regime(sat_v, velocity_amplitude, velocity_bias),
-        accel_bias=np.where(valid, accel_bias, nan),
-        velocity_bias=np.where(valid, velocity_bias, nan),
-        # mean a_cmd = -k1 mean p + k3 mean v, and mean v = 0
-        position_offset=np.where(valid, -accel_bias / model.k1 + 0.0, nan),
-    )
 
 
 def _check_options(n_scan, marginal_tolerance):
@@ -562,68 +360,184 @@ def _check_options(n_scan, marginal_tolerance):
                          f"{marginal_tolerance!r}")
 
 
+def _flatten(roots):
+    valid = np.isfinite(roots)
+    rows, cols = np.nonzero(valid)
+    return valid, rows, cols
+
+
+def _chain_candidates(view, omega, amplitude, n_scan, rule):
+    """Chain path: roots, then gains and amplitudes of every saturation."""
+    chain = chainmod.ChainLoop(view, omega)
+    roots, unbounded, _ = chainmod.solve_chain(chain, amplitude, n_scan=n_scan,
+                                               rule=rule)
+    valid, rows, _ = _flatten(roots)
+    x = roots[valid]
+    scale = [chain.scale[rows, k] for k in range(chain.scale.shape[1])]
+    amplitudes, gains = chainmod.chain_amplitudes(chain.saturations, rule, x, scale)
+    M = x.size
+    gain_array = np.ones((M, view.m))
+    amplitude_array = np.zeros((M, view.m))
+    for k, i in enumerate(chain.order):
+        gain_array[:, i] = gains[k]
+        amplitude_array[:, i] = amplitudes[k]
+    extra = dict(chain=chain.take(rows), root=x, incomplete=np.zeros(omega.size, bool))
+    return roots.shape, valid, rows, gain_array, amplitude_array, unbounded, extra
+
+
+def _general_candidates(view, omega, amplitude, rule, options):
+    from .multibalance import fixed_points
+
+    result = fixed_points(view, omega, amplitude, rule=rule, **options)
+    gains = result.gains                                  # (n, width, m)
+    valid = np.isfinite(gains[:, :, 0]) if view.m else np.zeros(gains.shape[:2], bool)
+    rows, _ = np.nonzero(valid)
+    extra = dict(incomplete=result.incomplete, index=result.index[valid])
+    return (valid.shape, valid, rows, gains[valid], result.amplitudes[valid],
+            result.unbounded, extra)
+
+
+def _linear_candidates(view, omega, amplitude):
+    n = omega.size
+    valid = np.ones((n, 1), dtype=bool)
+    return ((n, 1), valid, np.arange(n), np.ones((n, 0)), None,
+            np.zeros(n, dtype=bool), dict(incomplete=np.zeros(n, bool)))
+
+
+def analysis_view(model):
+    """``(kind, view)``: ``'chain'``, ``'general'`` or ``'linear'``."""
+    view = chainmod.chain_view(model)
+    if view is not None:
+        return "chain", view
+    if model.view.m == 0:
+        return "linear", model.view
+    return "general", model.view
+
+
 def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
-                   marginal_tolerance=MARGINAL_TOLERANCE, describing="df"):
+                   marginal_tolerance=MARGINAL_TOLERANCE, describing="df",
+                   general_options=None):
     """Candidates of a flat grid, as arrays (the grid path of the solver).
 
     `describing` (``'df'`` or ``'bias_aware'``) picks the describing rule of
     the balance and of the stability verdicts (`avsat.didf`).
+    `general_options` go to `avsat.multibalance.fixed_points` (loops that
+    are not a chain).
 
     Returns
     -------
-    fields : dict of ndarray, shape (n, m)
-        `candidate_fields` plus ``stable``, ``marginal``, ``winding_number``
-        and ``locus_distance``; ``valid`` marks the real entries.
+    fields : dict of ndarray, shape (n, width) (general fields (n, width, m))
+        Every field of `OscillationCandidate` plus ``valid`` (the real
+        entries), ``describing`` and ``incomplete`` (n,): points whose
+        general-path root set failed its index check.
     unbounded : ndarray of bool, shape (n,)
     """
     _check_options(n_scan, marginal_tolerance)
     rule = describing_rule(describing)
-    roots, unbounded, _ = solve_balance(model, omega, amplitude, n_scan=int(n_scan),
-                                        describing=rule)
-    fields = candidate_fields(model, omega, amplitude, roots, describing=rule)
-    valid = np.isfinite(roots)
-    point_omega = np.broadcast_to(omega[:, None], roots.shape)[valid]
-    verdicts = candidate_verdicts(model, point_omega, roots[valid],
-                                  marginal_tolerance=marginal_tolerance,
-                                  describing=rule)
+    omega = np.asarray(omega, dtype=float)
+    amplitude = np.asarray(amplitude, dtype=float)
+    kind, view = analysis_view(model)
+    if rule is not PLAIN:
+        _check_bias_aware(view)
+    if kind == "chain":
+        found = _chain_candidates(view, omega, amplitude, int(n_scan), rule)
+    elif kind == "general":
+        found = _general_candidates(view, omega, amplitude, rule,
+                                    dict(general_options or {}))
+    else:
+        found = _linear_candidates(view, omega, amplitude)
+    shape, valid, rows, gains, amplitudes, unbounded, extra = found
+    fields = _Fields(view, omega[rows], amplitude[rows], gains, amplitudes, rule)
+    if kind == "chain":
+        verdicts = chain_verdicts(extra["chain"], fields, rule,
+                                  marginal_tolerance=marginal_tolerance)
+    else:
+        verdicts = determinant_verdicts(view, omega[rows], fields, rule,
+                                        marginal_tolerance=marginal_tolerance)
+    out = {}
+
+    def spread(values, fill):
+        values = np.asarray(values)
+        full = np.full(shape + values.shape[1:], fill, dtype=values.dtype
+                       if values.dtype != object else object)
+        full[valid] = values
+        return full
+
+    nan = np.nan
+    for role in ("accel", "velocity"):
+        amp, phase, gain, regime, bias = fields.role(role)
+        out[f"{role}_amplitude"] = spread(amp, nan)
+        out[f"{role}_phase"] = spread(_wrap(phase), nan)
+        out[f"{role}_gain"] = spread(gain, nan)
+        out[f"{role}_regime"] = spread(regime.astype(object), "linear")
+        out[f"{role}_bias"] = spread(bias + 0.0, nan)
+    out["response"] = spread(fields.response, nan + 0j)
+    p_mean = fields.signal_mean("p") if rule is not PLAIN else \
+        np.zeros(rows.size)
+    out["position_offset"] = spread(p_mean, nan)
     for key, value in verdicts.items():
-        full = np.zeros(roots.shape, dtype=value.dtype)
-        if key == "locus_distance":
-            full[:] = np.nan
-        full[valid] = value
-        fields[key] = full
-    fields["valid"] = valid
-    fields["describing"] = rule.name
-    return fields, unbounded
+        out[key] = spread(value, nan if key == "locus_distance" else
+                          np.zeros((), dtype=np.asarray(value).dtype)[()])
+    # general fields, in loop.view order (bounded saturations only)
+    bounded = [i for i, sat in enumerate(view.saturation_objects) if sat.is_bounded]
+    general = dict(input_amplitudes=fields.input_amplitudes[:, bounded],
+                   input_phases=_wrap(fields.input_phases[:, bounded]),
+                   gains=fields.gains[:, bounded],
+                   regimes=fields.regimes[:, bounded],
+                   input_biases=fields.input_biases[:, bounded] + 0.0,
+                   state_phasors=fields.state_phasors,
+                   state_offsets=fields.state_offsets,
+                   delay_phasors=fields.delay_phasors)
+    for key, value in general.items():
+        out[key] = spread(value, nan if value.dtype != object else "")
+    out["saturation_names"] = tuple(view.saturation_names[i] for i in bounded)
+    out["valid"] = valid
+    out["describing"] = rule.name
+    out["incomplete"] = extra["incomplete"]
+    out["analysis"] = kind
+    return out, unbounded
 
 
 _FIELD_NAMES = ("accel_amplitude", "accel_phase", "velocity_amplitude",
                 "velocity_phase", "response", "stable", "marginal", "accel_regime",
                 "velocity_regime", "accel_gain", "velocity_gain", "winding_number",
                 "locus_distance", "accel_bias", "velocity_bias", "position_offset")
+_GENERAL_NAMES = ("input_amplitudes", "input_phases", "gains", "regimes",
+                  "input_biases", "state_phasors", "state_offsets", "delay_phasors")
 
 
 def candidates_from_fields(omega, amplitude, fields):
     """Per grid point, the list of its `OscillationCandidate` objects."""
     columns = {name: fields[name].tolist() for name in _FIELD_NAMES}
+    general = {name: fields[name].tolist() for name in _GENERAL_NAMES}
     valid = fields["valid"].tolist()
     describing = fields.get("describing", "df")
+    names = fields.get("saturation_names", ())
     omega, amplitude = np.asarray(omega).tolist(), np.asarray(amplitude).tolist()
     out = []
     for i, row in enumerate(valid):
         out.append([OscillationCandidate(
             omega=omega[i], amplitude=amplitude[i], describing=describing,
-            **{name: columns[name][i][j] for name in _FIELD_NAMES})
+            saturation_names=names,
+            **{name: columns[name][i][j] for name in _FIELD_NAMES},
+            **{name: tuple(general[name][i][j]) for name in _GENERAL_NAMES})
             for j, ok in enumerate(row) if ok])
     return out
 
 
 def candidate_lists(model, omega, amplitude, *, n_scan=N_SCAN,
-                    marginal_tolerance=MARGINAL_TOLERANCE, describing="df"):
-    """Candidates of a flat grid: ``(list of lists, unbounded flags)``."""
+                    marginal_tolerance=MARGINAL_TOLERANCE, describing="df",
+                    general_options=None):
+    """Candidates of a flat grid: ``(list of lists, unbounded flags)``.
+
+    Points whose general-path root set failed its completeness check are
+    listed in the `incomplete` attribute of the returned flags' owner
+    (`candidate_grid`); `avsat.frequency_response` reports them.
+    """
     fields, unbounded = candidate_grid(model, omega, amplitude, n_scan=n_scan,
                                        marginal_tolerance=marginal_tolerance,
-                                       describing=describing)
+                                       describing=describing,
+                                       general_options=general_options)
     return candidates_from_fields(omega, amplitude, fields), unbounded
 
 
@@ -632,17 +546,23 @@ def oscillation_candidates(model, omega, amplitude, *,
                            describing="df"):
     """Every forced-oscillation candidate for the leader ``R sin(wt)``.
 
-    Solves the first-harmonic balance (seed Section 4.2, phasor form of
-    ``shared/NOTES.md`` section 3) for all roots B_a over a proven range, and
-    labels each root stable or not by the incremental-input describing
-    function (seed Section 5, with the corrections of NOTES.md section 4;
-    see `avsat.incremental_locus`). This is the one-point case of the grid
-    solver behind `avsat.frequency_response`.
+    Solves the first-harmonic balance (seed Section 4.2 in phasor form;
+    theory page, section "Harmonic balance") for all its roots, and labels
+    each root stable or not by the incremental-input describing function
+    (seed Section 5 with the corrections of the theory page's section
+    "Incremental-input DF"; `avsat.incremental_locus` on a chain loop, the
+    determinant of `avsat.stability.incremental_matrix` on any loop). This
+    is the one-point case of the grid solver behind
+    `avsat.frequency_response`. On a chain loop (the seed's loop, with or
+    without delay, lag and feed-forward) the balance is one real equation;
+    on any other loop (e.g. a jerk limit) the m gains are found by the
+    general solver `avsat.multibalance`, whose completeness is checked by
+    the fixed-point indices (a warning names a point that fails it).
 
     Parameters
     ----------
-    model : CarFollowingModel
-        Gains, limits and actuation delay. An absent limit has N = 1.
+    model : SaturatedLoop or CarFollowingModel
+        The loop. An absent limit has N = 1.
     omega : float
         Frequency [rad/s], finite and > 0.
     amplitude : float
@@ -663,9 +583,10 @@ def oscillation_candidates(model, omega, amplitude, *,
     Returns
     -------
     list of OscillationCandidate
-        Sorted by increasing ``accel_amplitude`` (hence increasing ``|F|``:
-        ``B_a N = w B_v N_v`` grows with B_a). ``R = 0`` gives one candidate
-        with zero amplitudes.
+        On a chain loop sorted by increasing root amplitude (``accel_amplitude``
+        for the seed's loop, hence increasing ``|F|``: ``B_a N = w B_v N_v``
+        grows with B_a); on other loops by increasing ``|F|``. ``R = 0``
+        gives one candidate with zero amplitudes.
 
     Raises
     ------
@@ -701,9 +622,15 @@ def oscillation_candidates(model, omega, amplitude, *,
         raise ValueError("oscillation_candidates takes a scalar omega and amplitude; "
                          "use avsat.frequency_response for grids")
     w, r = w.reshape(1), r.reshape(1)
-    (candidates,), unbounded = candidate_lists(
+    fields, unbounded = candidate_grid(
         model, w, r, n_scan=n_scan, marginal_tolerance=marginal_tolerance,
         describing=describing)
+    (candidates,) = candidates_from_fields(w, r, fields)
+    if fields["incomplete"][0]:
+        warnings.warn(
+            f"the roots found at omega={float(w[0])!r} rad/s, R={float(r[0])!r} m "
+            "do not pass the index check (their fixed-point indices do not sum "
+            "to 1): a root may be missing", RuntimeWarning, stacklevel=2)
     if unbounded[0]:
         raise ValueError(
             f"no bounded oscillation at omega={float(w[0])!r} rad/s: the loop's "

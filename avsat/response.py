@@ -9,7 +9,9 @@ when the amplitude is a scalar.
 `frequency_response` computes the describing-function methods and the linear one:
 
 ``'linear'``
-    ``T(jw)`` with the exact delay (`CarFollowingModel.linear_frequency_response`).
+    ``T(jw)`` with the exact delays (`SaturatedLoop.linear_frequency_response`).
+    The response carries ``loop_stable`` (`avsat.linear_stability`): an
+    unstable linear loop has no steady state, and `string_stability` says so.
 ``'idf'``
     The seed's method: all candidates of the harmonic balance
     (`avsat.oscillation_candidates`), each judged by its incremental-DF locus;
@@ -24,11 +26,12 @@ when the amplitude is a scalar.
     validation table is in the README and ``tests/test_didf.py``).
 ``'df_approx'``
     This project's reading of the seed's "DF approximation" baseline
-    (zhou2023data; ``shared/NOTES.md`` section 5): the saturation is put
-    outside the loop, ``F = N(B_lin) T(jw)``, with ``B_lin`` the amplitude
-    that enters the saturation in the *linear* loop (``w^2 R |T|`` for the
-    acceleration, ``w R |T|`` for the speed). It keeps the linear phase and
-    is undefined with both saturations, as the seed says.
+    (zhou2023data; theory page, section "DF approximation"): the saturation
+    is put outside the loop, ``F = N(B_lin) T(jw)``, with ``B_lin`` the
+    amplitude that enters the loop's one bounded saturation in the *linear*
+    loop (``w^2 R |T|`` for the seed's acceleration, ``w R |T|`` for its
+    speed). It keeps the linear phase and is undefined with more than one
+    bounded saturation, as the seed says for both.
 """
 
 from dataclasses import dataclass
@@ -36,7 +39,15 @@ from dataclasses import dataclass
 import numpy as np
 from control import ControlPlot
 
-from .balance import N_SCAN, _check_amplitude, _check_omega, candidate_lists
+from .balance import (
+    N_SCAN,
+    _check_amplitude,
+    _check_omega,
+    candidate_grid,
+    candidates_from_fields,
+    role_table,
+)
+from .linear_stability import linear_stability
 from .parallel import map_chunks
 from .stability import MARGINAL_TOLERANCE
 
@@ -360,35 +371,60 @@ def response_plot(responses, *, hz=True, amplitude_index=None, axes=None,
 # frequency_response
 
 
-def _linear_amplitudes(model, omega, amplitude):
-    """T(jw) and the amplitudes at both saturation inputs in the linear loop."""
-    t = model.linear_frequency_response(omega)
-    position = amplitude * np.abs(t)
-    return t, omega**2 * position, omega * position
+def _linear_phasors(model, omega):
+    """Per unit R in the linear loop: T, the saturation inputs Y, role signals."""
+    view = model.view
+    roles = role_table(model, view)
+    signals = tuple(dict.fromkeys(["p"] + [roles[r][0] for r in ("accel", "velocity")
+                                           if roles[r][0] is not None]))
+    G = view.frequency_matrices(omega, outputs=signals)
+    W = view.leader_vector(G.s)
+    yw = np.einsum("kij,kj->ki", G.yw, W)
+    y = (np.linalg.solve(np.eye(view.m) - G.yu, yw[:, :, None])[:, :, 0] if view.m
+         else yw)
+    z = np.einsum("kij,kj->ki", G.zw, W) + np.einsum("kij,kj->ki", G.zu, y)
+    role = {}
+    for name in ("accel", "velocity"):
+        signal = roles[name][0]
+        role[name] = (z[:, signals.index(signal)] if signal is not None
+                      else np.full(omega.size, np.nan))
+    return y, role
 
 
 def _explicit_chunk(omega, amplitude, model, method):
-    """'linear' and 'df_approx' at the points of one chunk."""
-    t, accel, velocity = _linear_amplitudes(model, omega, amplitude)
-    if method == "df_approx":
-        # the one finite saturation, outside the loop (NOTES.md section 5)
-        sat_a, sat_v = model.accel_saturation, model.velocity_saturation
-        if sat_a.is_bounded:
-            t = t * sat_a.describing_function(accel)
-        elif sat_v.is_bounded:
-            t = t * sat_v.describing_function(velocity)
+    """'linear' and 'df_approx' at the points of one chunk.
+
+    Returns ``(F, B_a, B_v)`` per point: B_a and B_v the amplitudes of the
+    'accel' and 'velocity' role signals in the linear loop.
+    """
+    t = model.linear_frequency_response(omega)
+    y, role = _linear_phasors(model, omega)
+    if method == "df_approx" and model.view.m == 1:
+        # the one bounded saturation, outside the loop (theory page, "DF approximation")
+        sat = model.view.saturation_objects[0]
+        t = t * sat.describing_function(amplitude * np.abs(y[:, 0]))
+    accel = amplitude * np.abs(role["accel"])
+    velocity = amplitude * np.abs(role["velocity"])
     return list(zip(t.tolist(), accel.tolist(), velocity.tolist(), strict=True))
+
+
+def _linear_saturated(model, omega, amplitude):
+    """Whether any bounded saturation's input exceeds its linear range (linear loop)."""
+    view = model.view
+    if view.m == 0:
+        return np.zeros(omega.size, dtype=bool)
+    y, _ = _linear_phasors(model, omega)
+    reach = amplitude[:, None] * np.abs(y)
+    edges = np.array([sat.linear_amplitude for sat in view.saturation_objects])
+    return (reach > edges).any(axis=1)
 
 
 def _idf_chunk(omega, amplitude, model, options):
     """'idf' or 'didf' at the points of one chunk: every candidate of every point."""
-    lists, unbounded = candidate_lists(model, omega, amplitude, **options)
-    return list(zip(lists, unbounded.tolist(), strict=True))
-
-
-def _limit_reached(model, accel, velocity):
-    return ((accel > model.accel_saturation.linear_amplitude)
-            | (velocity > model.velocity_saturation.linear_amplitude))
+    fields, unbounded = candidate_grid(model, omega, amplitude, **options)
+    lists = candidates_from_fields(omega, amplitude, fields)
+    return list(zip(lists, unbounded.tolist(), fields["incomplete"].tolist(),
+                    strict=True))
 
 
 def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
@@ -398,7 +434,7 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
 
     Parameters
     ----------
-    model : CarFollowingModel
+    model : SaturatedLoop or CarFollowingModel
     omega : float or array_like
         Frequencies [rad/s], 1-D, finite and > 0.
     amplitude : float or array_like
@@ -431,15 +467,19 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
         ``'df_approx'`` those of the linear loop) and ``saturated`` (a limit
         is reached there). ``'idf'`` and ``'didf'`` add ``n_candidates``,
         ``n_stable``, ``marginal`` (the value's candidate is marginal),
-        ``no_stable`` and ``unbounded``; ``'didf'`` also ``accel_bias``
-        [m/s^2], ``velocity_bias`` [m/s] and ``position_offset`` [m] of the
-        value shown (means of a_cmd, v~ and p).
+        ``no_stable``, ``unbounded`` and ``incomplete`` (the general solver's
+        index check failed there: a root may be missing); ``'didf'`` also
+        ``accel_bias`` [m/s^2], ``velocity_bias`` [m/s] and
+        ``position_offset`` [m] of the value shown (means of a_cmd, v~ and
+        p). ``'linear'`` and ``'df_approx'`` add ``loop_stable`` (a bool:
+        the linear loop is stable, `avsat.linear_stability`).
 
     Raises
     ------
     ValueError
         For an unknown method (the message lists the valid ones), invalid
-        omega or amplitude, or ``'df_approx'`` with both saturations finite.
+        omega or amplitude, or ``'df_approx'`` with more than one bounded
+        saturation (both, for the seed's loop).
 
     Notes
     -----
@@ -508,11 +548,11 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
     w = np.atleast_1d(_check_omega(omega))
     r = _check_amplitude(amplitude)
     amplitudes = np.atleast_1d(r)
-    if (method == "df_approx" and model.accel_saturation.is_bounded
-            and model.velocity_saturation.is_bounded):
+    if method == "df_approx" and model.view.m > 1:
         raise ValueError(
             "method='df_approx' is undefined with both saturations finite (the "
-            "seed excludes this case); use method='idf'")
+            f"seed excludes this case; this loop bounds {model.view.m}: "
+            f"{', '.join(model.view.saturation_names)}); use method='idf'")
     grid_r, grid_w = np.meshgrid(amplitudes, w, indexing="ij")
     shape = grid_r.shape
     flat = [grid_w.ravel(), grid_r.ravel()]
@@ -527,12 +567,15 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
                             chunk_size=chunk_size, args=(model, method))
         values, accel, velocity = (np.array(x).reshape(shape) for x in zip(*points,
                                                                           strict=True))
+        saturated = _linear_saturated(model, flat[0], flat[1]).reshape(shape)
         fields = dict(response=values, candidates=None,
                       multivalued=np.zeros(shape, dtype=bool),
                       accel_amplitude=accel, velocity_amplitude=velocity,
-                      saturated=_limit_reached(model, accel, velocity))
+                      saturated=saturated)
     if r.ndim == 0:
         fields = {k: (v[0] if v is not None else None) for k, v in fields.items()}
+    if method in ("linear", "df_approx"):
+        fields["loop_stable"] = bool(linear_stability(model).stable)
     label = "DF approx. (our reading)" if method == "df_approx" else None
     response = fields.pop("response")
     candidates = fields.pop("candidates")
@@ -543,6 +586,14 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
 
 
 _BIAS_FIELDS = ("accel_bias", "velocity_bias", "position_offset")
+
+
+def _saturated(candidate):
+    """Whether a candidate reaches a limit of any of its saturations."""
+    regimes = getattr(candidate, "regimes", ())
+    if regimes:
+        return any(regime != "linear" for regime in regimes)
+    return (candidate.accel_regime, candidate.velocity_regime) != ("linear", "linear")
 
 
 def _assemble_idf(points, shape, *, biases=False):
@@ -557,10 +608,12 @@ def _assemble_idf(points, shape, *, biases=False):
     marginal = np.zeros(n, dtype=bool)
     saturated = np.zeros(n, dtype=bool)
     unbounded = np.zeros(n, dtype=bool)
+    incomplete = np.zeros(n, dtype=bool)
     candidates = np.empty(n, dtype=object)
-    for i, (cands, no_bound) in enumerate(points):
+    for i, (cands, no_bound, partial) in enumerate(points):
         candidates[i] = cands
         unbounded[i] = no_bound
+        incomplete[i] = partial
         counts[i] = len(cands)
         stable = [c for c in cands if c.stable]
         stable_counts[i] = len(stable)
@@ -573,12 +626,11 @@ def _assemble_idf(points, shape, *, biases=False):
             marginal[i] = best.marginal
             for name, values in bias.items():
                 values[i] = getattr(best, name)
-            saturated[i] = (best.accel_regime, best.velocity_regime) != ("linear",
-                                                                         "linear")
+            saturated[i] = _saturated(best)
     grid = {name: value.reshape(shape) for name, value in dict(
         response=response, accel_amplitude=accel, velocity_amplitude=velocity,
         n_candidates=counts, n_stable=stable_counts, marginal=marginal,
-        saturated=saturated, unbounded=unbounded,
+        saturated=saturated, unbounded=unbounded, incomplete=incomplete,
         no_stable=(stable_counts == 0) & ~unbounded,
         multivalued=stable_counts > 1, **bias).items()}
     grid["candidates"] = candidates.reshape(shape).tolist()
@@ -623,6 +675,10 @@ class StringStability(_Verdict):
     tolerance : float
     undefined : int
         Points without a value (NaN), left out of the verdict.
+    reason : str
+        Why the verdict is what it is when it is not the magnitude test
+        alone: ``'the loop is unstable: no steady state'`` for a linear or
+        DF-approximation response of an unstable loop; empty otherwise.
 
     Examples
     --------
@@ -641,11 +697,14 @@ class StringStability(_Verdict):
     method: str
     tolerance: float
     undefined: int
+    reason: str = ""
 
     def __repr__(self):
         verdict = "string stable" if self.stable else "string UNSTABLE"
         note = (f"; {self.undefined} point(s) without a value left out"
                 if self.undefined else "")
+        if self.reason:
+            note += f"; {self.reason}"
         return (f"<StringStability {self.method!r}: {verdict}, max |F| = "
                 f"{self.max_magnitude:.4g} at {self.worst_frequency_hz:.4g} Hz, "
                 f"R = {self.worst_amplitude:.4g} m{note}>")
@@ -666,7 +725,11 @@ def string_stability(response, *, tolerance=1e-9):
     Returns
     -------
     StringStability
-        Truthy when string stable.
+        Truthy when string stable. A response that carries
+        ``loop_stable=False`` (``'linear'`` and ``'df_approx'`` of a loop
+        whose linear mode is unstable, `avsat.linear_stability`) is never
+        called stable: the loop has no steady state to be string stable in
+        (``reason`` says so).
 
     Raises
     ------
@@ -692,9 +755,11 @@ def string_stability(response, *, tolerance=1e-9):
                              magnitude.shape)
     amplitudes = np.atleast_1d(response.amplitude)
     worst = float(magnitude[index])
+    loop_stable = getattr(response, "loop_stable", True)
+    reason = "" if loop_stable else "the loop is unstable: no steady state"
     return StringStability(
-        stable=worst <= 1 + tolerance, max_magnitude=worst,
+        stable=bool(worst <= 1 + tolerance) and bool(loop_stable), max_magnitude=worst,
         worst_omega=float(response.omega[index[1]]),
         worst_amplitude=float(amplitudes[index[0]]), method=response.method,
-        tolerance=float(tolerance), undefined=int((~finite).sum()))
+        tolerance=float(tolerance), undefined=int((~finite).sum()), reason=reason)
 

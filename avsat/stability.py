@@ -1,65 +1,58 @@
-"""Stability of oscillations: incremental-input DF loci and limit cycles.
+"""Stability of oscillations: incremental-input DF verdicts and limit cycles.
 
-Forced oscillations (seed Section 5)
-------------------------------------
-A small perturbation ``eps sin(wt + theta)`` riding on the input of a
-saturation whose main input is ``B sin(wt)`` sees the incremental-input DF
-``N_inc(B, theta) = N + (B/2) N'(B) (1 + exp(-2j theta))`` (a circle of centre
-``N + B N'/2`` and radius ``|B N'/2|``, period pi in theta;
-`avsat.Saturation.incremental_describing_function`).
+Forced oscillations (seed Section 5, generalised)
+-------------------------------------------------
+A perturbation at the forcing frequency on saturation i's input, ``dY_i``,
+gives ``dU_i = alpha_i dY_i + beta_i E_i conj(dY_i)`` with ``alpha = N +
+B N'/2``, ``beta = B N'/2`` and ``E_i = exp(2j phi_i)`` (phi_i the phase of
+Y_i): a real-linear map, the seed's ``N_inc(B, theta) = alpha + beta
+exp(-2j theta)`` for ``dY = eps exp(j(phi + theta))``. The perturbation
+loop is ``dY = G_yu(jw) dU``: the real-linear operator ``K = G_yu N_inc`` on
+``C^m = R^2m`` (`incremental_matrix`). For one saturation the seed's locus
+``1 - G N_inc(theta)`` is a circle of centre ``1 - G alpha`` and radius
+``|G beta|``; it encircles 0 iff ``det_R(I - K) = |1 - G alpha|^2 - |G
+beta|^2 < 0``. Round a chain the real-linear maps compose, and the Schur
+complement reduces ``det_R(I - K)`` to that of the composite map, whose
+locus is the seed's ``1 - c N_inc,1(theta_1) ... N_inc,L(theta_L)`` with
+``theta_{k+1} = theta_k + angle N_inc,k`` (a circle again). So on any loop:
 
-The perturbation loop, derived from the controller ``a_cmd = k1 (p_lead - p)
-+ k2 v_lead + k3 v``. Splitting ``k3 v = -k2 v + (k3 + k2) v`` gives
+* **stable iff det_R(I - K) > 0** (`determinant_verdicts`); the winding
+  number is 1 when the determinant is negative, else 0; the locus distance
+  is the smallest singular value of the real ``2m x 2m`` matrix ``I - K``
+  (for m = 1 exactly ``min over theta |1 - G N_inc(theta)|``);
+* on a chain loop the seed's own test is kept as the fast path
+  (`chain_verdicts`): the locus ``T_o(jw; theta)``, theta over one period,
+  must not encircle -1. ``T_o`` is the loop opened at the spacing error,
+  ``T_o = X / (1 - X)`` with X the response ``P / P_lead`` of the loop whose
+  saturations are replaced by their incremental gains; for the seed's loop
+  ``T_o = (k1 + k2 s) H / s``, ``H = Ninc / (s - (k3 + k2) Ninc)``,
+  ``Ninc = N_a,inc N_v,inc exp(-s d)`` (`open_loop`), with the three
+  corrections of the theory page's section "Incremental-input DF" to the
+  seed's printed Section 5.3: the inner gain is ``k3 + k2``; the
+  denominator holds ``N_a,inc N_v,inc``; and ``theta_v = theta +
+  angle N_a,inc`` without the printed ``-pi/2`` (with it all three
+  candidates of a jump-resonance set come out stable; with the correction
+  the middle one is unstable, confirmed by simulation). The tests show the
+  two verdicts equal at every candidate of chain-loop grids.
 
-    a_cmd = (k1 + k2 s)(p_lead - p) + (k3 + k2) v,
+For the bias-aware balance N and N' are the bias-aware gain and its total
+derivative along the zero-mean bias (`avsat.didf`).
 
-so a perturbation goes through the PD part ``(k1 + k2 s)`` on ``-p``, the
-acceleration saturation's gain ``N_a,inc`` (and the delay ``exp(-s d)``),
-``1/s``, the speed saturation's gain ``N_v,inc`` (giving v), ``1/s`` (giving
-p), and v feeds back into ``a_cmd`` with the gain ``(k3 + k2)``. Hence
-
-    H(s)   = Ninc / (s - (k3 + k2) Ninc),    Ninc = N_a,inc N_v,inc exp(-s d),
-    T_o(s) = (k1 + k2 s) H(s) / s.
-
-Three corrections to the seed's printed Section 5.3 (``shared/NOTES.md``
-section 4), each checked here:
-
-* The inner gain is ``k3 + k2``, not ``k3 - k2``: with ``Ninc = 1``,
-  ``T_o / (1 + T_o) = (k1 + k2 s) / (s^2 - k3 s + k1) = T(s)`` only with
-  ``k3 + k2`` (tested in ``tests/test_stability.py``).
-* The denominator of eq. (incremental characteristic both) holds
-  ``N_a,inc(B_a, theta_a) N_v,inc(B_v, theta_v)`` (the seed prints
-  ``N_v,inc(B_a, theta_a)``): it is the same product as the numerator,
-  since both come from the one forward path.
-* ``theta_v = theta_a + angle N_a,inc(B_a, theta_a)``, without the seed's
-  ``-pi/2``: the integrator and the delay between the two saturations shift
-  the main signal and the perturbation alike, so their relative phase is
-  only changed by the acceleration saturation itself. With the printed
-  ``-pi/2`` all three candidates of a jump-resonance set come out stable;
-  with the correction the middle one is unstable (tested, and confirmed by
-  simulation).
-
-For the bias-aware balance (``describing='bias_aware'``, ``method='didf'``)
-N and N' in ``N_inc`` are the bias-aware gain and its total derivative along
-the zero-mean bias; `avsat.didf` derives this and compares it with Floquet
-multipliers.
-
-The candidate is stable when the closed locus ``T_o(jw; theta)``, theta over
-one period, does not encircle -1 (seed Section 5.3). The winding number is
-computed robustly by `winding_number`. The criterion only tests
-perturbations at the forcing frequency (seed Section 5.1). A candidate that
-reaches no limit has ``Ninc = 1`` and its locus is one point; its
+A candidate that reaches no limit has ``beta = 0`` and ``alpha = 1``: its
 incremental loop is the linear loop, so its verdict is the exact one of the
-linear loop instead (stable unless the delay exceeds `delay_margin`).
+linear loop instead (`avsat.linear_stability`: unstable beyond the delay
+margin). Like the seed's test, this sees only perturbations at the forcing
+frequency (a real multiplier +1, saddle type); a period doubling (a
+multiplier at -1) is invisible to it.
 
 Unforced oscillations (seed Section 4.1)
 ----------------------------------------
-Without the leader the first-harmonic balance is ``1 = N(B_a) c(w)`` with
-``c = exp(-jwd)(k1/w^2 - j k3/w)``: c must be real and ``>= 1``. Without
-delay ``Im c = -k3/w > 0`` never vanishes, so there is no limit cycle
-(the seed's Proposition 1). With a delay ``Im c = 0`` where
-``k1 sin(wd) + k3 w cos(wd) = 0``; `limit_cycles` finds these and the
-amplitudes that close the balance.
+Without the leader the first-harmonic balance of a chain is ``1 = N c(w)``
+with N real in ``[N_inf, 1]``: c must be real and ``>= 1``. For the seed's
+loop ``c = exp(-jwd)(k1/w^2 - j k3/w)``; without delay ``Im c = -k3/w > 0``
+never vanishes (the seed's Proposition 1). `limit_cycles` finds the
+frequencies where ``Im c = 0`` and ``Re c >= 1``, and the amplitudes that
+close the balance, with Loeb's criterion for their stability.
 """
 
 import math
@@ -69,20 +62,22 @@ import numpy as np
 from scipy.optimize import brentq, elementwise
 
 from .didf import PLAIN, describing_rule
+from .linear_stability import delay_margin, linear_stability
 
 __all__ = [
     "MARGINAL_TOLERANCE",
     "LimitCycle",
     "delay_margin",
     "incremental_locus",
+    "incremental_matrix",
     "limit_cycles",
     "locus_plot",
     "winding_number",
 ]
 
-#: A locus that passes within this distance of -1 marks its candidate
-#: ``marginal``: the verdict of the winding number is not to be trusted.
-#: The distance ``min |1 + T_o|`` is dimensionless (T_o is a loop gain).
+#: A locus that passes within this distance of -1 (or an ``I - K`` whose
+#: smallest singular value is below it) marks its candidate ``marginal``:
+#: the verdict is not to be trusted. Dimensionless (a loop gain).
 MARGINAL_TOLERANCE = 1e-6
 
 # Samples of theta per period at first, the refinement factor and the
@@ -97,85 +92,134 @@ _SAFETY = 4.0
 
 
 # --------------------------------------------------------------------------
-# the incremental loop, vectorised
+# the chain's locus, vectorised
 
 
-def _incremental_parts(model, omega, accel_amplitude, rule=PLAIN):
-    """Per candidate: (N_a, B_a N_a'/2, B_v, N_v, B_v N_v'/2).
+class _ChainParts:
+    """Per candidate: what the chain's locus needs (arrays, chain order)."""
 
-    N and N' come from the describing rule (`avsat.didf`); for the
-    bias-aware rule N' is the total derivative along the zero-mean bias.
-    """
-    b_a = np.asarray(accel_amplitude, dtype=float)
-    sat_a, sat_v = model.accel_saturation, model.velocity_saturation
-    n_a = rule.gain(sat_a, b_a)
-    swing_a = 0.5 * b_a * rule.gain_derivative(sat_a, b_a)
-    b_v = b_a * n_a / omega
-    n_v = rule.gain(sat_v, b_v)
-    swing_v = 0.5 * b_v * rule.gain_derivative(sat_v, b_v)
-    return n_a, swing_a, b_v, n_v, swing_v
+    def __init__(self, chain, amplitudes, gains, rule):
+        order = chain.order
+        self.alpha, self.beta = [], []
+        for k, i in enumerate(order):
+            b = amplitudes[:, i]
+            swing = 0.5 * b * rule.gain_derivative(chain.saturations[k], b)
+            self.alpha.append(gains[:, i] + swing)
+            self.beta.append(swing)
+        self.links = [chain.links[:, k] for k in range(len(order))]
+        p = chain.G.outputs.index("p")
+        self.forcing = chain.forcing
+        self.direct = np.einsum("kj,kj->k", chain.G.zw[:, p, :], chain.W)
+        self.taps = [chain.G.zu[:, p, i] for i in order]
+
+    def arrays(self):
+        return (*self.alpha, *self.beta, *self.links, self.forcing, self.direct,
+                *self.taps)
+
+    def sub(self, rows, column=False):
+        pick = (lambda a: a[rows, None]) if column else (lambda a: a[rows])
+        return tuple(pick(a) for a in self.arrays())
 
 
-def _gain_from_parts(model, omega, parts, theta):
-    """``Ninc`` from the parts of `_incremental_parts` (see `incremental_gain`)."""
-    n_a, swing_a, _, n_v, swing_v = parts
+def _chain_z(theta, *arrays):
+    """``1 + T_o = 1 / (1 - X)`` on the chain's locus (broadcasting)."""
+    L = (len(arrays) - 2) // 4
+    alpha, beta = arrays[:L], arrays[L:2 * L]
+    links = arrays[2 * L:3 * L]
+    forcing, direct = arrays[3 * L], arrays[3 * L + 1]
+    taps = arrays[3 * L + 2:]
     rotation = np.exp(-2j * np.asarray(theta, dtype=float))
-    accel_inc = n_a + swing_a * (1 + rotation)
-    # exp(-2j theta_v) = exp(-2j theta) exp(-2j angle N_a,inc); N_a,inc is
-    # never 0 (its circle's nearest point to 0 is d(B N_a)/dB > 0).
-    unit = np.conj(accel_inc) / np.abs(accel_inc)
-    velocity_inc = n_v + swing_v * (1 + rotation * unit**2)
-    return accel_inc * velocity_inc * np.exp(-1j * omega * model.actuation_delay)
+    cumulative = None
+    tapped = 0.0
+    for k in range(L):
+        gain = alpha[k] + beta[k] * rotation
+        if k < L - 1:
+            # the next saturation sees the perturbation turned by angle N_inc
+            unit = np.conj(gain) / np.abs(gain)
+            rotation = rotation * unit**2
+        cumulative = gain if cumulative is None else cumulative * links[k] * gain
+        tapped = tapped + taps[k] * cumulative
+    loop_gain = cumulative * links[0]
+    response = direct + forcing * tapped / (1 - loop_gain)
+    return 1 / (1 - response)
 
 
-def incremental_gain(model, omega, accel_amplitude, theta, *, describing="df"):
-    """``Ninc = N_a,inc(B_a, theta) N_v,inc(B_v, theta_v) exp(-jwd)``.
-
-    ``theta_v = theta + angle N_a,inc`` (see the module docstring). Arrays
-    broadcast; omega [rad/s], accel_amplitude B_a [m/s^2], theta [rad].
-    `describing` picks the describing rule, ``'df'`` or ``'bias_aware'``
-    (`avsat.didf`).
-    """
-    omega = np.asarray(omega, dtype=float)
-    parts = _incremental_parts(model, omega, accel_amplitude,
-                               describing_rule(describing))
-    return _gain_from_parts(model, omega, parts, theta)
+def _chain_z_abs(theta, *arrays):
+    return np.abs(_chain_z(theta, *arrays))
 
 
 def open_loop(model, omega, gain):
-    """``T_o(jw) = (k1 + k2 jw) H / (jw)``, ``H = Ninc / (jw - (k3 + k2) Ninc)``."""
+    """The seed's closed form ``T_o(jw) = (k1 + k2 jw) H / (jw)``, kept as a reference.
+
+    ``H = Ninc / (jw - (k3 + k2) Ninc)``; `gain` is ``Ninc``, the delay
+    included. For a `CarFollowingModel` only; every method uses the general
+    locus (`incremental_locus`), which the tests show equal to this.
+    """
     s = 1j * np.asarray(omega, dtype=float)
     inner = model.k3 + model.k2
     return (model.k1 + model.k2 * s) * gain / (s * (s - inner * gain))
 
 
-def _locus(model, omega, parts, theta):
-    return open_loop(model, omega, _gain_from_parts(model, omega, parts, theta))
+def _candidate_parts(model, candidate):
+    from . import chainbalance
+
+    view = chainbalance.chain_view(model)
+    if view is None:
+        raise ValueError(
+            f"the saturations of {model.name!r} do not form a chain, so the "
+            "seed's theta-locus is not defined for it; its candidates are judged "
+            "by det_R(I - K) (avsat.stability.incremental_matrix)")
+    rule = describing_rule(getattr(candidate, "describing", "df"))
+    chain = chainbalance.ChainLoop(view, np.array([candidate.omega]))
+    root = np.array([_root_amplitude(view, chain, candidate)])
+    scale = [s for s in chain.scale.T]
+    amplitudes, gains = chainbalance.chain_amplitudes(chain.saturations, rule, root,
+                                                      scale)
+    a = np.zeros((1, view.m))
+    g = np.ones((1, view.m))
+    for k, i in enumerate(chain.order):
+        a[:, i], g[:, i] = amplitudes[k], gains[k]
+    return _ChainParts(chain, a, g, rule)
+
+
+def _root_amplitude(view, chain, candidate):
+    """The chain variable of a candidate: its root saturation's input amplitude."""
+    root_name = view.saturation_names[chain.order[0]]
+    names = tuple(getattr(candidate, "saturation_names", ()) or ())
+    if root_name in names:
+        return candidate.input_amplitudes[names.index(root_name)]
+    return candidate.accel_amplitude
 
 
 def incremental_locus(model, candidate, theta=None):
     """Open-loop incremental frequency response ``T_o(jw; theta)`` of a candidate.
 
-    The locus of seed Section 5.3 with the corrections of ``shared/NOTES.md``
-    section 4 (module docstring of `avsat.stability`). The candidate is
-    stable when this closed curve does not encircle -1.
+    The locus of seed Section 5.3 with the corrections of the theory page
+    (module docstring): ``T_o = X / (1 - X)``, X the loop's response with
+    its saturations replaced by their incremental gains, the perturbation at
+    the root saturation's input at phase theta. The candidate is stable
+    when this closed curve does not encircle -1. Defined on chain loops; on
+    others the verdict is ``det_R(I - K)`` (`incremental_matrix`).
 
     Parameters
     ----------
-    model : CarFollowingModel
+    model : SaturatedLoop
     candidate : OscillationCandidate
-        Uses its ``omega`` [rad/s] and ``accel_amplitude`` B_a [m/s^2] (B_v
-        follows from them), and its ``describing`` rule (``'df'`` or, for
-        ``method='didf'`` candidates, ``'bias_aware'``).
+        Uses its ``omega`` [rad/s], its root amplitude and its
+        ``describing`` rule.
     theta : array_like, optional
-        Phases of the perturbation at the acceleration saturation's input
-        relative to the main signal [rad]. Default: 361 points over one
-        period ``[0, pi]`` (the curve closes).
+        Phases of the perturbation relative to the main signal [rad].
+        Default: 361 points over one period ``[0, pi]`` (the curve closes).
 
     Returns
     -------
     ndarray of complex
         ``T_o`` at each theta [-].
+
+    Raises
+    ------
+    ValueError
+        If the loop's saturations do not form a chain.
 
     Examples
     --------
@@ -191,10 +235,8 @@ def incremental_locus(model, candidate, theta=None):
     """
     if theta is None:
         theta = np.linspace(0.0, np.pi, 361)
-    rule = describing_rule(getattr(candidate, "describing", "df"))
-    omega = np.asarray(candidate.omega, dtype=float)
-    parts = _incremental_parts(model, omega, candidate.accel_amplitude, rule)
-    return _locus(model, omega, parts, np.asarray(theta, dtype=float))
+    parts = _candidate_parts(model, candidate)
+    return _chain_z(np.asarray(theta, dtype=float), *parts.sub(0)) - 1
 
 
 def winding_number(curve, point=0.0):
@@ -209,73 +251,148 @@ def winding_number(curve, point=0.0):
     Parameters
     ----------
     curve : array_like of complex
-        Samples along the curve; the last chord closes it back to the first.
+        Samples along the curve (last axis); the last chord closes it back
+        to the first.
     point : complex, optional
 
     Returns
     -------
-    int
+    int or ndarray of int
+
+    Raises
+    ------
+    ValueError
+        If a sample of `curve` (or `point`) is NaN or infinite: such a
+        curve has no winding number (the verdicts never pass one here).
 
     Examples
     --------
     >>> t = np.linspace(0, 2 * np.pi, 50, endpoint=False)
     >>> winding_number(np.exp(1j * t)), winding_number(np.exp(-2j * t) + 3)
     (1, 0)
+    >>> winding_number([1, np.nan, 1j])
+    Traceback (most recent call last):
+        ...
+    ValueError: curve has non-finite samples (NaN or inf): no winding number
     """
     z = np.asarray(curve, dtype=complex) - point
+    if not np.all(np.isfinite(z)):
+        raise ValueError("curve has non-finite samples (NaN or inf): no winding "
+                         "number")
     turns = np.angle(np.roll(z, -1, axis=-1) * np.conj(z)).sum(axis=-1) / (2 * np.pi)
     out = np.rint(turns).astype(int)
     return int(out) if out.ndim == 0 else out
 
 
-def _closest_distance(model, omega, parts, theta, distance):
+def _closest_distance(parts, todo, theta, distance):
     """Refine ``min |1 + T_o|`` around the closest sample (a minimiser call)."""
     k = np.argmin(distance, axis=1)
     step = theta[1] - theta[0]
     middle = theta[k]
-
-    def objective(t, w, *point_parts):
-        return np.abs(1 + _locus(model, w, point_parts, t))
-
     res = elementwise.find_minimum(
-        objective, (middle - step, middle, middle + step),
-        args=(omega, *parts))
+        _chain_z_abs, (middle - step, middle, middle + step), args=parts.sub(todo))
     sampled = distance[np.arange(distance.shape[0]), k]
     refined = np.where(np.isfinite(res.f_x), res.f_x, sampled)
     return np.minimum(refined, sampled)
 
 
-def delay_margin(model):
-    """Largest actuation delay [s] for which the linear loop is stable.
+def _loop_is_stable(loop):
+    from .chainbalance import _cache
 
-    The linear loop ``s^2 + exp(-sd)(k1 - k3 s) = 0`` is stable without delay
-    (``k1 > 0``, ``-k3 > 0``). Its roots can only cross the imaginary axis
-    at ``w_c``, where ``|L(jw)| = |k1 - j w k3| / w^2 = 1``
-    (``w_c^2 = (k3^2 + sqrt(k3^4 + 4 k1^2)) / 2``), and they first do when
-    the delay uses up the phase margin: ``d* = atan2(-k3 w_c, k1) / w_c``.
-    With a single crossing frequency every crossing is to the right, so the
-    loop is stable exactly for ``d < d*``.
+    cache = _cache(loop.view)
+    if "linear_stable" not in cache:
+        cache["linear_stable"] = bool(linear_stability(loop).stable)
+    return cache["linear_stable"]
 
-    Examples
-    --------
-    >>> from avsat.scenarios import default_model
-    >>> round(delay_margin(default_model()), 4)
-    0.484
+
+def _locus_verdicts(parts, marginal_tolerance):
+    m = parts.forcing.size
+    winding = np.zeros(m, dtype=int)
+    distance = np.full(m, np.inf)
+    resolved = np.zeros(m, dtype=bool)
+    broken = np.zeros(m, dtype=bool)
+    todo = np.arange(m)
+    samples = _THETA_SAMPLES
+    for _ in range(_REFINEMENTS + 1):
+        if todo.size == 0:
+            break
+        # vertices at even indices, chord midpoints at odd ones
+        theta = np.arange(2 * samples) * (np.pi / (2 * samples))
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            z = _chain_z(theta[None, :], *parts.sub(todo, column=True))
+        finite = np.isfinite(z).all(axis=1)
+        if not finite.all():
+            broken[todo[~finite]] = True
+            todo, z = todo[finite], z[finite]
+            if todo.size == 0:
+                break
+        vertices, mids = z[:, 0::2], z[:, 1::2]
+        bulge = np.abs(mids - 0.5 * (vertices + np.roll(vertices, -1, axis=1)))
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            dist = _closest_distance(parts, todo, theta, np.abs(z))
+        ok = dist > _SAFETY * bulge.max(axis=1)
+        winding[todo] = winding_number(vertices)
+        distance[todo] = dist
+        resolved[todo[ok]] = True
+        todo = todo[~ok]
+        samples *= _REFINE_FACTOR
+    marginal = (distance < marginal_tolerance) | ~resolved
+    return winding, distance, marginal, broken
+
+
+def chain_verdicts(chain, fields, rule, *, marginal_tolerance=MARGINAL_TOLERANCE):
+    """Verdicts of chain-loop candidates by the seed's theta-locus.
+
+    Parameters
+    ----------
+    chain : ChainLoop
+        At the candidates' frequencies (one per candidate).
+    fields : object with ``input_amplitudes`` and ``gains`` (M, m)
+    rule : describing rule
+
+    Returns
+    -------
+    dict
+        ``stable``, ``marginal``, ``winding_number``, ``locus_distance``,
+        arrays (M,). A locus with non-finite samples (overflow at extreme
+        amplitudes) gets the determinant verdict instead, marked marginal.
     """
-    k1, k3 = model.k1, model.k3
-    crossing = math.sqrt((k3**2 + math.sqrt(k3**4 + 4 * k1**2)) / 2)
-    return math.atan2(-k3 * crossing, k1) / crossing
+    parts = _ChainParts(chain, fields.input_amplitudes, fields.gains, rule)
+    winding, distance, marginal, broken = _locus_verdicts(parts, marginal_tolerance)
+    stable = winding == 0
+    if broken.any():
+        rows = np.flatnonzero(broken)
+        sub = _SubFields(fields, rows)
+        fallback = determinant_verdicts(chain.view, chain.omega[rows], sub, rule,
+                                        marginal_tolerance=marginal_tolerance)
+        stable[rows] = fallback["stable"]
+        winding[rows] = fallback["winding_number"]
+        distance[rows] = fallback["locus_distance"]
+        marginal[rows] = True
+    linear = np.all([b == 0 for b in parts.beta], axis=0)
+    if linear.any():
+        stable = np.where(linear, _loop_is_stable(chain.view.loop), stable)
+    return dict(stable=stable, marginal=marginal, winding_number=winding,
+                locus_distance=distance)
+
+
+class _SubFields:
+    def __init__(self, fields, rows):
+        self.input_amplitudes = fields.input_amplitudes[rows]
+        self.input_phases = fields.input_phases[rows]
+        self.gains = fields.gains[rows]
 
 
 def candidate_verdicts(model, omega, accel_amplitude, *,
                        marginal_tolerance=MARGINAL_TOLERANCE, describing="df"):
-    """Stability verdicts of many candidates at once.
+    """Stability verdicts of chain-loop candidates given their root amplitudes.
 
     Parameters
     ----------
-    model : CarFollowingModel
-    omega, accel_amplitude : ndarray, shape (m,)
-        Frequencies [rad/s] and B_a [m/s^2] of the candidates.
+    model : SaturatedLoop
+        A chain loop (`avsat.chainbalance`).
+    omega, accel_amplitude : ndarray, shape (M,)
+        Frequencies [rad/s] and root amplitudes (B_a for the seed's loop).
     marginal_tolerance : float
         See `MARGINAL_TOLERANCE`.
     describing : {'df', 'bias_aware'}
@@ -286,46 +403,112 @@ def candidate_verdicts(model, omega, accel_amplitude, *,
     dict
         ``stable``, ``marginal`` (bool), ``winding_number`` (int, over one
         period of theta) and ``locus_distance`` (``min |1 + T_o|``), arrays
-        of shape (m,).
+        of shape (M,).
+    """
+    from . import chainbalance
+
+    view = chainbalance.chain_view(model)
+    if view is None:
+        raise ValueError("candidate_verdicts takes a chain loop; use "
+                         "avsat.oscillation_candidates on other loops")
+    rule = describing_rule(describing)
+    chain = chainbalance.ChainLoop(view, np.asarray(omega, dtype=float))
+    x = np.asarray(accel_amplitude, dtype=float)
+    amplitudes, gains = chainbalance.chain_amplitudes(
+        chain.saturations, rule, x, [s for s in chain.scale.T])
+    fields = _SubFields.__new__(_SubFields)
+    fields.input_amplitudes = np.zeros((x.size, view.m))
+    fields.gains = np.ones((x.size, view.m))
+    for k, i in enumerate(chain.order):
+        fields.input_amplitudes[:, i] = amplitudes[k]
+        fields.gains[:, i] = gains[k]
+    fields.input_phases = np.zeros((x.size, view.m))
+    return chain_verdicts(chain, fields, rule, marginal_tolerance=marginal_tolerance)
+
+
+# --------------------------------------------------------------------------
+# the general verdict: det_R(I - K)
+
+
+def incremental_matrix(view, omega, amplitudes, phases, gains, rule=PLAIN):
+    """The real ``2m x 2m`` matrix ``I - K`` of the perturbation loop.
+
+    ``K = G_yu(jw) N_inc`` acting on ``(Re dY, Im dY)``, where each
+    saturation maps ``dY_i -> alpha_i dY_i + beta_i exp(2j phi_i) conj(dY_i)``
+    (module docstring).
+
+    Parameters
+    ----------
+    view : LoopView
+    omega : ndarray, shape (M,)
+    amplitudes, phases, gains : ndarray, shape (M, m)
+        B_i, phi_i [rad] and N_i of the candidates.
+    rule : describing rule
+
+    Returns
+    -------
+    ndarray, shape (M, 2m, 2m)
     """
     omega = np.asarray(omega, dtype=float)
-    b = np.asarray(accel_amplitude, dtype=float)
-    # The gains depend on B_a only, not on theta: computed once.
-    parts = _incremental_parts(model, omega, b, describing_rule(describing))
-    m = b.size
-    winding = np.zeros(m, dtype=int)
-    distance = np.full(m, np.inf)
-    resolved = np.zeros(m, dtype=bool)
-    todo = np.arange(m)
-    samples = _THETA_SAMPLES
-    for _ in range(_REFINEMENTS + 1):
-        if todo.size == 0:
-            break
-        # vertices at even indices, chord midpoints at odd ones
-        theta = np.arange(2 * samples) * (np.pi / (2 * samples))
-        sub = tuple(part[todo, None] for part in parts)
-        z = 1 + _locus(model, omega[todo, None], sub, theta[None, :])
-        vertices, mids = z[:, 0::2], z[:, 1::2]
-        bulge = np.abs(mids - 0.5 * (vertices + np.roll(vertices, -1, axis=1)))
-        dist = _closest_distance(model, omega[todo],
-                                 tuple(part[todo] for part in parts), theta,
-                                 np.abs(z))
-        ok = dist > _SAFETY * bulge.max(axis=1)
-        winding[todo] = winding_number(vertices)
-        distance[todo] = dist
-        resolved[todo[ok]] = True
-        todo = todo[~ok]
-        samples *= _REFINE_FACTOR
-    marginal = (distance < marginal_tolerance) | ~resolved
-    stable = winding == 0
-    # In the linear regime of both saturations the incremental loop is the
-    # linear loop, whose stability the delay margin decides exactly; the
-    # one-frequency locus (a single point) cannot show a delay instability.
-    _, swing_a, _, _, swing_v = parts
-    linear = (swing_a == 0) & (swing_v == 0)
-    stable = np.where(linear, model.actuation_delay < delay_margin(model), stable)
-    return dict(stable=stable, marginal=marginal, winding_number=winding,
-                locus_distance=distance)
+    m = view.m
+    unique, inverse = np.unique(omega, return_inverse=True)
+    G = view.frequency_matrices(unique).yu[inverse]                  # (M, m, m)
+    swing = np.zeros_like(amplitudes)
+    for i, sat in enumerate(view.saturation_objects):
+        b = amplitudes[:, i]
+        swing[:, i] = 0.5 * b * rule.gain_derivative(sat, b)
+    alpha, beta = gains + swing, swing
+    cos2, sin2 = np.cos(2 * phases), np.sin(2 * phases)
+    M = omega.size
+    local = np.zeros((M, 2 * m, 2 * m))
+    diag = np.arange(m)
+    local[:, diag, diag] = alpha + beta * cos2
+    local[:, diag, m + diag] = beta * sin2
+    local[:, m + diag, diag] = beta * sin2
+    local[:, m + diag, m + diag] = alpha - beta * cos2
+    real = np.block([[G.real, -G.imag], [G.imag, G.real]]) if M else \
+        np.zeros((0, 2 * m, 2 * m))
+    return np.eye(2 * m) - real @ local
+
+
+def determinant_verdicts(view, omega, fields, rule, *,
+                         marginal_tolerance=MARGINAL_TOLERANCE):
+    """Verdicts of any loop's candidates: stable iff ``det_R(I - K) > 0``.
+
+    Returns
+    -------
+    dict
+        ``stable``, ``marginal``, ``winding_number`` (1 when the determinant
+        is negative, else 0) and ``locus_distance`` (the smallest singular
+        value of ``I - K``), arrays (M,). A candidate in the linear regime
+        of every saturation gets the linear loop's exact verdict.
+    """
+    omega = np.asarray(omega, dtype=float)
+    M = omega.size
+    if view.m == 0 or M == 0:
+        stable = np.full(M, _loop_is_stable(view.loop) if M else True)
+        return dict(stable=stable, marginal=np.zeros(M, dtype=bool),
+                    winding_number=np.zeros(M, dtype=int),
+                    locus_distance=np.full(M, np.inf))
+    matrix = incremental_matrix(view, omega, fields.input_amplitudes,
+                                fields.input_phases, fields.gains, rule)
+    with np.errstate(invalid="ignore", over="ignore"):
+        finite = np.isfinite(matrix).all(axis=(1, 2))
+        safe = np.where(finite[:, None, None], matrix, np.eye(matrix.shape[1]))
+        det = np.linalg.det(safe)
+        sigma = np.linalg.svd(safe, compute_uv=False)[:, -1]
+    stable = det > 0
+    marginal = (sigma < marginal_tolerance) | ~finite
+    swing = np.zeros(fields.input_amplitudes.shape)
+    for i, sat in enumerate(view.saturation_objects):
+        b = fields.input_amplitudes[:, i]
+        swing[:, i] = rule.gain_derivative(sat, b)
+    linear = np.all(swing == 0, axis=1)
+    if linear.any():
+        stable = np.where(linear, _loop_is_stable(view.loop), stable)
+    return dict(stable=stable, marginal=marginal,
+                winding_number=np.where(det < 0, 1, 0),
+                locus_distance=np.where(finite, sigma, np.nan))
 
 
 # --------------------------------------------------------------------------
@@ -341,18 +524,21 @@ class LimitCycle:
     omega : float
         Frequency [rad/s].
     accel_amplitude : float
-        B_a, amplitude of ``a_cmd`` [m/s^2].
+        The chain's root amplitude: B_a, amplitude of ``a_cmd`` [m/s^2], for
+        the seed's loop.
     velocity_amplitude : float
-        B_v = B_a N_a / w [m/s].
+        The next chain member's input amplitude, ``B_v = B_a N_a / w`` [m/s]
+        for the seed's loop (NaN for a chain of one saturation).
     position_amplitude : float
-        Amplitude of the follower's position p, ``B_a N / w^2`` [m].
+        Amplitude of the follower's position p, ``B_a N / w^2`` [m] for the
+        seed's loop.
     describing_function : float
-        N = N_a N_v at the cycle; equals ``1 / c(w)``.
+        N = prod N_k round the chain at the cycle; equals ``1 / c(w)``.
     stable : bool
         Loeb's criterion: a slightly larger amplitude moves the quasi-linear
-        root into the left half-plane (``d sigma / dB_a < 0``).
+        root into the left half-plane (``d sigma / dB < 0``).
     growth_rate : float
-        ``d sigma / dB_a`` [1/s per m/s^2].
+        ``d sigma / dB`` [1/s per unit of the root amplitude].
 
     Examples
     --------
@@ -383,51 +569,70 @@ class LimitCycle:
     growth_rate: float
 
 
-def _imag_c_numerator(w, k1, k3, d):
-    """``-w^2 Im c(w) = k1 sin(wd) + k3 w cos(wd)``."""
-    return k1 * math.sin(w * d) + k3 * w * math.cos(w * d)
+def _chain_at(view, omega):
+    from .chainbalance import ChainLoop
+
+    return ChainLoop(view, np.atleast_1d(np.asarray(omega, dtype=float)))
 
 
-def _gain_derivative(model, omega, accel_amplitude):
-    """dN/dB_a of the composite N = N_a(B_a) N_v(B_a N_a / w) at fixed w."""
-    sat_a, sat_v = model.accel_saturation, model.velocity_saturation
-    n_a = sat_a.describing_function(accel_amplitude)
-    dn_a = sat_a.describing_function_derivative(accel_amplitude)
-    b_v = accel_amplitude * n_a / omega
-    n_v = sat_v.describing_function(b_v)
-    dn_v = sat_v.describing_function_derivative(b_v)
-    return dn_a * n_v + n_a * dn_v * (n_a + accel_amplitude * dn_a) / omega
+def _cycle_gain_derivative(view, s):
+    """dc/ds at s, by Cauchy's integral on a circle clear of the open-loop poles.
+
+    The cycle gain is analytic off the eigenvalues of A (and the roots of
+    the delay loops' determinant, which the radius also keeps clear of when
+    they are not closer than the poles); 32 trapezoid points on a circle of
+    a quarter of the distance to the nearest pole give the derivative to
+    rounding, ``(1/4)^32`` in theory.
+    """
+    from .chainbalance import ChainLoop
+
+    poles = np.linalg.eigvals(view.A) if view.n_states else np.empty(0)
+    distance = np.min(np.abs(s - poles)) if poles.size else abs(s)
+    radius = 0.25 * distance
+    n = 32
+    turn = np.exp(2j * np.pi * np.arange(n) / n)
+    chain = ChainLoop.__new__(ChainLoop)
+    points = s + radius * turn
+    order = view.chain()
+    G = view.frequency_matrices(s=points)
+    c = G.yu[:, order[0], order[-1]]
+    for k in range(1, len(order)):
+        c = c * G.yu[:, order[k], order[k - 1]]
+    del chain
+    return np.mean(c / turn) / radius
 
 
 def limit_cycles(model, *, omega_max=None):
     """Self-sustained oscillations of the loop without a leader (p_lead = 0).
 
-    First-harmonic balance over frequency and amplitude (seed Section 4.1):
-    ``1 = N(B_a) c(w)``, ``c = exp(-jwd)(k1/w^2 - j k3/w)``, N real in
-    ``(0, 1]``. So c must be real and ``>= 1``: the frequencies solve
-    ``k1 sin(wd) + k3 w cos(wd) = 0`` with ``Re c >= 1``, and then
-    ``N(B_a) = 1 / c`` gives the amplitude. All frequencies lie below
-    ``w_max``, where ``|c(w_max)| = 1``
-    (``w_max^2 = (k3^2 + sqrt(k3^4 + 4 k1^2)) / 2``).
+    First-harmonic balance over frequency and amplitude (seed Section 4.1)
+    on a chain loop (`avsat.chainbalance`): ``1 = N c(w)`` with c the cycle
+    gain from the loop's view and N real in ``[N_inf, 1]``. So c must be
+    real and ``>= 1``: the frequencies solve ``Im c(w) = 0`` with ``Re c >=
+    1``, and then ``N = 1 / c`` gives the amplitude. All frequencies lie
+    below ``w_max``, the largest frequency with ``|c(w_max)| = 1`` (for the
+    seed's loop ``w_max^2 = (k3^2 + sqrt(k3^4 + 4 k1^2)) / 2``).
 
-    Without delay ``Im c = -k3 / w > 0``: no limit cycle (Proposition 1).
-    An empty list does not prove the loop stable: beyond `delay_margin` the
-    linear loop is unstable, and for ``d >= -k3 / k1`` the quasi-linear
-    characteristic equation has negative damping for every N (expand it for
-    small s: ``s^2 + N (k1 - (k3 + k1 d) s) = 0``), so the first-harmonic
-    balance has no solution and oscillations grow without bound; as d
-    approaches ``-k3 / k1`` from below the cycle's frequency goes to 0 and
-    its amplitude to infinity.
+    Without delay the seed's ``Im c = -k3 / w > 0``: no limit cycle
+    (Proposition 1). An empty list does not prove the loop stable: beyond
+    `delay_margin` the linear loop is unstable, and for ``d >= -k3 / k1``
+    the seed's quasi-linear characteristic equation has negative damping
+    for every N (expand it for small s: ``s^2 + N (k1 - (k3 + k1 d) s) =
+    0``), so the first-harmonic balance has no solution and oscillations
+    grow without bound; as d approaches ``-k3 / k1`` from below the cycle's
+    frequency goes to 0 and its amplitude to infinity.
 
     The incremental-DF locus of a limit cycle always passes through -1 (at
     ``theta = pi/2`` the perturbation is a time shift of the cycle, which
     neither grows nor decays), so its winding number cannot judge it;
     stability is judged by Loeb's criterion on the quasi-linear
-    characteristic equation ``s^2 + N(B_a) exp(-sd)(k1 - k3 s) = 0``.
+    characteristic equation ``1 - N(B) c(s) = 0``: ``ds/dB = -N' c / (N
+    c'(s))`` and the cycle is stable when its real part is negative.
 
     Parameters
     ----------
-    model : CarFollowingModel
+    model : SaturatedLoop
+        A chain loop.
     omega_max : float, optional
         Upper end of the frequency search [rad/s]; default `w_max`.
 
@@ -438,6 +643,15 @@ def limit_cycles(model, *, omega_max=None):
         loop itself is marginally stable there, and any amplitude within the
         linear range balances) is reported with ``accel_amplitude = nan``.
 
+    Raises
+    ------
+    ValueError
+        For a bad `omega_max`.
+    NotImplementedError
+        For a loop whose saturations do not form a chain (the unforced
+        m-dimensional balance ``det(I - G_yu diag N) = 0`` is not solved
+        yet).
+
     Examples
     --------
     >>> from avsat.scenarios import default_model
@@ -447,40 +661,77 @@ def limit_cycles(model, *, omega_max=None):
     >>> round(cycle.omega, 4), cycle.stable
     (1.0537, True)
     """
-    k1, k3, d = model.k1, model.k3, model.actuation_delay
-    w_top = math.sqrt((k3**2 + math.sqrt(k3**4 + 4 * k1**2)) / 2)
-    w_top = w_top if omega_max is None else float(omega_max)
-    if not (math.isfinite(w_top) and w_top > 0):
-        raise ValueError(f"omega_max must be finite and > 0 [rad/s], got {omega_max!r}")
-    if d == 0:
-        return []
-    # the numerator oscillates with period 2 pi / d in w; sample it finely
-    n = int(max(2000, 64 * w_top * d / math.pi))
+    from .chainbalance import chain_view
+
+    view = chain_view(model)
+    if view is None:
+        raise NotImplementedError(
+            f"limit_cycles needs a chain loop; the saturations of {model.name!r} "
+            "do not form one driven cycle, and the unforced m-dimensional balance "
+            "det(I - G_yu diag N(B)) = 0 is not implemented")
+    if omega_max is not None:
+        w_top = float(omega_max)
+        if not (math.isfinite(w_top) and w_top > 0):
+            raise ValueError(f"omega_max must be finite and > 0 [rad/s], got "
+                             f"{omega_max!r}")
+    else:
+        w_top = _unit_gain_frequency(view)
+        if w_top is None:
+            return []
+    delay = float(np.sum(view.delays)) if view.q else 0.0
+    n = int(max(2000, 64 * w_top * delay / math.pi))
     grid = np.linspace(w_top / n, w_top, n)
-    values = k1 * np.sin(grid * d) + k3 * grid * np.cos(grid * d)
+    values = _chain_at(view, grid).c.imag
+
+    def imag_c(w):
+        return float(_chain_at(view, w).c.imag[0])
+
     cycles = []
     for i in np.flatnonzero(values[:-1] * values[1:] < 0):
-        w = brentq(_imag_c_numerator, grid[i], grid[i + 1], args=(k1, k3, d),
-                   xtol=1e-15, rtol=4 * np.finfo(float).eps)
-        c = np.exp(-1j * w * d) * (k1 / w**2 - 1j * k3 / w)
+        w = brentq(imag_c, grid[i], grid[i + 1], xtol=1e-15,
+                   rtol=4 * np.finfo(float).eps)
+        c = complex(_chain_at(view, w).c[0])
         if c.real < 1:
             continue
-        cycle = _limit_cycle_at(model, w, 1 / c.real)
+        cycle = _limit_cycle_at(view, w, 1 / c.real, c)
         if cycle is not None:
             cycles.append(cycle)
     return cycles
 
 
-def _limit_cycle_at(model, omega, target):
-    """The amplitude with N(B_a) = target at `omega`, and its stability."""
-    sat_a, sat_v = model.accel_saturation, model.velocity_saturation
+def _unit_gain_frequency(view):
+    """The largest frequency where ``|c| = 1`` (None if ``|c| < 1`` throughout)."""
+    grid = np.geomspace(1e-4, 1e4, 801)
+    excess = np.abs(_chain_at(view, grid).c) - 1
+    above = np.flatnonzero(excess >= 0)
+    if above.size == 0:
+        return None
+    last = above[-1]
+    if last == grid.size - 1:
+        raise ValueError("the cycle gain stays >= 1 up to 1e4 rad/s: give "
+                         "omega_max")
+    return brentq(lambda w: abs(complex(_chain_at(view, w).c[0])) - 1,
+                  grid[last], grid[last + 1], xtol=1e-15,
+                  rtol=4 * np.finfo(float).eps)
+
+
+def _limit_cycle_at(view, omega, target, c):
+    """The amplitude with N(B_r) = target at `omega`, and its stability."""
+    from .chainbalance import chain_amplitudes
+
+    chain = _chain_at(view, omega)
+    sats = chain.saturations
+    scale = [float(s) for s in chain.scale[0]]
 
     def gain(b):
-        n_a = sat_a.describing_function(b)
-        return n_a * sat_v.describing_function(b * n_a / omega)
+        return float(np.prod(chain_amplitudes(sats, PLAIN, b, scale)[1]))
 
     # N = 1 up to the first limit, then decreases to its large-amplitude limit
-    start = min(sat_a.linear_amplitude, omega * sat_v.linear_amplitude)
+    start, factor = math.inf, 1.0
+    for k, sat in enumerate(sats):
+        if k:
+            factor = factor * scale[k]
+        start = min(start, sat.linear_amplitude / factor)
     if target >= 1.0:
         return LimitCycle(omega, math.nan, math.nan, math.nan, 1.0, False, math.nan)
     if not math.isfinite(start):
@@ -492,19 +743,37 @@ def _limit_cycle_at(model, omega, target):
             return None  # target below the large-amplitude limit of N
     b = brentq(lambda x: gain(x) - target, start, hi, xtol=1e-14 * start,
                rtol=4 * np.finfo(float).eps)
-    n_a = sat_a.describing_function(b)
-    # Loeb: F(s, B) = s^2 + N(B) e^{-sd} (k1 - k3 s) = 0 at s = jw;
-    # ds/dB = -F_B / F_s and the cycle is stable when Re ds/dB < 0.
-    s, d, k1, k3 = 1j * omega, model.actuation_delay, model.k1, model.k3
-    delayed = np.exp(-s * d)
-    f_b = _gain_derivative(model, omega, b) * delayed * (k1 - k3 * s)
-    f_s = 2 * s + target * delayed * (-d * (k1 - k3 * s) - k3)
-    rate = float(np.real(-f_b / f_s))
+    amplitudes, gains = chain_amplitudes(sats, PLAIN, b, scale)
+    # dN/dB_r along the chain
+    slope, total = 1.0, 0.0
+    for k, sat in enumerate(sats):
+        if k:
+            slope = slope * scale[k] * (gains[k - 1] + amplitudes[k - 1]
+                                        * sat_derivative(sats[k - 1],
+                                                         amplitudes[k - 1]))
+        others = np.prod([g for j, g in enumerate(gains) if j != k])
+        total += sat_derivative(sat, amplitudes[k]) * slope * others
+    # Loeb on 1 - N(B) c(s) = 0: ds/dB = -N' c / (N c'(s))
+    derivative = _cycle_gain_derivative(view, 1j * omega)
+    rate = float(np.real(-total * c / (target * derivative)))
+    # the position's first harmonic on the cycle (root input of amplitude b)
+    p = chain.G.outputs.index("p")
+    cumulative, tapped = None, 0.0
+    for k, i in enumerate(chain.order):
+        link = chain.links[0, k]
+        cumulative = gains[0] if k == 0 else cumulative * link * gains[k]
+        tapped = tapped + chain.G.zu[0, p, i] * cumulative
     return LimitCycle(omega=float(omega), accel_amplitude=float(b),
-                      velocity_amplitude=float(b * n_a / omega),
-                      position_amplitude=float(b * target / omega**2),
+                      velocity_amplitude=(float(amplitudes[1]) if len(sats) > 1
+                                          else math.nan),
+                      position_amplitude=float(abs(tapped) * b),
                       describing_function=float(target), stable=rate < 0,
                       growth_rate=rate)
+
+
+def sat_derivative(sat, amplitude):
+    """dN/dB of the seed's describing function (a float)."""
+    return float(sat.describing_function_derivative(amplitude))
 
 
 # --------------------------------------------------------------------------
@@ -516,7 +785,8 @@ def locus_plot(model, candidate, *, ax=None, theta=None, title=None):
 
     Parameters
     ----------
-    model : CarFollowingModel
+    model : SaturatedLoop
+        A chain loop (see `incremental_locus`).
     candidate : OscillationCandidate
     ax : matplotlib Axes, optional
     theta : array_like, optional
@@ -563,4 +833,3 @@ def locus_plot(model, candidate, *, ax=None, theta=None, title=None):
     ax.set_title(title or f"{candidate.omega / (2 * np.pi):.3g} Hz, "
                  f"R={candidate.amplitude:.3g} m: {verdict}")
     return ControlPlot(lines, np.array([[ax]]), fig, legend=legend)
-

@@ -1,0 +1,5 @@
+"""placeholder"""
+
+
+def fixed_points(*args, **kwargs):
+    raise NotImplementedError
