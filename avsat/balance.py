@@ -508,20 +508,24 @@ _GENERAL_NAMES = ("input_amplitudes", "input_phases", "gains", "regimes",
 
 def candidates_from_fields(omega, amplitude, fields):
     """Per grid point, the list of its `OscillationCandidate` objects."""
-    columns = {name: fields[name].tolist() for name in _FIELD_NAMES}
-    general = {name: fields[name].tolist() for name in _GENERAL_NAMES}
-    valid = fields["valid"].tolist()
+    valid = np.asarray(fields["valid"])
+    rows, _ = np.nonzero(valid)
+    columns = {name: np.asarray(fields[name])[valid].tolist() for name in _FIELD_NAMES}
+    general = {name: np.asarray(fields[name])[valid].tolist()
+               for name in _GENERAL_NAMES}
     describing = fields.get("describing", "df")
     names = fields.get("saturation_names", ())
-    omega, amplitude = np.asarray(omega).tolist(), np.asarray(amplitude).tolist()
-    out = []
-    for i, row in enumerate(valid):
-        out.append([OscillationCandidate(
-            omega=omega[i], amplitude=amplitude[i], describing=describing,
-            saturation_names=names,
-            **{name: columns[name][i][j] for name in _FIELD_NAMES},
-            **{name: tuple(general[name][i][j]) for name in _GENERAL_NAMES})
-            for j, ok in enumerate(row) if ok])
+    omega = np.asarray(omega)[rows].tolist()
+    amplitude = np.asarray(amplitude)[rows].tolist()
+    records = [OscillationCandidate(
+        omega=omega[k], amplitude=amplitude[k], describing=describing,
+        saturation_names=names,
+        **{name: columns[name][k] for name in _FIELD_NAMES},
+        **{name: tuple(general[name][k]) for name in _GENERAL_NAMES})
+        for k in range(rows.size)]
+    out = [[] for _ in range(valid.shape[0])]
+    for k, row in enumerate(rows.tolist()):
+        out[row].append(records[k])
     return out
 
 

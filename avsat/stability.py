@@ -122,7 +122,11 @@ class _ChainParts:
 
 
 def _chain_z(theta, *arrays):
-    """``1 + T_o = 1 / (1 - X)`` on the chain's locus (broadcasting)."""
+    """``1 + T_o = 1 / (1 - X)`` on the chain's locus (broadcasting).
+
+    With ``X = x_w + f t / (1 - N c)`` (t the tapped outputs), this is
+    ``(1 - N c) / ((1 - x_w)(1 - N c) - f t)``: one complex division.
+    """
     L = (len(arrays) - 2) // 4
     alpha, beta = arrays[:L], arrays[L:2 * L]
     links = arrays[2 * L:3 * L]
@@ -134,14 +138,18 @@ def _chain_z(theta, *arrays):
     for k in range(L):
         gain = alpha[k] + beta[k] * rotation
         if k < L - 1:
-            # the next saturation sees the perturbation turned by angle N_inc
-            unit = np.conj(gain) / np.abs(gain)
-            rotation = rotation * unit**2
+            # the next saturation sees the perturbation turned by angle N_inc:
+            # exp(-2j angle gain) = conj(gain)^2 / |gain|^2
+            turn = np.conj(gain)
+            rotation = rotation * (turn * turn) / (gain.real**2 + gain.imag**2)
         cumulative = gain if cumulative is None else cumulative * links[k] * gain
-        tapped = tapped + taps[k] * cumulative
-    loop_gain = cumulative * links[0]
-    response = direct + forcing * tapped / (1 - loop_gain)
-    return 1 / (1 - response)
+        if np.any(taps[k]):
+            tapped = tapped + taps[k] * cumulative
+    balance = 1 - cumulative * links[0]
+    through = forcing * tapped
+    if np.any(direct):
+        return balance / ((1 - direct) * balance - through)
+    return balance / (balance - through)
 
 
 def _chain_z_abs(theta, *arrays):
