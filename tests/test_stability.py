@@ -272,3 +272,85 @@ def test_locus_plot():
     line = cplt.lines[0, 0][0]
     np.testing.assert_allclose(line.get_xdata() + 1j * line.get_ydata(),
                                incremental_locus(model, cands[1]), rtol=1e-12, atol=0)
+
+
+# -- the general view (added with the redesign on LoopView) -------------------
+
+def test_winding_number_refuses_non_finite_samples():
+    for bad in ([1, np.nan, 1j], [1, np.inf, -1]):
+        with pytest.raises(ValueError, match="curve has non-finite samples"):
+            winding_number(bad)
+
+
+@pytest.mark.parametrize("model", [
+    misjudged_model(), misjudged_model(actuation_delay=0.2),
+    default_model(accel=True, velocity=True),
+])
+def test_seed_closed_form_equals_the_general_locus(model):
+    cands = oscillation_candidates(model, JUMP_OMEGA, 30.0)
+    theta = np.linspace(0, np.pi, 57)
+    for cand in cands:
+        sat_a, sat_v = model.accel_saturation, model.velocity_saturation
+        accel_inc = sat_a.incremental_describing_function(cand.accel_amplitude, theta)
+        velocity_inc = sat_v.incremental_describing_function(
+            cand.velocity_amplitude, theta + np.angle(accel_inc))
+        gain = accel_inc * velocity_inc * np.exp(-1j * cand.omega
+                                                 * model.actuation_delay)
+        np.testing.assert_allclose(incremental_locus(model, cand, theta),
+                                   open_loop(model, cand.omega, gain),
+                                   rtol=1e-10, atol=1e-12)
+
+
+def test_huge_amplitudes_store_finite_verdicts():
+    jerk = CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2),
+                             velocity_limits=(-6, 4), actuator_lag=0.5,
+                             jerk_limits=(-3, 3))
+    for model in (default_model(accel=True), misjudged_model(), jerk,
+                  CarFollowingModel(1, 2, 1, accel_limits=(-5, 5),
+                                    velocity_limits=(-10, 10), actuator_lag=0.3)):
+        for cand in oscillation_candidates(model, 1.0, 1e9):
+            assert cand.winding_number in (0, 1, -1)
+            assert isinstance(cand.stable, bool)
+
+
+def test_non_chain_loops_have_no_theta_locus_and_no_limit_cycle_search():
+    jerk = CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2),
+                             velocity_limits=(-6, 4), actuator_lag=0.5,
+                             jerk_limits=(-3, 3))
+    (cand, *_) = oscillation_candidates(jerk, 1.0, 5.0)
+    with pytest.raises(ValueError, match="det_R"):
+        incremental_locus(jerk, cand)
+    with pytest.raises(NotImplementedError, match="chain loop"):
+        limit_cycles(jerk)
+
+
+def test_determinant_verdict_of_one_saturation_is_the_circle_test():
+    """det_R(I - K) = |1 - G alpha|^2 - |G beta|^2 for m = 1."""
+    from avsat.stability import incremental_matrix
+
+    model = default_model(accel=True)
+    (cand,) = oscillation_candidates(model, 2 * np.pi * 0.15, 60.0)
+    view = model.view
+    G = view.frequency_matrices([cand.omega]).yu[0, 0, 0]
+    b, n = cand.input_amplitudes[0], cand.gains[0]
+    beta = 0.5 * b * model.accel_saturation.describing_function_derivative(b)
+    matrix = incremental_matrix(view, np.array([cand.omega]), np.array([[b]]),
+                                np.array(cand.input_phases)[None, :],
+                                np.array([[n]]))[0]
+    np.testing.assert_allclose(np.linalg.det(matrix),
+                               abs(1 - G * (n + beta))**2 - abs(G * beta)**2,
+                               rtol=1e-12, atol=0)
+    sigma = np.linalg.svd(matrix, compute_uv=False)[-1]
+    theta = np.linspace(0, np.pi, 20001)
+    np.testing.assert_allclose(
+        sigma, np.min(np.abs(1 - G * (n + beta + beta * np.exp(-2j * theta)))),
+        rtol=1e-6, atol=0)
+
+
+def test_limit_cycles_of_a_lag_loop_close_its_balance():
+    model = default_model(accel=True, actuation_delay=0.6).replace(actuator_lag=0.2)
+    cycles = limit_cycles(model)
+    assert cycles
+    for cycle in cycles:
+        c, _ = loop_coefficients(model, cycle.omega)
+        assert abs(1 - cycle.describing_function * c) < 1e-12
