@@ -122,10 +122,21 @@ def linear_stability(loop):
 
     Examples
     --------
+    Without delay, the eigenvalues (here the roots of ``tau_a s^3 + s^2 -
+    k3 s + k1``):
+
+    >>> import numpy as np
     >>> from avsat import CarFollowingModel
     >>> lagged = CarFollowingModel(1, 2, 1, actuator_lag=0.5)
     >>> linear_stability(lagged).stable, round(linear_stability(lagged).abscissa, 4)
-    (True, -0.0852)
+    (True, -0.3706)
+    >>> round(float(np.roots([0.5, 1, 3, 1]).real.max()), 4)
+    -0.3706
+
+    With a delay, the argument principle:
+
+    >>> linear_stability(lagged.replace(actuation_delay=0.5)).unstable_roots
+    2
     """
     view = loop.view
     n = view.n_states

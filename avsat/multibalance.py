@@ -416,7 +416,8 @@ def _pack(problem, results, n, m, unbounded, incomplete, used):
         size = [_response_size(problem, i, e[0]) for e in entries]
         for j, k in enumerate(np.argsort(size, kind="stable")):
             g, res, idx, amp = entries[k]
-            gains[i, j], residual[i, j], index[i, j], amplitudes[i, j] = g, res, idx, amp
+            gains[i, j], residual[i, j] = g, res
+            index[i, j], amplitudes[i, j] = idx, amp
     return FixedPoints(gains, amplitudes, index, residual, unbounded, incomplete,
                        used)
 

@@ -1,4 +1,4 @@
-"""Tests of avsat.linear_stability: exact linear stability with delays, delay margins."""
+"""Tests of avsat.linear_stability: exact stability with delays, delay margins."""
 
 import math
 
@@ -95,7 +95,8 @@ def test_an_unstable_loop_is_never_string_stable():
         resp = frequency_response(model, w, 1.0, method=method)
         assert resp.loop_stable is False
         result = string_stability(resp)
-        assert not result.stable and result.reason == "the loop is unstable: no steady state"
+        assert not result.stable
+        assert result.reason == "the loop is unstable: no steady state"
         assert "no steady state" in repr(result)
     stable = frequency_response(default_model(), w, 1.0, method="linear")
     assert stable.loop_stable is True and string_stability(stable).reason == ""

@@ -96,7 +96,7 @@ def _compare_paths(model, w, r):
     fields, _ = candidate_grid(model, w, r)
     assert fields["analysis"] == "chain"
     view = model.view
-    _, valid, rows, gains, amps, _, extra = _general_candidates(view, w, r, PLAIN, {})
+    _, _, rows, gains, amps, _, extra = _general_candidates(view, w, r, PLAIN, {})
     general = _Fields(view, w[rows], r[rows], gains, amps, PLAIN)
     verdicts = determinant_verdicts(view, w[rows], general, PLAIN)
     compared = 0
