@@ -534,9 +534,8 @@ def candidate_lists(model, omega, amplitude, *, n_scan=N_SCAN,
                     general_options=None):
     """Candidates of a flat grid: ``(list of lists, unbounded flags)``.
 
-    Points whose general-path root set failed its completeness check are
-    listed in the `incomplete` attribute of the returned flags' owner
-    (`candidate_grid`); `avsat.frequency_response` reports them.
+    `candidate_grid` also returns the ``incomplete`` flags of the general
+    path's completeness check; `avsat.frequency_response` reports them.
     """
     fields, unbounded = candidate_grid(model, omega, amplitude, n_scan=n_scan,
                                        marginal_tolerance=marginal_tolerance,

@@ -142,21 +142,21 @@ class _Problem:
     def phasors(self, gains, rows):
         """Y (..., m) for gains (..., m) at points rows (broadcast leading).
 
-        Where ``I - G_yu diag n`` is singular (to rounding) Y is infinite:
-        Phi's continuous extension there is N_inf.
+        Where ``I - G_yu diag n`` is singular Y is infinite: Phi's continuous
+        extension there is N_inf (near it, Y is merely large).
         """
         G = self.G[rows]
         matrix = np.eye(self.m) - G * gains[..., None, :]
-        rhs = np.broadcast_to(self.b[rows], gains.shape)
-        det = np.linalg.det(matrix)
-        singular = ~(np.abs(det) > _SINGULAR * np.abs(matrix).max(axis=(-1, -2))
-                     ** self.m)
-        if singular.any():
-            matrix = np.where(singular[..., None, None], np.eye(self.m), matrix)
-        Y = np.linalg.solve(matrix, rhs[..., None])[..., 0]
-        if singular.any():
-            Y = np.where(singular[..., None], np.inf, Y)
-            matrix = np.eye(self.m) - G * gains[..., None, :]
+        rhs = np.broadcast_to(self.b[rows], gains.shape)[..., None]
+        try:
+            Y = np.linalg.solve(matrix, rhs)[..., 0]
+        except np.linalg.LinAlgError:
+            det = np.linalg.det(matrix)
+            singular = ~(np.abs(det) > _SINGULAR * np.abs(matrix).max(axis=(-1, -2))
+                         ** self.m)
+            safe = np.where(singular[..., None, None], np.eye(self.m), matrix)
+            Y = np.where(singular[..., None], np.inf,
+                         np.linalg.solve(safe, rhs)[..., 0])
         return Y, matrix
 
     def phi(self, amplitudes):
@@ -219,7 +219,7 @@ def _hull_contains_zero(values):
     return (widest <= np.pi) | (np.abs(values) == 0).any(axis=-1)
 
 
-def _roots_on_grid(problem, rows, lo, hi, K):
+def _roots_on_grid(problem, rows, lo, hi, K, check_singular=False):
     """Roots of every point of `rows` on the K-grid; (rows, gains), unbounded."""
     m = problem.m
     vertices, cells = _grid(lo, hi, K)                               # (V, m)
@@ -235,14 +235,23 @@ def _roots_on_grid(problem, rows, lo, hi, K):
         gains = np.broadcast_to(vertices, (p, V, m))
         Y, matrix = problem.phasors(gains, sub[:, None])
         F = gains - problem.phi(np.abs(Y))                           # (p, V, m)
-        det = np.linalg.det(matrix)                                  # (p, V)
-        singular = _hull_contains_zero(det[:, simplices]).any(axis=1)
-        unbounded[start:start + p] = singular
-        values = F[:, simplices, :]                                  # (p, S, m+1, m)
-        crossing = ((values.min(axis=2) <= 0) & (values.max(axis=2) >= 0)).all(axis=2)
-        pi, si = np.nonzero(crossing)
-        local = values[pi, si]                                       # (c, m+1, m)
-        system = np.concatenate([np.swapaxes(local, 1, 2),
+        with np.errstate(invalid="ignore"):
+            F = np.where(np.isfinite(F), F, 0.0)
+        # a component changes sign (or touches 0) on a simplex iff one vertex
+        # has it <= 0 and one >= 0: OR the vertices' bit masks
+        bits = 1 << np.arange(m)
+        low = ((F <= 0) * bits).sum(axis=2)                          # (p, V)
+        high = ((F >= 0) * bits).sum(axis=2)
+        full = (1 << m) - 1
+        low_s = np.bitwise_or.reduce(low[:, simplices], axis=2)
+        high_s = np.bitwise_or.reduce(high[:, simplices], axis=2)
+        pi, si = np.nonzero((low_s == full) & (high_s == full))
+        values = F[pi[:, None], simplices[si], :]                    # (c, m+1, m)
+        if check_singular:
+            det = np.linalg.det(matrix)                              # (p, V)
+            unbounded[start:start + p] = _hull_contains_zero(
+                det[:, simplices]).any(axis=1)
+        system = np.concatenate([np.swapaxes(values, 1, 2),
                                  np.ones((pi.size, 1, m + 1))], axis=1)
         rhs = np.zeros((pi.size, m + 1))
         rhs[:, -1] = 1.0
@@ -371,7 +380,9 @@ def fixed_points(view, omega, amplitude, *, rule=PLAIN, divisions=8,
     todo = np.flatnonzero(~zero)
     K = divisions
     while todo.size:
-        rows, starts, singular = _roots_on_grid(problem, todo, lo, hi, K)
+        last = K * 2 > max_divisions
+        rows, starts, singular = _roots_on_grid(problem, todo, lo, hi, K,
+                                                check_singular=last)
         near_singular[todo[singular]] = True
         if rows.size:
             gains, residual, index, amps = _newton(problem, rows, starts)
