@@ -30,6 +30,7 @@ phasors) follow the loop's ``view`` order; the legacy fields ``accel_*`` and
 ``'velocity'`` roles (``a_cmd`` and ``v_tilde`` for a `CarFollowingModel`).
 """
 
+import itertools
 import math
 import warnings
 from dataclasses import dataclass, field
@@ -498,6 +499,9 @@ def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
     return out, unbounded
 
 
+# In the order of the dataclass's fields (`candidates_from_fields` builds the
+# records positionally; `describing` comes between locus_distance and
+# accel_bias, `saturation_names` before the general fields).
 _FIELD_NAMES = ("accel_amplitude", "accel_phase", "velocity_amplitude",
                 "velocity_phase", "response", "stable", "marginal", "accel_regime",
                 "velocity_regime", "accel_gain", "velocity_gain", "winding_number",
@@ -510,22 +514,26 @@ def candidates_from_fields(omega, amplitude, fields):
     """Per grid point, the list of its `OscillationCandidate` objects."""
     valid = np.asarray(fields["valid"])
     rows, _ = np.nonzero(valid)
-    columns = {name: np.asarray(fields[name])[valid].tolist() for name in _FIELD_NAMES}
-    general = {name: np.asarray(fields[name])[valid].tolist()
-               for name in _GENERAL_NAMES}
+    count = rows.size
     describing = fields.get("describing", "df")
     names = fields.get("saturation_names", ())
-    omega = np.asarray(omega)[rows].tolist()
-    amplitude = np.asarray(amplitude)[rows].tolist()
-    records = [OscillationCandidate(
-        omega=omega[k], amplitude=amplitude[k], describing=describing,
-        saturation_names=names,
-        **{name: columns[name][k] for name in _FIELD_NAMES},
-        **{name: tuple(general[name][k]) for name in _GENERAL_NAMES})
-        for k in range(rows.size)]
+
+    def column(name):
+        return np.asarray(fields[name])[valid].tolist()
+
+    def constant(value):
+        return itertools.repeat(value, count)
+
+    # positional, in the dataclass's field order
+    values = zip(
+        np.asarray(omega)[rows].tolist(), np.asarray(amplitude)[rows].tolist(),
+        *(column(name) for name in _FIELD_NAMES[:13]), constant(describing),
+        *(column(name) for name in _FIELD_NAMES[13:]), constant(names),
+        *(map(tuple, column(name)) for name in _GENERAL_NAMES), strict=True)
+    records = [OscillationCandidate(*value) for value in values]
     out = [[] for _ in range(valid.shape[0])]
-    for k, row in enumerate(rows.tolist()):
-        out[row].append(records[k])
+    for record, row in zip(records, rows.tolist(), strict=True):
+        out[row].append(record)
     return out
 
 

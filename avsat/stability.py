@@ -131,23 +131,30 @@ def _chain_z(theta, *arrays):
     forcing, direct = arrays[3 * L], arrays[3 * L + 1]
     taps = arrays[3 * L + 2:]
     rotation = np.exp(-2j * np.asarray(theta, dtype=float))
-    cumulative = None
-    tapped = 0.0
+    cumulative = tapped = None
     for k in range(L):
-        gain = alpha[k] + beta[k] * rotation
-        if k < L - 1:
+        swings = np.any(beta[k])
+        gain = alpha[k] + beta[k] * rotation if swings else alpha[k]
+        if swings and k < L - 1 and np.any(beta[k + 1:]):
             # the next saturation sees the perturbation turned by angle N_inc:
-            # exp(-2j angle gain) = conj(gain)^2 / |gain|^2
+            # exp(-2j angle gain) = conj(gain)^2 / |gain|^2 (1 for a real gain)
             turn = np.conj(gain)
             rotation = rotation * (turn * turn) / (gain.real**2 + gain.imag**2)
-        cumulative = gain if cumulative is None else cumulative * links[k] * gain
+        cumulative = gain if cumulative is None else cumulative * (links[k] * gain)
         if np.any(taps[k]):
-            tapped = tapped + taps[k] * cumulative
+            term = taps[k] * cumulative
+            tapped = term if tapped is None else tapped + term
     balance = 1 - cumulative * links[0]
-    through = forcing * tapped
+    through = forcing * tapped if tapped is not None else 0.0
     if np.any(direct):
-        return balance / ((1 - direct) * balance - through)
-    return balance / (balance - through)
+        out = balance / ((1 - direct) * balance - through)
+    else:
+        out = balance / (balance - through)
+    # a locus of linear gains only is one point: give it the theta shape
+    return out if np.shape(out) == np.broadcast_shapes(np.shape(out),
+                                                        np.shape(rotation)) \
+        else np.broadcast_to(out, np.broadcast_shapes(np.shape(out),
+                                                      np.shape(rotation)))
 
 
 def _chain_z_abs(theta, *arrays):
