@@ -47,9 +47,8 @@ from .balance import (
     candidates_from_fields,
     role_table,
 )
-from .linear_stability import linear_stability
 from .parallel import map_chunks
-from .stability import MARGINAL_TOLERANCE
+from .stability import MARGINAL_TOLERANCE, _loop_is_stable
 
 __all__ = [
     "METHODS",
@@ -372,12 +371,17 @@ def response_plot(responses, *, hz=True, amplitude_index=None, axes=None,
 
 
 def _linear_phasors(model, omega):
-    """Per unit R in the linear loop: T, the saturation inputs Y, role signals."""
+    """Per unit R in the linear loop: T, the saturation inputs Y, role signals.
+
+    Computed at the distinct frequencies only (a grid repeats each one per
+    amplitude).
+    """
     view = model.view
     roles = role_table(model, view)
     signals = tuple(dict.fromkeys(["p"] + [roles[r][0] for r in ("accel", "velocity")
                                            if roles[r][0] is not None]))
-    G = view.frequency_matrices(omega, outputs=signals)
+    unique, inverse = np.unique(omega, return_inverse=True)
+    G = view.frequency_matrices(unique, outputs=signals)
     W = view.leader_vector(G.s)
     yw = np.einsum("kij,kj->ki", G.yw, W)
     y = (np.linalg.solve(np.eye(view.m) - G.yu, yw[:, :, None])[:, :, 0] if view.m
@@ -386,37 +390,37 @@ def _linear_phasors(model, omega):
     role = {}
     for name in ("accel", "velocity"):
         signal = roles[name][0]
-        role[name] = (z[:, signals.index(signal)] if signal is not None
+        role[name] = (z[inverse, signals.index(signal)] if signal is not None
                       else np.full(omega.size, np.nan))
-    return y, role
+    return y[inverse], role
 
 
-def _explicit_chunk(omega, amplitude, model, method):
-    """'linear' and 'df_approx' at the points of one chunk.
+def _explicit_points(omega, amplitude, model, method):
+    """'linear' and 'df_approx' at the points of one chunk, with the saturation flag.
 
-    Returns ``(F, B_a, B_v)`` per point: B_a and B_v the amplitudes of the
-    'accel' and 'velocity' role signals in the linear loop.
+    Returns ``(F, B_a, B_v, saturated)`` per point: B_a and B_v the
+    amplitudes of the 'accel' and 'velocity' role signals in the linear
+    loop; saturated when any bounded saturation's input exceeds its linear
+    range there.
     """
     t = model.linear_frequency_response(omega)
     y, role = _linear_phasors(model, omega)
-    if method == "df_approx" and model.view.m == 1:
+    view = model.view
+    reach = amplitude[:, None] * np.abs(y)
+    if method == "df_approx" and view.m == 1:
         # the one bounded saturation, outside the loop (theory page, "DF approximation")
-        sat = model.view.saturation_objects[0]
-        t = t * sat.describing_function(amplitude * np.abs(y[:, 0]))
+        t = t * view.saturation_objects[0].describing_function(reach[:, 0])
+    edges = np.array([sat.linear_amplitude for sat in view.saturation_objects])
+    saturated = (reach > edges).any(axis=1) if view.m else np.zeros(omega.size, bool)
     accel = amplitude * np.abs(role["accel"])
     velocity = amplitude * np.abs(role["velocity"])
-    return list(zip(t.tolist(), accel.tolist(), velocity.tolist(), strict=True))
+    return list(zip(t.tolist(), accel.tolist(), velocity.tolist(), saturated.tolist(),
+                    strict=True))
 
 
-def _linear_saturated(model, omega, amplitude):
-    """Whether any bounded saturation's input exceeds its linear range (linear loop)."""
-    view = model.view
-    if view.m == 0:
-        return np.zeros(omega.size, dtype=bool)
-    y, _ = _linear_phasors(model, omega)
-    reach = amplitude[:, None] * np.abs(y)
-    edges = np.array([sat.linear_amplitude for sat in view.saturation_objects])
-    return (reach > edges).any(axis=1)
+def _explicit_chunk(omega, amplitude, model, method):
+    """``(F, B_a, B_v)`` per point of 'linear' or 'df_approx' (`_explicit_points`)."""
+    return [point[:3] for point in _explicit_points(omega, amplitude, model, method)]
 
 
 def _idf_chunk(omega, amplitude, model, options):
@@ -483,10 +487,11 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
 
     Notes
     -----
-    **Saturation can raise |F| just past its onset.** With ``N = N_a N_v``
-    the DF at a point, the ``'idf'`` value is ``F = N D Q / (w^2 (N c - 1))``
-    and the linear response T is the same with ``N = 1`` (``D = exp(-jwd)``;
-    c and Q from `avsat.balance.loop_coefficients`), so
+    **Saturation can raise |F| just past its onset.** For the seed's loop,
+    with ``N = N_a N_v`` the DF at a point, the ``'idf'`` value is
+    ``F = N D Q / (w^2 (N c - 1))`` and the linear response T is the same
+    with ``N = 1`` (``D = exp(-jwd)``, ``Q = k1 + j w k2``; c from
+    `avsat.balance.loop_coefficients`), so
 
         ``F / T = (c - 1) / (c - 1/N)``.
 
@@ -563,11 +568,10 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
                             chunk_size=chunk_size, args=(model, options))
         fields = _assemble_idf(points, shape, biases=method == "didf")
     else:
-        points = map_chunks(_explicit_chunk, flat, executor=executor,
+        points = map_chunks(_explicit_points, flat, executor=executor,
                             chunk_size=chunk_size, args=(model, method))
-        values, accel, velocity = (np.array(x).reshape(shape) for x in zip(*points,
-                                                                          strict=True))
-        saturated = _linear_saturated(model, flat[0], flat[1]).reshape(shape)
+        values, accel, velocity, saturated = (
+            np.array(x).reshape(shape) for x in zip(*points, strict=True))
         fields = dict(response=values, candidates=None,
                       multivalued=np.zeros(shape, dtype=bool),
                       accel_amplitude=accel, velocity_amplitude=velocity,
@@ -575,7 +579,7 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
     if r.ndim == 0:
         fields = {k: (v[0] if v is not None else None) for k, v in fields.items()}
     if method in ("linear", "df_approx"):
-        fields["loop_stable"] = bool(linear_stability(model).stable)
+        fields["loop_stable"] = _loop_is_stable(model)
     label = "DF approx. (our reading)" if method == "df_approx" else None
     response = fields.pop("response")
     candidates = fields.pop("candidates")
