@@ -1,0 +1,278 @@
+"""Self-sustained oscillations of the unforced loop (first harmonic, seed Section 4.1).
+
+Without the leader the first-harmonic balance of a chain loop
+(`avsat.chainbalance`) is ``1 = N c(w)`` with c the cycle gain read from the
+loop's view and N real in ``[N_inf, 1]``: c must be real and ``>= 1``. For
+the seed's loop ``c = exp(-jwd)(k1/w^2 - j k3/w)``; without delay
+``Im c = -k3/w > 0`` never vanishes (the seed's Proposition 1).
+`limit_cycles` finds the frequencies where ``Im c = 0`` and ``Re c >= 1``,
+the amplitudes that close the balance, and their stability by Loeb's
+criterion.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
+
+from .didf import PLAIN
+
+__all__ = ["LimitCycle", "limit_cycles"]
+
+
+@dataclass(frozen=True)
+class LimitCycle:
+    """A self-sustained oscillation of the unforced loop (first harmonic).
+
+    Attributes
+    ----------
+    omega : float
+        Frequency [rad/s].
+    accel_amplitude : float
+        The chain's root amplitude: B_a, amplitude of ``a_cmd`` [m/s^2], for
+        the seed's loop.
+    velocity_amplitude : float
+        The next chain member's input amplitude, ``B_v = B_a N_a / w`` [m/s]
+        for the seed's loop (NaN for a chain of one saturation).
+    position_amplitude : float
+        Amplitude of the follower's position p, ``B_a N / w^2`` [m] for the
+        seed's loop.
+    describing_function : float
+        N = prod N_k round the chain at the cycle; equals ``1 / c(w)``.
+    stable : bool
+        Loeb's criterion: a slightly larger amplitude moves the quasi-linear
+        root into the left half-plane (``d sigma / dB < 0``).
+    growth_rate : float
+        ``d sigma / dB`` [1/s per unit of the root amplitude].
+
+    Examples
+    --------
+    Found by `limit_cycles`; with 1.2 s of actuation delay the default
+    truck oscillates on its own, and the cycle closes the balance
+    ``N c(w) = 1``:
+
+    >>> from avsat.scenarios import default_model
+    >>> model = default_model(accel=True, actuation_delay=1.2)
+    >>> (cycle,) = limit_cycles(model)
+    >>> cycle.stable, round(cycle.omega, 4), round(cycle.accel_amplitude, 3)
+    (True, 1.0537, 18.784)
+    >>> w, d = cycle.omega, model.actuation_delay
+    >>> c = np.exp(-1j * w * d) * (model.k1 / w**2 - 1j * model.k3 / w)
+    >>> bool(abs(cycle.describing_function * c - 1) < 1e-9)
+    True
+    >>> N = model.accel_saturation.describing_function(cycle.accel_amplitude)
+    >>> bool(np.isclose(N, cycle.describing_function, rtol=1e-12, atol=0))
+    True
+    """
+
+    omega: float
+    accel_amplitude: float
+    velocity_amplitude: float
+    position_amplitude: float
+    describing_function: float
+    stable: bool
+    growth_rate: float
+
+
+def _chain_at(view, omega):
+    from .chainbalance import ChainLoop
+
+    return ChainLoop(view, np.atleast_1d(np.asarray(omega, dtype=float)))
+
+
+def _cycle_gain_derivative(view, s):
+    """dc/ds at s, by Cauchy's integral on a circle clear of the open-loop poles.
+
+    The cycle gain is analytic off the eigenvalues of A (and the roots of
+    the delay loops' determinant, which the radius also keeps clear of when
+    they are not closer than the poles); 32 trapezoid points on a circle of
+    a quarter of the distance to the nearest pole give the derivative to
+    rounding, ``(1/4)^32`` in theory.
+    """
+    poles = np.linalg.eigvals(view.A) if view.n_states else np.empty(0)
+    distance = np.min(np.abs(s - poles)) if poles.size else abs(s)
+    radius = 0.25 * distance
+    n = 32
+    turn = np.exp(2j * np.pi * np.arange(n) / n)
+    points = s + radius * turn
+    order = view.chain()
+    G = view.frequency_matrices(s=points)
+    c = G.yu[:, order[0], order[-1]]
+    for k in range(1, len(order)):
+        c = c * G.yu[:, order[k], order[k - 1]]
+    return np.mean(c / turn) / radius
+
+
+def limit_cycles(model, *, omega_max=None):
+    """Self-sustained oscillations of the loop without a leader (p_lead = 0).
+
+    First-harmonic balance over frequency and amplitude (seed Section 4.1)
+    on a chain loop (`avsat.chainbalance`): ``1 = N c(w)`` with c the cycle
+    gain from the loop's view and N real in ``[N_inf, 1]``. So c must be
+    real and ``>= 1``: the frequencies solve ``Im c(w) = 0`` with ``Re c >=
+    1``, and then ``N = 1 / c`` gives the amplitude. All frequencies lie
+    below ``w_max``, the largest frequency with ``|c(w_max)| = 1`` (for the
+    seed's loop ``w_max^2 = (k3^2 + sqrt(k3^4 + 4 k1^2)) / 2``).
+
+    Without delay the seed's ``Im c = -k3 / w > 0``: no limit cycle
+    (Proposition 1). An empty list does not prove the loop stable: beyond
+    `delay_margin` the linear loop is unstable, and for ``d >= -k3 / k1``
+    the seed's quasi-linear characteristic equation has negative damping
+    for every N (expand it for small s: ``s^2 + N (k1 - (k3 + k1 d) s) =
+    0``), so the first-harmonic balance has no solution and oscillations
+    grow without bound; as d approaches ``-k3 / k1`` from below the cycle's
+    frequency goes to 0 and its amplitude to infinity.
+
+    The incremental-DF locus of a limit cycle always passes through -1 (at
+    ``theta = pi/2`` the perturbation is a time shift of the cycle, which
+    neither grows nor decays), so its winding number cannot judge it;
+    stability is judged by Loeb's criterion on the quasi-linear
+    characteristic equation ``1 - N(B) c(s) = 0``: ``ds/dB = -N' c / (N
+    c'(s))`` and the cycle is stable when its real part is negative.
+
+    Parameters
+    ----------
+    model : SaturatedLoop
+        A chain loop.
+    omega_max : float, optional
+        Upper end of the frequency search [rad/s]; default `w_max`.
+
+    Returns
+    -------
+    list of LimitCycle
+        Sorted by frequency. A frequency where ``c = 1`` exactly (the linear
+        loop itself is marginally stable there, and any amplitude within the
+        linear range balances) is reported with ``accel_amplitude = nan``.
+
+    Raises
+    ------
+    ValueError
+        For a bad `omega_max`.
+    NotImplementedError
+        For a loop whose saturations do not form a chain (the unforced
+        m-dimensional balance ``det(I - G_yu diag N) = 0`` is not solved
+        yet).
+
+    Examples
+    --------
+    >>> from avsat.scenarios import default_model
+    >>> limit_cycles(default_model(accel=True))
+    []
+    >>> (cycle,) = limit_cycles(default_model(accel=True, actuation_delay=1.2))
+    >>> round(cycle.omega, 4), cycle.stable
+    (1.0537, True)
+    """
+    from .chainbalance import chain_view
+
+    view = chain_view(model)
+    if view is None:
+        raise NotImplementedError(
+            f"limit_cycles needs a chain loop; the saturations of {model.name!r} "
+            "do not form one driven cycle, and the unforced m-dimensional balance "
+            "det(I - G_yu diag N(B)) = 0 is not implemented")
+    if omega_max is not None:
+        w_top = float(omega_max)
+        if not (math.isfinite(w_top) and w_top > 0):
+            raise ValueError(f"omega_max must be finite and > 0 [rad/s], got "
+                             f"{omega_max!r}")
+    else:
+        w_top = _unit_gain_frequency(view)
+        if w_top is None:
+            return []
+    delay = float(np.sum(view.delays)) if view.q else 0.0
+    n = int(max(2000, 64 * w_top * delay / math.pi))
+    grid = np.linspace(w_top / n, w_top, n)
+    values = _chain_at(view, grid).c.imag
+
+    def imag_c(w):
+        return float(_chain_at(view, w).c.imag[0])
+
+    cycles = []
+    for i in np.flatnonzero(values[:-1] * values[1:] < 0):
+        w = brentq(imag_c, grid[i], grid[i + 1], xtol=1e-15,
+                   rtol=4 * np.finfo(float).eps)
+        c = complex(_chain_at(view, w).c[0])
+        if c.real < 1:
+            continue
+        cycle = _limit_cycle_at(view, w, 1 / c.real, c)
+        if cycle is not None:
+            cycles.append(cycle)
+    return cycles
+
+
+def _unit_gain_frequency(view):
+    """The largest frequency where ``|c| = 1`` (None if ``|c| < 1`` throughout)."""
+    grid = np.geomspace(1e-4, 1e4, 801)
+    excess = np.abs(_chain_at(view, grid).c) - 1
+    above = np.flatnonzero(excess >= 0)
+    if above.size == 0:
+        return None
+    last = above[-1]
+    if last == grid.size - 1:
+        raise ValueError("the cycle gain stays >= 1 up to 1e4 rad/s: give "
+                         "omega_max")
+    return brentq(lambda w: abs(complex(_chain_at(view, w).c[0])) - 1,
+                  grid[last], grid[last + 1], xtol=1e-15,
+                  rtol=4 * np.finfo(float).eps)
+
+
+def _limit_cycle_at(view, omega, target, c):
+    """The amplitude with N(B_r) = target at `omega`, and its stability."""
+    from .chainbalance import chain_amplitudes
+
+    chain = _chain_at(view, omega)
+    sats = chain.saturations
+    scale = [float(s) for s in chain.scale[0]]
+
+    def gain(b):
+        return float(np.prod(chain_amplitudes(sats, PLAIN, b, scale)[1]))
+
+    # N = 1 up to the first limit, then decreases to its large-amplitude limit
+    start, factor = math.inf, 1.0
+    for k, sat in enumerate(sats):
+        if k:
+            factor = factor * scale[k]
+        start = min(start, sat.linear_amplitude / factor)
+    if target >= 1.0:
+        return LimitCycle(omega, math.nan, math.nan, math.nan, 1.0, False, math.nan)
+    if not math.isfinite(start):
+        return None
+    hi = 2 * start
+    while gain(hi) > target:
+        hi *= 2
+        if hi > 1e12 * start:
+            return None  # target below the large-amplitude limit of N
+    b = brentq(lambda x: gain(x) - target, start, hi, xtol=1e-14 * start,
+               rtol=4 * np.finfo(float).eps)
+    amplitudes, gains = chain_amplitudes(sats, PLAIN, b, scale)
+    # dN/dB_r along the chain
+    slope, total = 1.0, 0.0
+    for k, sat in enumerate(sats):
+        if k:
+            slope = slope * scale[k] * (gains[k - 1] + amplitudes[k - 1]
+                                        * sat_derivative(sats[k - 1],
+                                                         amplitudes[k - 1]))
+        others = np.prod([g for j, g in enumerate(gains) if j != k])
+        total += sat_derivative(sat, amplitudes[k]) * slope * others
+    # Loeb on 1 - N(B) c(s) = 0: ds/dB = -N' c / (N c'(s))
+    derivative = _cycle_gain_derivative(view, 1j * omega)
+    rate = float(np.real(-total * c / (target * derivative)))
+    # the position's first harmonic on the cycle (root input of amplitude b)
+    p = chain.G.outputs.index("p")
+    cumulative, tapped = None, 0.0
+    for k, i in enumerate(chain.order):
+        link = chain.links[0, k]
+        cumulative = gains[0] if k == 0 else cumulative * link * gains[k]
+        tapped = tapped + chain.G.zu[0, p, i] * cumulative
+    return LimitCycle(omega=float(omega), accel_amplitude=float(b),
+                      velocity_amplitude=(float(amplitudes[1]) if len(sats) > 1
+                                          else math.nan),
+                      position_amplitude=float(abs(tapped) * b),
+                      describing_function=float(target), stable=rate < 0,
+                      growth_rate=rate)
+
+
+def sat_derivative(sat, amplitude):
+    """dN/dB of the seed's describing function (a float)."""
+    return float(sat.describing_function_derivative(amplitude))
