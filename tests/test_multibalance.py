@@ -197,3 +197,15 @@ def test_fixed_points_rule_and_zero_amplitude():
                          rule=BIAS_AWARE)
     np.testing.assert_array_equal(found.gains[0, 0], [1.0, 1.0, 1.0])
     assert found.index[0, 0] == 1
+
+
+def test_general_path_with_a_process_pool_is_the_serial_result():
+    from concurrent.futures import ProcessPoolExecutor
+
+    loop = jerk_loop()
+    w = 2 * np.pi * np.linspace(0.05, 0.5, 7)
+    serial = frequency_response(loop, w, [2.0, 20.0])
+    with ProcessPoolExecutor(2) as pool:
+        pooled = frequency_response(loop, w, [2.0, 20.0], executor=pool, chunk_size=5)
+    np.testing.assert_array_equal(pooled.complex, serial.complex)
+    assert pooled.candidates == serial.candidates
