@@ -99,7 +99,13 @@ import math
 import numpy as np
 from scipy.optimize import brentq
 
-from .nonlinear import Saturation, _half_gain, _mean_excess
+from .nonlinear import (
+    Saturation,
+    _arcsin_difference,
+    _clipped_mean,
+    _clipped_ratios,
+    _kernel_difference,
+)
 
 __all__ = ["BIAS_AWARE", "DESCRIBING", "PLAIN", "describing_rule", "zero_mean_bias"]
 
@@ -109,17 +115,15 @@ DESCRIBING = ("df", "bias_aware")
 # The zero-mean bias: table points per decade of amplitude, and decades
 # above the linear amplitude covered by the table (beyond it b/A is held at
 # its last value as the first guess), Newton polishing steps, and the
-# tolerance on the output mean (relative to A + |b|) below which a polished
-# bias is accepted; the rest go to the bracketing solver.
+# tolerance on the output mean below which a polished bias is accepted,
+# relative to the size of the finite limits plus |b| times the mean's slope
+# in b (what one ulp of b moves the mean by); the rest go to the bracketing
+# solver. The mean (`avsat.nonlinear._clipped_mean`) is exact to rounding at
+# any amplitude, so the tolerance need not grow with A.
 _TABLE_PER_DECADE = 400
 _TABLE_DECADES = 12
 _NEWTON_STEPS = 3
 _MEAN_TOLERANCE = 1e-13
-
-
-def _clipped_mean(lower, upper, bias, A):
-    """Mean of clip(bias + A sin t, lower, upper) over a period (A > 0)."""
-    return bias - _mean_excess(upper - bias, A) + _mean_excess(bias - lower, A)
 
 
 def _ratios(lower, upper, bias, A):
@@ -131,9 +135,13 @@ def _ratios(lower, upper, bias, A):
 
 
 def _linear_fraction(lower, upper, bias, A):
-    """Fraction of the period inside the limits: d(mean)/d(bias) (A > 0)."""
-    upper_ratio, lower_ratio = _ratios(lower, upper, bias, A)
-    return (np.arcsin(upper_ratio) + np.arcsin(lower_ratio)) / np.pi
+    """Fraction of the period inside the limits: d(mean)/d(bias) (A > 0).
+
+    ``(asin x_u + asin x_l) / pi``, taken as a difference of arcsines that
+    does not cancel when the bias is large (`avsat.nonlinear`).
+    """
+    return _arcsin_difference(lower, upper, *_clipped_ratios(lower, upper, bias, A),
+                              A) / np.pi
 
 
 @functools.lru_cache(maxsize=64)
@@ -196,7 +204,9 @@ def zero_mean_bias(sat, A):
         with np.errstate(divide="ignore", invalid="ignore"):
             b = np.where(slope > 0, b - mean / slope, b)
     mean = _clipped_mean(lower, upper, b, amp)
-    bad = ~(np.abs(mean) <= _MEAN_TOLERANCE * (amp + np.abs(b)))
+    scale = sum(abs(x) for x in (lower, upper) if math.isfinite(x))
+    slope = _linear_fraction(lower, upper, b, amp)
+    bad = ~(np.abs(mean) <= _MEAN_TOLERANCE * (scale + slope * np.abs(b)))
     if bad.any():
         b[bad] = sat.zero_mean_bias(amp[bad])
     bias[todo] = b
@@ -205,8 +215,9 @@ def zero_mean_bias(sat, A):
 
 def _gain_at(sat, bias, A):
     """First-harmonic gain of the dual-input DF at (bias, A), A > 0."""
-    upper_ratio, lower_ratio = _ratios(sat.lower, sat.upper, bias, A)
-    return (_half_gain(upper_ratio) + _half_gain(lower_ratio)) / 2
+    lower, upper = sat.lower, sat.upper
+    return _kernel_difference(lower, upper, *_clipped_ratios(lower, upper, bias, A),
+                              A) / 2
 
 
 class _PlainRule:

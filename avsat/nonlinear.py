@@ -70,19 +70,122 @@ def _half_gain(x):
     return (2 / np.pi) * (np.arcsin(inside) + inside * np.sqrt(1 - inside**2))
 
 
-def _mean_excess(gap, A):
-    """Mean over one period of max(A sin(t) - gap, 0), for A >= 0.
+def _clipped_ratios(lower, upper, bias, A):
+    """``x = (upper - bias)/A`` and ``y = (lower - bias)/A``, clipped to [-1, 1].
 
-    Zero for gap >= A, -gap for gap <= -A, and in between
-    (sqrt(A^2 - gap^2) - gap (pi/2 - asin(gap/A))) / pi. gap may be +inf.
+    The limits seen by ``bias + A sin t`` (A > 0; a limit may be infinite).
     """
-    gap, A = np.broadcast_arrays(np.asarray(gap, float), np.asarray(A, float))
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        ratio = np.clip(np.where(A > 0, gap / np.where(A > 0, A, 1.0), np.sign(gap)),
-                        -1.0, 1.0)
-    partial = A * (np.sqrt(1 - ratio**2)
-                   - ratio * (np.pi / 2 - np.arcsin(ratio))) / np.pi
-    return np.where(gap >= A, 0.0, np.where(gap <= -A, -gap, partial))
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return (np.clip((upper - bias) / A, -1.0, 1.0),
+                np.clip((lower - bias) / A, -1.0, 1.0))
+
+
+def _cosines_and_span(lower, upper, x, y, A):
+    """``cx = sqrt(1 - x^2)``, ``cy = sqrt(1 - y^2)`` and ``span = A (x - y)``.
+
+    The span is taken as ``upper - lower`` where neither ratio is clipped:
+    that difference is exact, where ``x - y`` loses every digit once
+    ``|bias|`` or A dwarfs the limits (a bias of 1e16 next to limits of
+    order 1).
+    """
+    cx, cy = np.sqrt((1 - x) * (1 + x)), np.sqrt((1 - y) * (1 + y))
+    with np.errstate(over="ignore", invalid="ignore"):
+        span = np.where(cx * cy > 0, upper - lower, A * (x - y))
+    return cx, cy, span
+
+
+def _same_side_arcsin_difference(x, y, cx, cy, d):
+    """``asin(x) - asin(y)`` for ``x >= y`` of one sign, ``d = x - y``.
+
+    ``atan2(sin, cos)`` of the difference, the sine ``x cy - y cx`` written
+    ``d (x + y) / (x cy + y cx)`` so that it does not cancel (both terms of
+    that denominator share the sign of x and y).
+    """
+    denominator = x * cy + y * cx
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        sine = np.where(denominator != 0,
+                        d * (x + y) / np.where(denominator != 0, denominator, 1.0),
+                        0.0)
+    return np.arctan2(sine, cx * cy + x * y)
+
+
+def _arcsin_difference(lower, upper, x, y, A):
+    """``asin(x) - asin(y)`` for the ratios of `_clipped_ratios`.
+
+    Where x and y lie on either side of 0 (the bias between the limits) the
+    plain difference does not cancel; where they share a sign it would, and
+    `_same_side_arcsin_difference` takes over.
+    """
+    plain = np.arcsin(x) - np.arcsin(y)
+    same = x * y > 0
+    if not np.any(same):
+        return plain
+    cx, cy, span = _cosines_and_span(lower, upper, x, y, A)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        d = span / A
+    return np.where(same, _same_side_arcsin_difference(x, y, cx, cy, d), plain)
+
+
+def _kernel_difference(lower, upper, x, y, A):
+    """``f(x) - f(y)`` of the DF kernel f, for the ratios of `_clipped_ratios`.
+
+    ``f(s) = (2/pi) (asin s + s sqrt(1 - s^2))`` is odd and increasing, so
+    where x and y lie on either side of 0 the two values add without
+    cancellation (and the result is bit for bit `describing_function` at
+    zero bias). Where they share a sign (a bias beyond a limit), both
+    differences are taken in cancellation-free forms:
+    `_same_side_arcsin_difference`, and for ``g(s) = s sqrt(1 - s^2)``,
+    ``g(x) - g(y) = x (cx - cy) + d cy = d (cy - x (x + y) / (cx + cy))``
+    (whose bracket cancels only where g' = 0, where the arcsine term
+    dominates).
+    """
+    plain = _half_gain(x) - _half_gain(y)
+    same = x * y > 0
+    if not np.any(same):
+        return plain
+    cx, cy, span = _cosines_and_span(lower, upper, x, y, A)
+    total = cx + cy
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        d = span / A
+        # Where cx = cy = 0 (x, y = +-1) both g vanish and so does the term.
+        product = d * (cy - x * (x + y) / (total + (total == 0)))
+    stable = (2 / np.pi) * (_same_side_arcsin_difference(x, y, cx, cy, d) + product)
+    return np.where(same, stable, plain)
+
+
+def _clipped_mean(lower, upper, bias, A):
+    """Mean of ``clip(bias + A sin t, lower, upper)`` over a period, A > 0.
+
+    With x, y the limits' ratios (`_clipped_ratios`) the input sits above
+    ``upper`` for a fraction ``(pi/2 - asin x)/pi`` of the period, below
+    ``lower`` for ``(pi/2 + asin y)/pi``, and in between for
+    ``(asin x - asin y)/pi``, where its mean contribution is ``bias`` times
+    that fraction plus ``A (sqrt(1 - y^2) - sqrt(1 - x^2))/pi``. Every term is
+    bounded by the limits or by ``|bias|`` times its own fraction, so no two
+    large terms cancel: the mean is exact to rounding for any bias and
+    amplitude (the form ``bias - E(upper - bias) + E(bias - lower)``, E the
+    mean excess over a limit, loses everything at a bias of 1e17 or an
+    amplitude of 1e20). `lower` and `upper` are scalars, possibly infinite.
+    """
+    x, y = _clipped_ratios(lower, upper, bias, A)
+    cx, cy, span = _cosines_and_span(lower, upper, x, y, A)
+    ax, ay = np.arcsin(x), np.arcsin(y)
+    # An infinite limit is never reached (its time fraction is 0 exactly).
+    mean = 0.0 if math.isinf(upper) else upper * (np.pi / 2 - ax)
+    if not math.isinf(lower):
+        mean = mean + lower * (np.pi / 2 + ay)
+    inside = ax - ay
+    same = x * y > 0
+    if np.any(same):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            d = span / A
+        inside = np.where(same, _same_side_arcsin_difference(x, y, cx, cy, d), inside)
+    # A (cy - cx) = span (x + y) / (cx + cy); where both ratios are clipped
+    # the numerator is exactly 0 (x = y, or x + y = 0).
+    total = cx + cy
+    with np.errstate(over="ignore", invalid="ignore"):
+        swing = span * (x + y) / (total + (total == 0))
+        return (mean + bias * inside + swing) / np.pi
 
 
 def _half_slope(x):
@@ -106,9 +209,39 @@ def _check_bound(name, value, sign):
     return value
 
 
+def _shown(value):
+    """A short description of an argument for an error message."""
+    if np.ndim(value) == 0 or isinstance(value, (str, bytes)):
+        text = repr(value)
+        return text if len(text) <= 60 else text[:57] + "..."
+    return f"an array of shape {np.shape(value)}"
+
+
+def _real_array(name, value):
+    """`value` as a float array; a ValueError naming `name` if it is not real."""
+    message = (f"{name} must be real (a number or an array of numbers), "
+               f"got {_shown(value)}")
+    if isinstance(value, (str, bytes)):
+        raise ValueError(message)
+    try:
+        if np.iscomplexobj(value):
+            raise ValueError(message)
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(message) from None
+
+
+def _finite_array(name, value):
+    """`_real_array` that also refuses NaN and infinities."""
+    arr = _real_array(name, value)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be finite, got {_shown(value)}")
+    return arr
+
+
 def _amplitude(A):
     """Validate an amplitude argument; return (array, was_scalar)."""
-    arr = np.asarray(A, dtype=float)
+    arr = _real_array("A", A)
     if np.any(np.isnan(arr)):
         raise ValueError("cannot evaluate describing function for A = NaN")
     if np.any(arr < 0):
@@ -377,20 +510,20 @@ class Saturation(DescribingFunctionNonlinearity):
         True
         """
         arr, scalar = _amplitude(A)
-        bias = np.asarray(bias, dtype=float)
-        if not np.all(np.isfinite(bias)):
-            raise ValueError("bias must be finite")
+        bias = _finite_array("bias", bias)
         bias, arr = np.broadcast_arrays(bias, arr)
         upper_gap, lower_gap = self._upper - bias, bias - self._lower
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            positive = np.where(arr > 0, arr, 1.0)
-            gain = (_half_gain(upper_gap / positive)
-                    + _half_gain(lower_gap / positive)) / 2
+        # Nonzero finite amplitudes through the cancellation-free forms;
+        # A = 0 and A = inf get their limits below.
+        positive = np.where((arr > 0) & np.isfinite(arr), arr, 1.0)
+        gain = _kernel_difference(
+            self._lower, self._upper,
+            *_clipped_ratios(self._lower, self._upper, bias, positive), positive) / 2
         slope = np.where((upper_gap > 0) & (lower_gap > 0), 1.0,
                          np.where((upper_gap == 0) | (lower_gap == 0), 0.5, 0.0))
         gain = np.where(arr > 0, gain, slope)
-        with np.errstate(invalid="ignore"):
-            dc = bias - _mean_excess(upper_gap, arr) + _mean_excess(lower_gap, arr)
+        dc = np.where(arr > 0, _clipped_mean(self._lower, self._upper, bias, positive),
+                      np.minimum(np.maximum(bias, self._lower), self._upper))
         infinite = np.isinf(arr)
         if infinite.any():
             # The limits as A -> inf, whatever the bias: the gain of
@@ -418,16 +551,25 @@ class Saturation(DescribingFunctionNonlinearity):
         zero, so the input of each saturation settles at this bias. The DC
         output is continuous and non-decreasing in b, from ``lower`` to
         ``upper``, so the bias exists; it is 0 for symmetric limits and in the
-        linear regime, and is found by a bracketing root finder elsewhere.
+        linear regime, and is found by a bracketing root finder elsewhere,
+        on the DC output in a form that stays exact for any bias and
+        amplitude (so it does not drift at ``A = 1e16``).
 
         Parameters
         ----------
         A : float or array_like
-            Amplitude of the sinusoid, ``A >= 0``.
+            Amplitude of the sinusoid, ``A >= 0``; ``inf`` gives the limit
+            ``A -> inf``: 0 for symmetric limits (or none), else ``+inf``
+            or ``-inf`` (b grows like A, towards the limit that clips less).
 
         Returns
         -------
         float or ndarray
+
+        Raises
+        ------
+        ValueError
+            If any A is negative, NaN or not a real number.
 
         Examples
         --------
@@ -444,15 +586,25 @@ class Saturation(DescribingFunctionNonlinearity):
         # Zero bias is the answer whenever its DC output vanishes exactly
         # (symmetric limits, or no limit reached); solve only the rest.
         todo = dc_at_zero != 0
+        infinite = todo & np.isinf(arr)
+        if np.any(infinite):
+            # The limit A -> inf: b / A tends to a nonzero constant, so b is
+            # infinite, on the side of the limit that clips less.
+            bias[infinite] = np.where(dc_at_zero[infinite] < 0, np.inf, -np.inf)
+            todo &= ~infinite
         if np.any(todo):
             amp, below = arr[todo], dc_at_zero[todo] < 0
             # dc < 0 at b = 0 means the lower limit clips more: the bias is
             # positive, and b = upper + A puts the whole input at the upper limit.
             low = np.where(below, 0.0, self._lower - amp)
             high = np.where(below, self._upper + amp, 0.0)
-            result = elementwise.find_root(
-                lambda b, a: self.dual_input_describing_function(b, a).dc_output,
-                (low, high), args=(amp,))
+            # scipy's Chandrupatla step takes sqrt of a negative number in
+            # its interpolation test for nearly symmetric limits, and
+            # discards the NaN (it falls back to bisection).
+            with np.errstate(invalid="ignore"):
+                result = elementwise.find_root(
+                    lambda b, a: self.dual_input_describing_function(b, a).dc_output,
+                    (low, high), args=(amp,))
             bias[todo] = result.x
         return _out(bias + 0.0, scalar)
 
@@ -463,16 +615,36 @@ class Saturation(DescribingFunctionNonlinearity):
         asks for: the input ``b + A sin(wt)`` with b from `zero_mean_bias`.
         Equal to `describing_function` for symmetric limits.
 
+        Parameters
+        ----------
+        A : float or array_like
+            Amplitude of the sinusoid, ``A >= 0``; ``inf`` gives the limit
+            ``A -> inf``: ``describing_function(inf)`` with bias 0 for
+            symmetric limits, else gain 0 with an infinite bias (the
+            output's fundamental stays bounded while A grows).
+
         Returns
         -------
         BiasAwareDF
-            ``(gain, bias)``.
+            ``(gain, bias)``, floats for a scalar A.
+
+        Raises
+        ------
+        ValueError
+            If any A is negative, NaN or not a real number.
 
         Examples
         --------
+        >>> from avsat import Saturation
         >>> gain, bias = Saturation(-4, 1).bias_aware_describing_function(3.0)
         >>> round(gain, 4), round(bias, 4)
         (0.5189, 0.9107)
         """
-        bias = self.zero_mean_bias(A)
-        return BiasAwareDF(self.dual_input_describing_function(bias, A).gain, bias)
+        arr, scalar = _amplitude(A)
+        bias = np.asarray(self.zero_mean_bias(arr), dtype=float)
+        finite = np.isfinite(bias)
+        gain = np.zeros_like(arr)
+        if finite.any():
+            gain[finite] = self.dual_input_describing_function(bias[finite],
+                                                               arr[finite]).gain
+        return BiasAwareDF(_out(gain, scalar), _out(bias + 0.0, scalar))
