@@ -182,6 +182,9 @@ def zero_mean_bias(sat, A):
 
     Examples
     --------
+    >>> import numpy as np
+    >>> from avsat import Saturation
+    >>> from avsat.didf import zero_mean_bias
     >>> sat = Saturation(-4, 1)
     >>> b = zero_mean_bias(sat, np.array([0.5, 3.0]))
     >>> bool(abs(b[1] - sat.zero_mean_bias(3.0)) < 1e-12), float(b[0])
@@ -391,6 +394,7 @@ def describing_rule(describing):
 
     Examples
     --------
+    >>> from avsat.didf import describing_rule
     >>> describing_rule('bias_aware').name
     'bias_aware'
     """

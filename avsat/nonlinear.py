@@ -278,6 +278,8 @@ class Saturation(DescribingFunctionNonlinearity):
 
     Examples
     --------
+    >>> import numpy as np
+    >>> from avsat import Saturation
     >>> sat = Saturation(-2.0, 1.0)
     >>> sat(np.array([-3.0, 0.5, 3.0]))
     array([-2. ,  0.5,  1. ])
@@ -290,6 +292,14 @@ class Saturation(DescribingFunctionNonlinearity):
     """
 
     def __init__(self, lower, upper):
+        """Saturation with limits ``lower < 0 < upper`` (see the class docstring).
+
+        Raises
+        ------
+        ValueError
+            Naming `lower` or `upper` if it is NaN, not a real number, or on
+            the wrong side of 0.
+        """
         super().__init__()
         self._lower = _check_bound("lower", lower, -1)
         self._upper = _check_bound("upper", upper, +1)
@@ -320,6 +330,7 @@ class Saturation(DescribingFunctionNonlinearity):
         return self._lower == -self._upper
 
     def __repr__(self):
+        """``Saturation(lower=..., upper=...)``, which evaluates to an equal object."""
         return f"Saturation(lower={self._lower!r}, upper={self._upper!r})"
 
     def __eq__(self, other):
@@ -376,6 +387,8 @@ class Saturation(DescribingFunctionNonlinearity):
 
         Examples
         --------
+        >>> import numpy as np
+        >>> from avsat import Saturation
         >>> Saturation(-1, 1).describing_function([0.5, 2.0])
         array([1.        , 0.60899778])
         >>> [Saturation(lo, up).describing_function(np.inf)
@@ -393,6 +406,7 @@ class Saturation(DescribingFunctionNonlinearity):
 
         Examples
         --------
+        >>> from avsat import Saturation
         >>> round(Saturation(-1, 1).describing_function_derivative(2.0), 6)
         -0.275664
         """
@@ -433,6 +447,8 @@ class Saturation(DescribingFunctionNonlinearity):
 
         Examples
         --------
+        >>> import numpy as np
+        >>> from avsat import Saturation
         >>> sat = Saturation(-1, 1)
         >>> sat.incremental_describing_function(0.5, 1.0)
         (1+0j)
@@ -464,6 +480,7 @@ class Saturation(DescribingFunctionNonlinearity):
 
         Examples
         --------
+        >>> from avsat import Saturation
         >>> sat = Saturation(-2, 1)
         >>> [sat.regime(a) for a in (0.5, 1.5, 3.0)]
         ['linear', 'upper', 'both']
@@ -502,6 +519,7 @@ class Saturation(DescribingFunctionNonlinearity):
 
         Examples
         --------
+        >>> from avsat import Saturation
         >>> sat = Saturation(-4, 1)
         >>> dc, gain = sat.dual_input_describing_function(0.0, 2.0)
         >>> round(dc, 4), round(gain, 4)
@@ -573,6 +591,7 @@ class Saturation(DescribingFunctionNonlinearity):
 
         Examples
         --------
+        >>> from avsat import Saturation
         >>> sat = Saturation(-4, 1)
         >>> b = sat.zero_mean_bias(3.0)
         >>> dc = sat.dual_input_describing_function(b, 3.0).dc_output

@@ -246,3 +246,31 @@ def test_amplitude_errors_name_the_amplitude(call, A, message):
 def test_bias_errors_name_the_bias(bias, message):
     with pytest.raises(ValueError, match=message):
         Saturation(-4, 1).dual_input_describing_function(bias, 1.0)
+
+
+@pytest.mark.parametrize("module_name", ["avsat.nonlinear", "avsat.didf",
+                                         "avsat.cli"])
+def test_docstring_examples_are_self_contained(module_name):
+    # Each example imports what it uses: run them with empty globals (not
+    # the module's, which pytest's doctest collection provides).
+    import doctest
+    import importlib
+
+    module = importlib.import_module(module_name)
+    finder = doctest.DocTestFinder(exclude_empty=True)
+    runner = doctest.DocTestRunner(
+        optionflags=doctest.NORMALIZE_WHITESPACE | doctest.ELLIPSIS)
+    tests = finder.find(module, module_name, globs={})
+    for test in tests:
+        test.globs = {}
+        runner.run(test, out=lambda text: None)
+    assert runner.tries > 0
+    assert runner.failures == 0, f"{runner.failures} example(s) fail on their own"
+
+
+def test_help_shows_avsats_own_constructor_docs():
+    import pydoc
+
+    text = pydoc.render_doc(Saturation, renderer=pydoc.plaintext)
+    assert "Initialize a describing function nonlinearity" not in text
+    assert "Saturation with limits ``lower < 0 < upper``" in text
