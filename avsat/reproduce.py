@@ -19,7 +19,7 @@ import numpy as np
 
 from . import __version__, scenarios
 
-__all__ = ["FIGURES", "reproduce"]
+__all__ = ["FIGURES", "check_output_folder", "reproduce"]
 
 
 @dataclass
@@ -833,6 +833,42 @@ def _markdown(summary):
     return "\n".join(lines)
 
 
+def check_output_folder(out):
+    """Make sure `out` is a folder that files can be written to.
+
+    Creates it (and its parents) if missing, and writes and removes a probe
+    file, so that a bad path fails before anything is computed.
+
+    Raises
+    ------
+    ValueError
+        Naming `out`: it exists and is not a folder, or it cannot be created
+        or written to.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from pathlib import Path
+    >>> from avsat.reproduce import check_output_folder
+    >>> with tempfile.TemporaryDirectory() as folder:
+    ...     check_output_folder(Path(folder) / "new")
+    ...     (Path(folder) / "new").is_dir()
+    True
+    """
+    import tempfile
+
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"out {str(path)!r} exists and is not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as error:
+        raise ValueError(f"out {str(path)!r} cannot be written to: "
+                         f"{error.strerror or error}") from None
+
+
 def reproduce(out, *, quick=False, only=None, pdf=False, log=None, executor=None,
               jobs=None, progress=False):
     """Make the figures of the seed's study under `out`.
@@ -864,9 +900,17 @@ def reproduce(out, *, quick=False, only=None, pdf=False, log=None, executor=None
     dict
         The summary written to ``summary.json``.
 
+    Raises
+    ------
+    ValueError
+        Before anything is computed: an unknown figure name, or an `out`
+        that is not a folder that can be written (`check_output_folder`).
+
     Examples
     --------
     >>> import tempfile
+    >>> from pathlib import Path
+    >>> from avsat.reproduce import reproduce
     >>> with tempfile.TemporaryDirectory() as folder:
     ...     summary = reproduce(folder, quick=True, only=["df_curves"], log=print)
     ...     sorted(p.name for p in Path(folder).iterdir())
@@ -878,8 +922,8 @@ def reproduce(out, *, quick=False, only=None, pdf=False, log=None, executor=None
     unknown = [n for n in names if n not in FIGURES]
     if unknown:
         raise ValueError(f"unknown figure(s) {unknown}; choose from {list(FIGURES)}")
+    check_output_folder(out)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     if executor is None and (jobs or os.cpu_count() or 1) > 1:
         with ProcessPoolExecutor(jobs or os.cpu_count()) as pool:
             return _run(out, names, Context(quick, log, pool, progress), pdf)
