@@ -190,7 +190,12 @@ def _count(text):
 
 
 def _frequency_count(text):
-    value = _count(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+    if value < 2:
+        raise argparse.ArgumentTypeError(f"must be >= 2, got {text}")
     if value > MAX_FREQUENCIES:
         raise argparse.ArgumentTypeError(
             f"must be <= {MAX_FREQUENCIES} (the CLI's budget; call the library "

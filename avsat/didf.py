@@ -104,6 +104,7 @@ from .nonlinear import (
     _arcsin_difference,
     _clipped_mean,
     _clipped_ratios,
+    _cosines_and_span,
     _kernel_difference,
 )
 
@@ -305,14 +306,28 @@ class _BiasAwareRule(_PlainRule):
         if clipped.any():
             amp = A[clipped]
             bias = zero_mean_bias(sat, amp)
-            x_u, x_l = _ratios(sat.lower, sat.upper, bias, amp)
+            lower, upper = sat.lower, sat.upper
+            x_u, x_l = _ratios(lower, upper, bias, amp)
             root_u, root_l = np.sqrt(1 - x_u**2), np.sqrt(1 - x_l**2)
             slope_u, slope_l = (4 / np.pi) * root_u, (4 / np.pi) * root_l
             partial_amplitude = -(x_u * slope_u + x_l * slope_l) / (2 * amp)
-            partial_bias = (slope_l - slope_u) / (2 * amp)
-            mean_amplitude = (root_l - root_u) / np.pi
-            mean_bias = (np.arcsin(x_u) + np.arcsin(x_l)) / np.pi
-            out[clipped] = partial_amplitude - partial_bias * mean_amplitude / mean_bias
+            # root_l - root_u = (x_u + x_l)(x_u - x_l) / (root_l + root_u) and
+            # x_u + x_l = (upper - lower) / A where neither is clipped: the
+            # differences of nearly equal roots and arcsines, without
+            # cancellation (`avsat.nonlinear`).
+            x, y = _clipped_ratios(lower, upper, bias, amp)
+            span = _cosines_and_span(lower, upper, x, y, amp)[2]
+            total = root_l + root_u
+            roots = (span / amp) * (x_u - x_l) / (total + (total == 0))
+            partial_bias = (4 / np.pi) * roots / (2 * amp)
+            mean_amplitude = roots / np.pi
+            mean_bias = _linear_fraction(lower, upper, bias, amp)
+            # mean_bias = 0 (the input never inside the limits) only where
+            # rounding puts the zero-mean bias on the edge: hold the bias.
+            with np.errstate(divide="ignore", invalid="ignore"):
+                drift = np.where(mean_bias > 0, partial_bias * mean_amplitude
+                                 / np.where(mean_bias > 0, mean_bias, 1.0), 0.0)
+            out[clipped] = partial_amplitude - drift
         return out
 
     def bounds(self, sat):

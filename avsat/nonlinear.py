@@ -241,13 +241,24 @@ def _finite_array(name, value):
 
 def _amplitude(A):
     """Validate an amplitude argument; return (array, was_scalar)."""
-    arr = _real_array("A", A)
+    # + 0.0 turns -0.0 into 0.0: the ratios limit / A must be +inf at A = 0.
+    arr = _real_array("A", A) + 0.0
     if np.any(np.isnan(arr)):
         raise ValueError("cannot evaluate describing function for A = NaN")
     if np.any(arr < 0):
         # Same wording as python-control, whose tests match on it.
         raise ValueError("cannot evaluate describing function for A < 0")
     return arr, arr.ndim == 0
+
+
+def _broadcast_shape(names, *arrays):
+    """The common shape of `arrays`; a ValueError naming them if there is none."""
+    try:
+        return np.broadcast_shapes(*(np.shape(a) for a in arrays))
+    except ValueError:
+        shapes = " and ".join(str(np.shape(a)) for a in arrays)
+        raise ValueError(f"{names} must broadcast together, got shapes {shapes}"
+                         ) from None
 
 
 def _out(arr, scalar):
@@ -349,9 +360,13 @@ class Saturation(DescribingFunctionNonlinearity):
         # The two ufuncs directly: np.clip's Python wrappers cost more than
         # the clipping for the batch sizes of the fast simulators, which call
         # this with 1-D arrays (tested first, before the slower np.ndim).
-        if (type(x) is np.ndarray and x.ndim) or np.ndim(x):
-            return np.minimum(np.maximum(x, self._lower), self._upper)
-        return min(max(float(x), self._lower), self._upper)
+        try:
+            if (type(x) is np.ndarray and x.ndim) or np.ndim(x):
+                return np.minimum(np.maximum(x, self._lower), self._upper)
+            return min(max(float(x), self._lower), self._upper)
+        except (TypeError, ValueError):
+            raise ValueError("x must be real (a number or an array of numbers), "
+                             f"got {_shown(x)}") from None
 
     def _ratios(self, arr):
         # Limit over amplitude; A = 0 maps to +inf (linear), never a 0/0. An
@@ -413,8 +428,10 @@ class Saturation(DescribingFunctionNonlinearity):
         arr, scalar = _amplitude(A)
         upper_ratio, lower_ratio = self._ratios(arr)
         slope = _half_slope(upper_ratio) + _half_slope(lower_ratio)
+        # -(slope / 2) / A: the same bits as -slope / (2 A), without the
+        # overflow of 2 A near the largest float.
         with np.errstate(divide="ignore", invalid="ignore"):
-            deriv = np.where(arr > 0, -slope / (2 * np.where(arr > 0, arr, 1.0)), 0.0)
+            deriv = np.where(arr > 0, -(slope / 2) / np.where(arr > 0, arr, 1.0), 0.0)
         return _out(deriv + 0.0, scalar)  # + 0.0 turns -0.0 into 0.0
 
     def incremental_describing_function(self, A, theta):
@@ -462,12 +479,16 @@ class Saturation(DescribingFunctionNonlinearity):
             raise ValueError(f"theta must be real, got {theta!r}") from None
         if not np.all(np.isfinite(theta)):
             raise ValueError("theta must be finite [rad]")
+        _broadcast_shape("A and theta", arr, theta)
         gain = self.describing_function(arr)
         upper_ratio, lower_ratio = self._ratios(arr)
         # A N'(A) / 2 = -(x f'(x) summed over both limits) / 4, written
         # without the product A * N'(A), which is inf * 0 at A = inf (its
         # limit is 0: x f'(x) -> 0 as x = limit / A -> 0).
         half_swing = -(_half_slope(upper_ratio) + _half_slope(lower_ratio)) / 4
+        # N_inc has period pi in theta: reduce huge phases first, where
+        # 2 theta would overflow (the others keep their bits).
+        theta = np.where(np.abs(theta) > 1e6, np.remainder(theta, np.pi), theta)
         value = gain + half_swing * (1 + np.exp(-2j * theta))
         return _out(value, scalar and theta.ndim == 0)
 
@@ -529,6 +550,7 @@ class Saturation(DescribingFunctionNonlinearity):
         """
         arr, scalar = _amplitude(A)
         bias = _finite_array("bias", bias)
+        _broadcast_shape("bias and A", bias, arr)
         bias, arr = np.broadcast_arrays(bias, arr)
         upper_gap, lower_gap = self._upper - bias, bias - self._lower
         # Nonzero finite amplitudes through the cancellation-free forms;
