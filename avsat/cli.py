@@ -45,7 +45,8 @@ Budgets: at most `MAX_FREQUENCIES` frequencies for ``response`` and
 ``platoon``, `MAX_TABLE_POINTS` rows per table of ``df``, frequencies in
 `FREQUENCY_RANGE_HZ`, leader amplitudes up to `MAX_AMPLITUDE`, amplitude
 ratios up to `MAX_RATIO`, simulations of 8 to `MAX_PERIODS` periods, at most
-`MAX_JOBS` worker processes. The library itself has no such limits.
+`MAX_JOBS` worker processes, loop flags of at most `MAX_LOOP_VALUE` in
+magnitude (or infinite limits). The library itself has no such limits.
 
 Progress of the long steps (simulations, sweeps, exact orbits, platoon
 simulations) goes to stderr; ``--quiet`` silences it.
@@ -77,7 +78,8 @@ import numpy as np
 from . import __version__, scenarios
 
 __all__ = ["FREQUENCY_RANGE_HZ", "MAX_AMPLITUDE", "MAX_FREQUENCIES", "MAX_JOBS",
-           "MAX_PERIODS", "MAX_RATIO", "MAX_TABLE_POINTS", "build_parser", "main"]
+           "MAX_LOOP_VALUE", "MAX_PERIODS", "MAX_RATIO", "MAX_TABLE_POINTS",
+           "build_parser", "load_model", "main"]
 
 #: Most frequencies of ``avsat response`` and ``avsat platoon``.
 MAX_FREQUENCIES = 1000
@@ -93,6 +95,10 @@ MAX_RATIO = 1e6
 MAX_PERIODS = 100_000
 #: Most worker processes ``--jobs``.
 MAX_JOBS = 64
+#: Largest magnitude of a loop flag that is a gain or a time [1/s^2, 1/s, -,
+#: s], and of a finite limit or speed [m/s^2, m/s, m/s^3]: beyond them the
+#: loop's matrices overflow, and no vehicle is near.
+MAX_LOOP_VALUE = 1e6
 
 
 class UsageError(Exception):
@@ -134,6 +140,18 @@ def _number(text):
         raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
     if math.isnan(value):
         raise argparse.ArgumentTypeError("must be a number, got NaN")
+    return value
+
+
+def _loop_value(text):
+    """A loop flag's value: a number (a limit may be infinite) of at most
+    `MAX_LOOP_VALUE` in magnitude when finite. Signs are the model's to check
+    (its message names the parameter)."""
+    value = _number(text)
+    if math.isfinite(value) and abs(value) > MAX_LOOP_VALUE:
+        raise argparse.ArgumentTypeError(
+            f"must be at most {MAX_LOOP_VALUE:g} in magnitude (the CLI's budget), "
+            f"got {text}")
     return value
 
 
@@ -266,7 +284,7 @@ def _add_loop_arguments(parser, *, scenario_choices=None, what="the loop"):
         metavar = ("LO", "HI") if nargs == 2 else None
         if flag == "--speed-limits":
             metavar = ("VMIN", "VMAX")
-        group.add_argument(flag, dest=dest, type=_number, nargs=nargs,
+        group.add_argument(flag, dest=dest, type=_loop_value, nargs=nargs,
                            metavar=metavar, default=None, help=text)
 
 

@@ -210,14 +210,56 @@ fast_methods = st.lists(st.sampled_from(["linear", "idf", "didf", "df_approx",
                                          "nonsense"]), min_size=1, max_size=3)
 
 
+# Values that a flag takes, and the bad ones above: each flag draws a bad
+# value one time in eight, so that most command lines run (and compute) and
+# the rest exercise the refusals.
+GOOD = {
+    "--kd": ["0.5", "1", "2"], "--kv": ["0.4", "1", "2"],
+    "--time-gap": ["0", "0.4", "1.2"], "--delay": ["0", "0.1"],
+    "--actuator-lag": ["0", "0.3"], "--feedforward": ["0", "0.5"],
+    "--accel-limits": [["-3", "2"], ["-inf", "1"], ["-1", "inf"], ["-1e3", "1e3"]],
+    "--velocity-limits": [["-10", "10"], ["-inf", "inf"], ["-18", "2"]],
+    "--jerk-limits": [["-2", "2"]],
+    "--amplitude": ["1", "5", "20"], "--fmin": ["0.02", "0.05"],
+    "--fmax": ["0.3", "0.5"], "--max-ratio": ["2", "4"], "--amplitudes": ["3"],
+    "--max-periods": ["20"], "--jobs": ["1"], "--vehicles": ["2", "3"],
+}
+
+
+@st.composite
+def value_for(draw, flag):
+    good = GOOD[flag]
+    pair = isinstance(good[0], list)
+    if draw(st.integers(0, 7)) == 0:
+        return [draw(numbers), draw(numbers)] if pair else [draw(numbers)]
+    value = draw(st.sampled_from(good))
+    return list(value) if pair else [value]
+
+
+@st.composite
+def options(draw, flags):
+    argv = []
+    for flag in flags:
+        if draw(st.booleans()):
+            argv += [flag, *draw(value_for(flag))]
+    return argv
+
+
 @st.composite
 def loop_arguments(draw):
-    argv = []
-    for _ in range(draw(st.integers(0, 2))):
-        argv += [draw(loop_flags), draw(numbers)]
-    for _ in range(draw(st.integers(0, 1))):
-        argv += [draw(pair_flags), draw(numbers), draw(numbers)]
+    argv = draw(options(["--kd", "--kv", "--time-gap", "--delay", "--actuator-lag",
+                         "--feedforward", "--accel-limits", "--velocity-limits"]))
+    if draw(st.integers(0, 3)) == 0:
+        argv += ["--actuator-lag", "0.3", "--jerk-limits", *draw(value_for(
+            "--jerk-limits"))]
+    if "--velocity-limits" not in argv and draw(st.integers(0, 4)) == 0:
+        argv += ["--speed-limits", draw(numbers), "20", "--equilibrium-speed",
+                 draw(st.sampled_from(["10", "18", "25"]))]
     return argv
+
+
+methods = st.lists(st.sampled_from(["linear", "idf", "didf", "df_approx", "linear",
+                                    "idf", "nonsense"]), min_size=1, max_size=3)
 
 
 @st.composite
@@ -225,32 +267,31 @@ def command_lines(draw):
     command = draw(st.sampled_from(["df", "response", "platoon", "reproduce"]))
     argv = [command]
     if command == "df":
-        argv += draw(st.sampled_from([[], ["control"], ["misjudged"], ["bogus"]]))
+        argv += draw(st.sampled_from([[], ["control"], ["misjudged"], ["state"],
+                                      ["both"], ["bogus"]]))
         argv += draw(loop_arguments())
-        for flag in ("--max-ratio", "--fmin", "--fmax", "--amplitudes"):
-            if draw(st.booleans()):
-                argv += [flag, draw(numbers)]
+        argv += draw(options(["--max-ratio", "--fmin", "--fmax", "--amplitudes"]))
         # a few rows keep each example fast; the budgets get their own draws
-        argv += ["--frequencies", draw(st.sampled_from(["2", "3", "0", "1e8"]))]
+        argv += ["--frequencies", draw(st.sampled_from(["2", "3", "3", "0", "1e8"]))]
     elif command == "response":
-        argv += draw(st.sampled_from([[], ["control"], ["state"], ["both"], ["bogus"]]))
+        argv += draw(st.sampled_from([[], ["control"], ["state"], ["both"],
+                                      ["misjudged"], ["control"], ["bogus"]]))
         argv += draw(loop_arguments())
-        argv += ["--methods", *draw(fast_methods)]
-        for flag in ("--amplitude", "--fmin", "--fmax", "--max-periods", "--jobs"):
-            if draw(st.booleans()):
-                argv += [flag, draw(numbers)]
-        argv += ["--frequencies", draw(st.sampled_from(["2", "3", "1", "5000"]))]
-        if draw(st.booleans()):
+        argv += ["--methods", *draw(methods)]
+        argv += draw(options(["--amplitude", "--fmin", "--fmax", "--max-periods",
+                              "--jobs"]))
+        argv += ["--frequencies", draw(st.sampled_from(["2", "3", "3", "1", "5000"]))]
+        if draw(st.integers(0, 3)) == 0:
             argv += ["--plot", draw(bad_paths)]
         argv.append("--quiet")
     elif command == "platoon":
-        argv += draw(st.sampled_from([["truck"], ["unstable"], [], ["bogus"]]))
+        argv += draw(st.sampled_from([["truck"], ["unstable"], ["truck"],
+                                      ["unstable"], [], ["bogus"]]))
         argv += draw(loop_arguments())
-        argv += ["--methods", *draw(fast_methods)]
-        for flag in ("--amplitude", "--max-periods", "--vehicles"):
-            if draw(st.booleans()):
-                argv += [flag, draw(numbers)]
-        argv += ["--frequencies", draw(st.sampled_from(["2", "0", "1e8"])), "--quiet"]
+        argv += ["--methods", *draw(methods)]
+        argv += draw(options(["--max-periods", "--vehicles"]))
+        argv += ["--frequencies", draw(st.sampled_from(["2", "2", "0", "1e8"])),
+                 "--quiet"]
     else:
         # Only the refusals: a valid reproduce is the reproduction test's job.
         argv += ["--out", draw(st.sampled_from(["/proc/x", "/dev/null",
