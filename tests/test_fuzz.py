@@ -112,7 +112,8 @@ def _check_methods(sat, A, bias, theta):
             except (ValueError, TypeError) as error:
                 _names(error, "A", "bias", "theta", "x ")
                 continue
-        scale = max([1.0, *(abs(v) for v in (sat.lower, sat.upper) if math.isfinite(v))])
+        finite = [abs(v) for v in (sat.lower, sat.upper) if math.isfinite(v)]
+        scale = max([1.0, *finite])
         if name == "describing_function":
             _in_range(result, 0.0, 1.0)
         elif name == "describing_function_derivative":
