@@ -392,17 +392,23 @@ def _platoon_command(args, out):
 
 
 def _platoon_simulation(platoon, omega, amplitude, options, pool):
-    """The platoon's simulation with a bar over its frequency chunks."""
-    bar = _ProgressBar(False, omega.size, "avsat platoon: simulation", unit="freq")
+    """The platoon's simulation with a bar: chunks with a pool, else a clock.
+
+    With a pool the library's chunks (one per worker) advance the bar as
+    they finish. Serially the whole string is one batch over all
+    frequencies (cutting it would cost more steps' overhead), so the bar
+    shows the elapsed time until it is done.
+    """
+    bar = _ProgressBar(False, omega.size, "avsat platoon: simulation", unit="freq",
+                       ticking=pool is None)
     try:
-        # With a pool the library's chunks (one per worker) report as they
-        # finish; serially about eight chunks keep the batches large (a
-        # chunk's result does not depend on its batch: same values).
-        executor = _CountingExecutor(pool, bar)
-        chunk_size = None if pool is not None else max(1, -(-omega.size // 8))
-        return _run("simulation", platoon.amplitude_profile, omega, amplitude,
-                    method="simulation", executor=executor, chunk_size=chunk_size,
-                    model=platoon.models[0], **options)
+        executor = _CountingExecutor(pool, bar) if pool is not None else None
+        result = _run("simulation", platoon.amplitude_profile, omega, amplitude,
+                      method="simulation", executor=executor,
+                      model=platoon.models[0], **options)
+        if pool is None:
+            bar.update(omega.size)
+        return result
     finally:
         bar.close()
 

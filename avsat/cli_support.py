@@ -450,15 +450,30 @@ def _run(label, function, *args, model=None, **kwargs):
 
 
 class _ProgressBar:
-    """A tqdm bar on stderr, or nothing with --quiet."""
+    """A tqdm bar on stderr, or nothing with --quiet.
 
-    def __init__(self, quiet, total, desc, unit="step"):
-        self._bar = None
-        if not quiet:
-            from tqdm import tqdm
+    With ``ticking=True`` a thread redraws it every second, so that a step
+    that reports nothing until it ends (a serial platoon simulation, one
+    batch of every frequency) still shows its elapsed time.
+    """
 
-            self._bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr,
-                             leave=True, dynamic_ncols=True)
+    def __init__(self, quiet, total, desc, unit="step", *, ticking=False):
+        self._bar = self._stop = None
+        if quiet:
+            return
+        from tqdm import tqdm
+
+        self._bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr,
+                         leave=True, dynamic_ncols=True)
+        if ticking:
+            import threading
+
+            self._stop = threading.Event()
+            threading.Thread(target=self._tick, daemon=True).start()
+
+    def _tick(self):
+        while not self._stop.wait(1.0):
+            self._bar.refresh()
 
     def update(self, count=1):
         if self._bar is not None:
@@ -469,6 +484,8 @@ class _ProgressBar:
             self._bar.set_description(text)
 
     def close(self):
+        if self._stop is not None:
+            self._stop.set()
         if self._bar is not None:
             self._bar.close()
 

@@ -408,3 +408,11 @@ def test_console_script_error_is_one_line_without_traceback(tmp_path):
     assert done.stderr.strip().splitlines() == [
         f"avsat response: error: --plot: folder '{tmp_path / 'nodir'}' does not "
         "exist (see 'avsat response --help')"]
+
+
+def test_platoon_simulation_shows_progress(capsys):
+    status, _ = run(["platoon", "truck", "--quick", "--frequencies", "2",
+                     "--methods", "simulation", "--max-periods", "20"])
+    assert status == 0
+    err = capsys.readouterr().err
+    assert "avsat platoon: simulation" in err and "2/2" in err
