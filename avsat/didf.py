@@ -106,6 +106,7 @@ from .nonlinear import (
     _clipped_ratios,
     _cosines_and_span,
     _kernel_difference,
+    _mean_and_fraction,
 )
 
 __all__ = ["BIAS_AWARE", "DESCRIBING", "PLAIN", "describing_rule", "zero_mean_bias"]
@@ -203,13 +204,11 @@ def zero_mean_bias(sat, A):
     b = amp * np.interp(np.log(amp), log_amplitude, table)
     lower, upper = sat.lower, sat.upper
     for _ in range(_NEWTON_STEPS):
-        mean = _clipped_mean(lower, upper, b, amp)
-        slope = _linear_fraction(lower, upper, b, amp)
+        mean, slope = _mean_and_fraction(lower, upper, b, amp)
         with np.errstate(divide="ignore", invalid="ignore"):
             b = np.where(slope > 0, b - mean / slope, b)
-    mean = _clipped_mean(lower, upper, b, amp)
+    mean, slope = _mean_and_fraction(lower, upper, b, amp)
     scale = sum(abs(x) for x in (lower, upper) if math.isfinite(x))
-    slope = _linear_fraction(lower, upper, b, amp)
     bad = ~(np.abs(mean) <= _MEAN_TOLERANCE * (scale + slope * np.abs(b)))
     if bad.any():
         b[bad] = sat.zero_mean_bias(amp[bad])

@@ -109,21 +109,53 @@ def _same_side_arcsin_difference(x, y, cx, cy, d):
     return np.arctan2(sine, cx * cy + x * y)
 
 
-def _arcsin_difference(lower, upper, x, y, A):
+# Where x and y share a sign and lie closer than this, the plain differences
+# asin(x) - asin(y) and f(x) - f(y) give way to the cancellation-free forms:
+# their relative error is about 1e-16 / (x - y), under 1e-14 above it.
+_NEAR = 0.05
+
+
+def _near_same_side(x, y):
+    """Where x, y (ratios of `_clipped_ratios`) need the cancellation-free forms."""
+    return (x * y > 0) & (x - y < _NEAR)
+
+
+def _patched(plain, mask, compute, lower, upper, x, y, A):
+    """`plain` with ``compute(x, y, cx, cy, d)`` on the points of `mask`.
+
+    The stable forms are evaluated on those points only (often none, at most
+    the large amplitudes and biases), with ``cx, cy`` and ``d = span / A``
+    from `_cosines_and_span`.
+    """
+    if not np.any(mask):
+        return plain
+    out = np.array(plain, dtype=float)
+    xs, ys = x[mask], y[mask]
+    amplitude = np.broadcast_to(A, np.shape(x))[mask]
+    cx, cy, span = _cosines_and_span(lower, upper, xs, ys, amplitude)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        out[mask] = compute(xs, ys, cx, cy, span / amplitude)
+    return out
+
+
+def _arcsin_difference(lower, upper, x, y, A, plain=None):
     """``asin(x) - asin(y)`` for the ratios of `_clipped_ratios`.
 
-    Where x and y lie on either side of 0 (the bias between the limits) the
-    plain difference does not cancel; where they share a sign it would, and
-    `_same_side_arcsin_difference` takes over.
+    Where x and y lie on either side of 0 (the bias between the limits), or
+    far apart, the plain difference (`plain`, if already at hand) does not
+    cancel; elsewhere `_same_side_arcsin_difference` takes over.
     """
-    plain = np.arcsin(x) - np.arcsin(y)
-    same = x * y > 0
-    if not np.any(same):
-        return plain
-    cx, cy, span = _cosines_and_span(lower, upper, x, y, A)
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        d = span / A
-    return np.where(same, _same_side_arcsin_difference(x, y, cx, cy, d), plain)
+    if plain is None:
+        plain = np.arcsin(x) - np.arcsin(y)
+    return _patched(plain, _near_same_side(x, y), _same_side_arcsin_difference,
+                    lower, upper, x, y, A)
+
+
+def _same_side_kernel_difference(x, y, cx, cy, d):
+    total = cx + cy
+    # Where cx = cy = 0 (x, y = +-1) both g vanish and so does the term.
+    product = d * (cy - x * (x + y) / (total + (total == 0)))
+    return (2 / np.pi) * (_same_side_arcsin_difference(x, y, cx, cy, d) + product)
 
 
 def _kernel_difference(lower, upper, x, y, A):
@@ -132,29 +164,21 @@ def _kernel_difference(lower, upper, x, y, A):
     ``f(s) = (2/pi) (asin s + s sqrt(1 - s^2))`` is odd and increasing, so
     where x and y lie on either side of 0 the two values add without
     cancellation (and the result is bit for bit `describing_function` at
-    zero bias). Where they share a sign (a bias beyond a limit), both
-    differences are taken in cancellation-free forms:
-    `_same_side_arcsin_difference`, and for ``g(s) = s sqrt(1 - s^2)``,
+    zero bias). Where they share a sign and lie close (a bias beyond a
+    limit, at a large amplitude), both differences are taken in
+    cancellation-free forms: `_same_side_arcsin_difference`, and for
+    ``g(s) = s sqrt(1 - s^2)``,
     ``g(x) - g(y) = x (cx - cy) + d cy = d (cy - x (x + y) / (cx + cy))``
     (whose bracket cancels only where g' = 0, where the arcsine term
     dominates).
     """
-    plain = _half_gain(x) - _half_gain(y)
-    same = x * y > 0
-    if not np.any(same):
-        return plain
-    cx, cy, span = _cosines_and_span(lower, upper, x, y, A)
-    total = cx + cy
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        d = span / A
-        # Where cx = cy = 0 (x, y = +-1) both g vanish and so does the term.
-        product = d * (cy - x * (x + y) / (total + (total == 0)))
-    stable = (2 / np.pi) * (_same_side_arcsin_difference(x, y, cx, cy, d) + product)
-    return np.where(same, stable, plain)
+    return _patched(_half_gain(x) - _half_gain(y), _near_same_side(x, y),
+                    _same_side_kernel_difference, lower, upper, x, y, A)
 
 
-def _clipped_mean(lower, upper, bias, A):
-    """Mean of ``clip(bias + A sin t, lower, upper)`` over a period, A > 0.
+def _mean_and_fraction(lower, upper, bias, A):
+    """Mean of ``clip(bias + A sin t, lower, upper)`` over a period, and the
+    fraction of the period inside the limits (its derivative in bias), A > 0.
 
     With x, y the limits' ratios (`_clipped_ratios`) the input sits above
     ``upper`` for a fraction ``(pi/2 - asin x)/pi`` of the period, below
@@ -174,18 +198,18 @@ def _clipped_mean(lower, upper, bias, A):
     mean = 0.0 if math.isinf(upper) else upper * (np.pi / 2 - ax)
     if not math.isinf(lower):
         mean = mean + lower * (np.pi / 2 + ay)
-    inside = ax - ay
-    same = x * y > 0
-    if np.any(same):
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            d = span / A
-        inside = np.where(same, _same_side_arcsin_difference(x, y, cx, cy, d), inside)
+    inside = _arcsin_difference(lower, upper, x, y, A, plain=ax - ay)
     # A (cy - cx) = span (x + y) / (cx + cy); where both ratios are clipped
     # the numerator is exactly 0 (x = y, or x + y = 0).
     total = cx + cy
     with np.errstate(over="ignore", invalid="ignore"):
         swing = span * (x + y) / (total + (total == 0))
-        return (mean + bias * inside + swing) / np.pi
+        return (mean + bias * inside + swing) / np.pi, inside / np.pi
+
+
+def _clipped_mean(lower, upper, bias, A):
+    """The mean of `_mean_and_fraction`."""
+    return _mean_and_fraction(lower, upper, bias, A)[0]
 
 
 def _half_slope(x):
