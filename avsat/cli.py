@@ -357,18 +357,26 @@ def _platoon_command(args, out):
     pool = _pool(args.jobs)
     profiles = {}
     methods = sorted(dict.fromkeys(args.methods), key=lambda m: m == "simulation")
+    # One bar over the methods that redraws every second (the cascade of a
+    # long string and a serial simulation report nothing until they end).
+    bar = _ProgressBar(quiet, len(methods), "avsat platoon", unit="method",
+                       ticking=True)
     try:
         for method in methods:
+            bar.set_description(f"avsat platoon: {method}")
             options = sim_options if method == "simulation" else {}
             options = _with_progress(platoon.amplitude_profile, quiet, options)
-            if method == "simulation" and "progress" not in options and not quiet:
+            if (method == "simulation" and pool is not None
+                    and "progress" not in options and not quiet):
                 profiles[method] = _platoon_simulation(platoon, omega, amplitude,
                                                        options, pool)
             else:
                 profiles[method] = _run(method, platoon.amplitude_profile, omega,
                                         amplitude, method=method, executor=pool,
                                         model=platoon.models[0], **options)
+            bar.update()
     finally:
+        bar.close()
         if pool is not None:
             pool.shutdown()
     profiles = [profiles[m] for m in dict.fromkeys(args.methods)]
@@ -392,23 +400,14 @@ def _platoon_command(args, out):
 
 
 def _platoon_simulation(platoon, omega, amplitude, options, pool):
-    """The platoon's simulation with a bar: chunks with a pool, else a clock.
-
-    With a pool the library's chunks (one per worker) advance the bar as
-    they finish. Serially the whole string is one batch over all
-    frequencies (cutting it would cost more steps' overhead), so the bar
-    shows the elapsed time until it is done.
-    """
-    bar = _ProgressBar(False, omega.size, "avsat platoon: simulation", unit="freq",
-                       ticking=pool is None)
+    """The platoon's simulation on a pool, its chunks (one per worker)
+    advancing a bar as they finish (serially the string is one batch over
+    all frequencies: cutting it would cost more steps' overhead)."""
+    bar = _ProgressBar(False, omega.size, "avsat platoon: simulation", unit="freq")
     try:
-        executor = _CountingExecutor(pool, bar) if pool is not None else None
-        result = _run("simulation", platoon.amplitude_profile, omega, amplitude,
-                      method="simulation", executor=executor,
-                      model=platoon.models[0], **options)
-        if pool is None:
-            bar.update(omega.size)
-        return result
+        return _run("simulation", platoon.amplitude_profile, omega, amplitude,
+                    method="simulation", executor=_CountingExecutor(pool, bar),
+                    model=platoon.models[0], **options)
     finally:
         bar.close()
 
@@ -433,7 +432,8 @@ def build_parser():
                     "a scenario, --model or the loop flags choose another loop.")
     _add_loop_arguments(df, scenario_choices=sorted(_RESPONSE_SCENARIOS))
     df.add_argument("--amplitudes", type=_count, default=13,
-                    help="number of amplitudes per table (default 13)")
+                    help="number of amplitudes per table (default 13, at most "
+                         f"{MAX_TABLE_POINTS})")
     df.add_argument("--max-ratio", type=_bounded(0.0, MAX_RATIO), default=4.0,
                     help=f"largest amplitude over the bound (default 4, at most "
                          f"{MAX_RATIO:g})")
@@ -550,8 +550,10 @@ def _add_frequency_arguments(parser, fmin, fmax, count, count_type):
                              f"{low:g} to {high:g})")
     parser.add_argument("--fmax", type=_frequency, default=fmax,
                         help=f"highest frequency [Hz] (default {fmax:g})")
+    budget = MAX_FREQUENCIES if count_type is _frequency_count else MAX_TABLE_POINTS
     parser.add_argument("--frequencies", type=count_type, default=count,
-                        help=f"number of frequencies (default {count})")
+                        help=f"number of frequencies (default {count}, at most "
+                             f"{budget})")
 
 
 def main(argv=None, out=None):

@@ -415,4 +415,4 @@ def test_platoon_simulation_shows_progress(capsys):
                      "--methods", "simulation", "--max-periods", "20"])
     assert status == 0
     err = capsys.readouterr().err
-    assert "avsat platoon: simulation" in err and "2/2" in err
+    assert "avsat platoon: simulation" in err and "1/1" in err
