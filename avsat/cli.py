@@ -37,8 +37,11 @@ method not defined for the loop. A method that refuses the loop while it
 runs (the library raises `ValueError` or `NotImplementedError` for
 settings it does not support, e.g. ``'df_approx'`` with both limits
 finite) gets the same one line; the library raises `ValueError` only for
-its documented refusals, so catching it there does not hide bugs. Any other
-exception is a bug and keeps its traceback. Set ``AVSAT_TRACEBACK=1`` to
+its documented refusals, so catching it there does not hide bugs. For a
+general `SaturatedLoop` an AttributeError counts as a refusal too ("not
+available for this loop yet"): methods not yet written for any loop read the
+seed model's attributes. Any other exception is a bug and keeps its
+traceback. Set ``AVSAT_TRACEBACK=1`` to
 see the traceback of a refusal too.
 
 Budgets: at most `MAX_FREQUENCIES` frequencies for ``response`` and
