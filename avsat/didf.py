@@ -101,7 +101,15 @@ import math
 import numpy as np
 from scipy.optimize import brentq
 
-from .nonlinear import Saturation, _half_gain, _mean_excess
+from .nonlinear import (
+    Saturation,
+    _arcsin_difference,
+    _clipped_mean,
+    _clipped_ratios,
+    _cosines_and_span,
+    _kernel_difference,
+    _mean_and_fraction,
+)
 
 __all__ = ["BIAS_AWARE", "DESCRIBING", "PLAIN", "describing_rule", "zero_mean_bias"]
 
@@ -111,17 +119,15 @@ DESCRIBING = ("df", "bias_aware")
 # The zero-mean bias: table points per decade of amplitude, and decades
 # above the linear amplitude covered by the table (beyond it b/A is held at
 # its last value as the first guess), Newton polishing steps, and the
-# tolerance on the output mean (relative to A + |b|) below which a polished
-# bias is accepted; the rest go to the bracketing solver.
+# tolerance on the output mean below which a polished bias is accepted,
+# relative to the size of the finite limits plus |b| times the mean's slope
+# in b (what one ulp of b moves the mean by); the rest go to the bracketing
+# solver. The mean (`avsat.nonlinear._clipped_mean`) is exact to rounding at
+# any amplitude, so the tolerance need not grow with A.
 _TABLE_PER_DECADE = 400
 _TABLE_DECADES = 12
 _NEWTON_STEPS = 3
 _MEAN_TOLERANCE = 1e-13
-
-
-def _clipped_mean(lower, upper, bias, A):
-    """Mean of clip(bias + A sin t, lower, upper) over a period (A > 0)."""
-    return bias - _mean_excess(upper - bias, A) + _mean_excess(bias - lower, A)
 
 
 def _ratios(lower, upper, bias, A):
@@ -133,9 +139,13 @@ def _ratios(lower, upper, bias, A):
 
 
 def _linear_fraction(lower, upper, bias, A):
-    """Fraction of the period inside the limits: d(mean)/d(bias) (A > 0)."""
-    upper_ratio, lower_ratio = _ratios(lower, upper, bias, A)
-    return (np.arcsin(upper_ratio) + np.arcsin(lower_ratio)) / np.pi
+    """Fraction of the period inside the limits: d(mean)/d(bias) (A > 0).
+
+    ``(asin x_u + asin x_l) / pi``, taken as a difference of arcsines that
+    does not cancel when the bias is large (`avsat.nonlinear`).
+    """
+    return _arcsin_difference(lower, upper, *_clipped_ratios(lower, upper, bias, A),
+                              A) / np.pi
 
 
 @functools.lru_cache(maxsize=64)
@@ -176,6 +186,9 @@ def zero_mean_bias(sat, A):
 
     Examples
     --------
+    >>> import numpy as np
+    >>> from avsat import Saturation
+    >>> from avsat.didf import zero_mean_bias
     >>> sat = Saturation(-4, 1)
     >>> b = zero_mean_bias(sat, np.array([0.5, 3.0]))
     >>> bool(abs(b[1] - sat.zero_mean_bias(3.0)) < 1e-12), float(b[0])
@@ -193,12 +206,12 @@ def zero_mean_bias(sat, A):
     b = amp * np.interp(np.log(amp), log_amplitude, table)
     lower, upper = sat.lower, sat.upper
     for _ in range(_NEWTON_STEPS):
-        mean = _clipped_mean(lower, upper, b, amp)
-        slope = _linear_fraction(lower, upper, b, amp)
+        mean, slope = _mean_and_fraction(lower, upper, b, amp)
         with np.errstate(divide="ignore", invalid="ignore"):
             b = np.where(slope > 0, b - mean / slope, b)
-    mean = _clipped_mean(lower, upper, b, amp)
-    bad = ~(np.abs(mean) <= _MEAN_TOLERANCE * (amp + np.abs(b)))
+    mean, slope = _mean_and_fraction(lower, upper, b, amp)
+    scale = sum(abs(x) for x in (lower, upper) if math.isfinite(x))
+    bad = ~(np.abs(mean) <= _MEAN_TOLERANCE * (scale + slope * np.abs(b)))
     if bad.any():
         b[bad] = sat.zero_mean_bias(amp[bad])
     bias[todo] = b
@@ -207,8 +220,9 @@ def zero_mean_bias(sat, A):
 
 def _gain_at(sat, bias, A):
     """First-harmonic gain of the dual-input DF at (bias, A), A > 0."""
-    upper_ratio, lower_ratio = _ratios(sat.lower, sat.upper, bias, A)
-    return (_half_gain(upper_ratio) + _half_gain(lower_ratio)) / 2
+    lower, upper = sat.lower, sat.upper
+    return _kernel_difference(lower, upper, *_clipped_ratios(lower, upper, bias, A),
+                              A) / 2
 
 
 class _PlainRule:
@@ -293,14 +307,28 @@ class _BiasAwareRule(_PlainRule):
         if clipped.any():
             amp = A[clipped]
             bias = zero_mean_bias(sat, amp)
-            x_u, x_l = _ratios(sat.lower, sat.upper, bias, amp)
+            lower, upper = sat.lower, sat.upper
+            x_u, x_l = _ratios(lower, upper, bias, amp)
             root_u, root_l = np.sqrt(1 - x_u**2), np.sqrt(1 - x_l**2)
             slope_u, slope_l = (4 / np.pi) * root_u, (4 / np.pi) * root_l
             partial_amplitude = -(x_u * slope_u + x_l * slope_l) / (2 * amp)
-            partial_bias = (slope_l - slope_u) / (2 * amp)
-            mean_amplitude = (root_l - root_u) / np.pi
-            mean_bias = (np.arcsin(x_u) + np.arcsin(x_l)) / np.pi
-            out[clipped] = partial_amplitude - partial_bias * mean_amplitude / mean_bias
+            # root_l - root_u = (x_u + x_l)(x_u - x_l) / (root_l + root_u) and
+            # x_u + x_l = (upper - lower) / A where neither is clipped: the
+            # differences of nearly equal roots and arcsines, without
+            # cancellation (`avsat.nonlinear`).
+            x, y = _clipped_ratios(lower, upper, bias, amp)
+            span = _cosines_and_span(lower, upper, x, y, amp)[2]
+            total = root_l + root_u
+            roots = (span / amp) * (x_u - x_l) / (total + (total == 0))
+            partial_bias = (4 / np.pi) * roots / (2 * amp)
+            mean_amplitude = roots / np.pi
+            mean_bias = _linear_fraction(lower, upper, bias, amp)
+            # mean_bias = 0 (the input never inside the limits) only where
+            # rounding puts the zero-mean bias on the edge: hold the bias.
+            with np.errstate(divide="ignore", invalid="ignore"):
+                drift = np.where(mean_bias > 0, partial_bias * mean_amplitude
+                                 / np.where(mean_bias > 0, mean_bias, 1.0), 0.0)
+            out[clipped] = partial_amplitude - drift
         return out
 
     def bounds(self, sat):
@@ -382,6 +410,7 @@ def describing_rule(describing):
 
     Examples
     --------
+    >>> from avsat.didf import describing_rule
     >>> describing_rule('bias_aware').name
     'bias_aware'
     """
