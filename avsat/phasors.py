@@ -128,6 +128,9 @@ class _Fields:
         amplitude = self.amplitude * np.abs(z1)
         phase = np.angle(z1)
         if index is not None:
+            # the solver's own amplitude (equal to |z1| R up to rounding), so
+            # that the gains recomputed from it are the candidate's
+            amplitude = self.input_amplitudes[:, index]
             gain = self.gains[:, index]
             regime = self.regimes[:, index]
             bias = self.input_biases[:, index]
