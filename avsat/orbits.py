@@ -4,24 +4,30 @@ The describing-function candidates of `avsat.oscillation_candidates` are
 first-harmonic approximations, and their stability verdicts come from the
 incremental-input DF, a heuristic. This module computes the ground truth: the
 periodic orbits of the loop itself under ``p_lead = R sin(wt)``,
-``v_lead = R w cos(wt)``, with states ``(v_tilde, p)`` (the order of
-`CarFollowingModel.nonlinear_system`).
+``v_lead = R w cos(wt)``, ``a_lead = -R w^2 sin(wt)``, for any
+`avsat.SaturatedLoop` without delays, with its states in
+``loop.view.state_labels`` order (``(v_tilde, p)`` for the seed's model, the
+order of `CarFollowingModel.nonlinear_system`; ``(v_tilde, p, a)`` with an
+actuator lag).
 
 Method
 ------
 Shooting: Newton's method on ``P(x0) - x0 = 0``, where P is the period map
 over ``periods`` forcing periods ``2 pi / w``. P is evaluated exactly by
-`avsat.piecewise.PiecewiseLinearLoop` (the loop is linear in each of its nine
-saturation modes; the flow between switching instants is a matrix
-exponential, and the switching instants are roots of polynomials located to
-rounding). The vector field is continuous across every switching surface, so
-the saltation matrices are the identity and the Jacobian of P, the monodromy
-matrix, is the product of the mode-wise state-transition matrices. It is
-exact, and Newton converges quadratically (tested).
+`avsat.piecewise.PiecewiseLinearLoop` (the loop is affine in each of its
+saturation modes, up to 3^m of them for m saturations, built as reached;
+the flow between switching instants is a matrix exponential, and the
+switching instants are roots of polynomials located to rounding). The
+vector field is continuous across every switching surface (saturations are
+continuous), so the saltation matrices are the identity and the Jacobian
+of P, the monodromy matrix, is the product of the mode-wise state-transition
+matrices. It is exact, and Newton converges quadratically (tested).
 
 The Newton step is a least-squares step (``numpy.linalg.lstsq`` with a
 relative cut-off of 1e-12 on the singular values of ``dP - I``) inside a
-trust region (`_newton`). ``dP - I`` is singular (rank one) when a state
+trust region (`avsat.orbit_search`; steps are measured per state in units
+of its size on the linear loop relative to p, `orbit_search.state_scale`).
+``dP - I`` is singular (rank one) when a state
 keeps one saturation active over a whole period: with the speed held at a
 limit v~ feeds nothing back, with the acceleration held v~ only drifts. Such
 states are never on an orbit (p or v~ drifts by the limit times the period),
@@ -38,13 +44,21 @@ Seeds
 transient is continued up to `max_transient_periods` and refined again, so
 the orbit labelled ``'rest'`` is, as far as a run of that length can tell,
 the one a simulation from rest settles on.
-``'linear'``: the linear steady state ``p = Im(T(jw) R e^{jwt})``.
+``'linear'``: the linear steady state ``x = Im(X(jw) R e^{jwt})`` (every
+state's phasor on the loop with unit saturations; ``p = Im(T(jw) R
+e^{jwt})``).
 If Newton fails from a seed other than rest, the seed is advanced by
 `transient_periods` periods and Newton runs once more.
 ``'candidates'`` (the default): rest and, for each DF candidate of
 `avsat.oscillation_candidates`, its predicted state at ``t = 0``
-(``OscillationCandidate.initial_state``), labelled ``'candidate i'``. With
-asymmetric limits (``lower != -upper`` on either saturation) also each
+(``OscillationCandidate.initial_state``), labelled ``'candidate i'``. A
+candidate whose ``initial_state`` does not have one entry per state (a
+candidate of the seed's two-state balance on a loop with more states), and
+a point where the candidates cannot be computed at all (a loop the balance
+does not handle yet: any exception of `avsat.oscillation_candidates` is
+caught), add the ``'linear'`` seed instead, so such loops are seeded from
+rest and from the linear response. With
+asymmetric limits (``lower != -upper`` on any saturation) also each
 bias-aware candidate (``describing='bias_aware'``, `avsat.didf`), whose
 state includes the biases, labelled ``'didf candidate i'``: these are often
 much nearer the orbit, and at some points reach orbits that no plain-DF seed
@@ -80,15 +94,16 @@ seed's truck; a in +-1, v~ in +-10     0.02       20.6    SUS   SUM
 
 They agree on every case whose large orbit visits the fully linear mode
 (both signals inside their limits). They disagree on large orbits where the
-speed is saturated whenever the acceleration is linear. The trace
+speed is saturated whenever the acceleration is linear. For the seed's
+model the trace
 of the Jacobian of ``(v_tilde, p)`` is k3 in the fully linear mode and 0 in the
 eight others, so ``det(monodromy) = exp(k3 * time in the fully linear mode)``
 (Liouville; tested); an orbit that never visits that mode has ``det = 1``,
 its complex multipliers lie on the unit circle, and nearby motions neither
 decay nor grow: a simulation from rest circles the orbit without settling.
 The IDF calls these orbits stable; they are ``marginal`` here. The seed's
-misjudged truck at 0.02 Hz, R = 189.98 m, is such a case (the "no periodic
-steady state" of NOTES.md section 6), and so are 42 of the 1681 points of the
+misjudged truck at 0.02 Hz, R = 189.98 m, is such a case (the seed's
+example without a periodic steady state), and so are 42 of the 1681 points of the
 seed's both-saturations sensitivity map (0.1-0.11 Hz, R >= 20 m). The DF can
 also miss orbits: at 0.1 Hz, R = 19 m on that map it has one candidate,
 while the loop has two stable orbits and a saddle between them. And it can
@@ -97,6 +112,19 @@ the large candidate pair (stable and unstable) appears at R = 147.4 m, the
 exact pair of orbits only at R = 181.1 m; in between (e.g. R = 162.7 m,
 three candidates) Newton from the candidates and from a 17 x 17 grid of
 seeds finds only the small orbit.
+
+Other loops
+-----------
+Every function here takes any `avsat.SaturatedLoop` without delays: an
+actuator lag, a jerk limit, feed-forward, a composed controller. The
+records keep the seed's fields (``accel_*`` and ``velocity_*`` are the
+saturations with those roles, `avsat.loopview.LoopView.roles`, NaN or
+``'linear'`` without one) and carry the general ones: ``state_labels``,
+``mean_state``, ``state_phasors``, and per bounded saturation (keyed by
+``view.saturation_names``) ``regimes``, ``input_amplitudes``,
+``input_phases``, ``input_biases`` and ``switch_events``. The verdicts are
+checked against simulations started near each orbit (``tests/test_orbits.py``:
+lagged, jerk-limited and composed loops).
 
 Actuation delay
 ---------------
@@ -112,8 +140,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import piecewise
 from .balance import FirstHarmonic
+from .orbit_search import (
+    MARGINAL_TOLERANCE,
+    _edge_shot,
+    _fate,  # noqa: F401  (re-exported: the tests reach edge tracking here)
+    _iterate,
+    _multipliers,
+    _newton,
+    _verdict,
+    monodromy,
+)
 from .parallel import map_chunks
 from .piecewise import MODE_NAMES, PiecewiseLinearLoop
 from .response import NonlinearFrequencyResponse
@@ -127,15 +164,10 @@ __all__ = [
     "primary_orbit",
 ]
 
-#: Multipliers with ``||mu| - 1| <= MARGINAL_TOLERANCE`` mark an orbit marginal.
-MARGINAL_TOLERANCE = 1e-6
-
 _SEED_NAMES = ("rest", "linear", "candidates")
 # Orbits whose initial states differ by less than this (relative to the size
 # of the states) are one orbit.
 _SAME_ORBIT = 1e-7
-# Relative cut-off on the singular values of dP - I in the Newton step.
-_RCOND = 1e-12
 # Samples per horizon for the harmonic distortion.
 _THD_SAMPLES = 256
 
@@ -145,7 +177,10 @@ class PeriodicOrbit(FirstHarmonic):
     """One exact periodic steady state of the forced loop.
 
     Phases are relative to the leader ``p_lead = R sin(wt)``; phasors follow
-    ``x(t) = Im(X e^{jwt})`` (first harmonic).
+    ``x(t) = Im(X e^{jwt})`` (first harmonic). States are in the loop's
+    ``view.state_labels`` order (`state_labels`); saturations with a role
+    (acceleration, speed, jerk) feed the seed's fields, and every bounded
+    saturation the general ones, keyed by `saturation_names`.
 
     Attributes
     ----------
@@ -156,7 +191,8 @@ class PeriodicOrbit(FirstHarmonic):
     periods : int
         Period of the orbit in forcing periods (1 for a harmonic orbit).
     initial_state : tuple of float
-        ``(v_tilde(0) [m/s], p(0) [m])`` at ``t = 0`` (where p_lead = 0).
+        The states at ``t = 0`` (where p_lead = 0), in `state_labels` order:
+        ``(v_tilde(0) [m/s], p(0) [m])`` for the seed's model.
     response : complex
         First-harmonic ``F = p / p_lead``. For ``R = 0`` (the zero orbit) it is
         the small-signal limit T(jw), as for the DF candidates.
@@ -167,34 +203,57 @@ class PeriodicOrbit(FirstHarmonic):
     switch_times : tuple of float
         Instants [s] in ``(0, periods * 2 pi / w)`` at which a saturation
         changes mode, in order.
-    modes : tuple of (str, str)
-        ``(accel_mode, velocity_mode)`` in each segment between switches
-        (``len(switch_times) + 1`` of them), each ``'lower'``, ``'linear'``
-        or ``'upper'``. The first and the last segment may be the same
-        mode, cut at ``t = 0``.
+    modes : tuple of tuple of str
+        The mode in each segment between switches (``len(switch_times) + 1``
+        of them): per saturation of `mode_saturations`, ``'lower'``,
+        ``'linear'`` or ``'upper'``; ``(accel_mode, velocity_mode)`` for the
+        seed's model. The first and the last segment may be the same mode,
+        cut at ``t = 0``.
     accel_amplitude, accel_phase : float
-        First harmonic of ``a_cmd``: ``B_a`` [m/s^2] and ``phi_a`` [rad], as
-        in `avsat.OscillationCandidate`.
+        First harmonic of the input of the acceleration saturation
+        (``a_cmd``): ``B_a`` [m/s^2] and ``phi_a`` [rad], as in
+        `avsat.OscillationCandidate`; NaN for a loop without that role.
     velocity_amplitude, velocity_phase : float
-        First harmonic of ``v_tilde``: ``B_v`` [m/s] and ``phi_v`` [rad].
+        First harmonic of the input of the speed saturation (``v_tilde``):
+        ``B_v`` [m/s] and ``phi_v`` [rad]; NaN without that role.
     mean_position : float
         Mean of p over the orbit [m] (nonzero only with asymmetric limits).
     mean_velocity_state : float
-        Mean of v_tilde over the orbit [m/s], the DC bias at the speed
-        saturation's input. The mean of ``a_cmd`` is ``-k1 mean_position``.
+        Mean of the speed saturation's input (v_tilde) over the orbit [m/s],
+        its DC bias; NaN without that role. For the seed's model the mean of
+        ``a_cmd`` is ``-k1 mean_position``.
     thd : float
         Total harmonic distortion of p: RMS of all harmonics but the first
         and the mean, over the first harmonic, from 256 samples per horizon.
     newton_iterations : int
         Newton iterations from the seed that found it first.
     residual : float
-        ``max |P(x0) - x0|`` at the returned state [m/s or m].
+        ``max |P(x0) - x0|`` at the returned state [units of the states].
     residual_history : tuple of float
         That residual before each Newton iteration and after the last.
     seeds : tuple of str
         Seeds from which Newton reached this orbit.
-    monodromy : ndarray, shape (2, 2)
+    monodromy : ndarray, shape (n, n)
         ``dP/dx0`` at the orbit.
+    model : SaturatedLoop
+        The loop (for `trajectory`).
+    state_labels : tuple of str
+        Names of the states (``view.state_labels``).
+    mean_state : tuple of float
+        Mean of every state over the orbit.
+    state_phasors : tuple of complex
+        First harmonic of every state.
+    saturation_names : tuple of str
+        The bounded saturations, in evaluation order (``view.saturation_names``),
+        the order of `input_amplitudes`, `input_phases` and `input_biases`,
+        and the keys of `regimes`.
+    input_amplitudes, input_phases, input_biases : tuple of float
+        First harmonic (amplitude, phase [rad]) and mean of each bounded
+        saturation's input, as in the general `avsat.OscillationCandidate`.
+    mode_saturations : tuple of str
+        The saturation of each entry of a `modes` tuple: every saturation
+        block of the loop, those with a role first (acceleration, speed,
+        jerk), as `avsat.piecewise.PiecewiseLinearLoop.saturation_names`.
     """
 
     omega: float
@@ -220,25 +279,75 @@ class PeriodicOrbit(FirstHarmonic):
     seeds: tuple = ()
     monodromy: np.ndarray = field(default=None, repr=False, compare=False)
     model: object = field(default=None, repr=False, compare=False)
+    state_labels: tuple = field(default=(), repr=False)
+    mean_state: tuple = field(default=(), repr=False)
+    state_phasors: tuple = field(default=(), repr=False)
+    saturation_names: tuple = field(default=(), repr=False)
+    input_amplitudes: tuple = field(default=(), repr=False)
+    input_phases: tuple = field(default=(), repr=False)
+    input_biases: tuple = field(default=(), repr=False)
+    mode_saturations: tuple = field(default=(), repr=False)
 
     @property
     def max_multiplier(self):
         """Largest Floquet multiplier modulus ``max |mu|`` [-]."""
         return max(abs(mu) for mu in self.floquet_multipliers)
 
+    def regime_of(self, name):
+        """Limits of one saturation reached: ``'linear'``, ``'lower'``,
+        ``'upper'`` or ``'both'`` (as `Saturation.regime`)."""
+        position = self.mode_saturations.index(name)
+        return _regime({mode[position] for mode in self.modes})
+
+    @property
+    def regimes(self):
+        """``{name: regime}`` of every bounded saturation (`saturation_names`)."""
+        return {name: self.regime_of(name) for name in self.saturation_names}
+
+    def _role_regime(self, role):
+        name = _role_names(self.model).get(role)
+        return "linear" if name is None else self.regime_of(name)
+
     @property
     def accel_regime(self):
         """Limits of the acceleration saturation reached: ``'linear'``, ``'lower'``,
         ``'upper'`` or ``'both'`` (as `Saturation.regime`)."""
-        return _regime({accel for accel, _ in self.modes})
+        return self._role_regime("accel")
 
     @property
     def velocity_regime(self):
         """Limits of the speed saturation reached (as `accel_regime`)."""
-        return _regime({velocity for _, velocity in self.modes})
+        return self._role_regime("velocity")
+
+    @property
+    def switch_events(self):
+        """Each switch as ``(t [s], saturation, mode before, mode after)``.
+
+        The switching structure by saturation name; with simultaneous
+        switches one event per saturation.
+
+        Examples
+        --------
+        >>> from avsat.scenarios import default_model
+        >>> (orbit,) = periodic_orbits(default_model(accel=True), 1.0, 8.0)
+        >>> for t, name, before, after in orbit.switch_events:
+        ...     print(f"{t:.3f} s: {name} {before} -> {after}")
+        1.450 s: accel_saturation linear -> lower
+        3.068 s: accel_saturation lower -> linear
+        4.591 s: accel_saturation linear -> upper
+        6.210 s: accel_saturation upper -> linear
+        """
+        out = []
+        for t, before, after in zip(self.switch_times, self.modes[:-1], self.modes[1:],
+                                    strict=True):
+            for name, old, new in zip(self.mode_saturations, before, after,
+                                      strict=True):
+                if old != new:
+                    out.append((t, name, old, new))
+        return tuple(out)
 
     def trajectory(self, times=None):
-        """Loop signals along the orbit, from the block table.
+        """Loop signals along the orbit, from the loop's compiled view.
 
         Parameters
         ----------
@@ -249,9 +358,11 @@ class PeriodicOrbit(FirstHarmonic):
         Returns
         -------
         dict of ndarray
-            ``'t'`` [s] and every signal of `CarFollowingModel.evaluate`:
-            ``'p_lead', 'v_lead', 'v_tilde', 'p'``, ``'v'`` [m/s], ``'a_cmd'``,
-            ``'a'`` [m/s^2], ...
+            ``'t'`` [s], the leader's ``'p_lead', 'v_lead', 'a_lead'``, every
+            state (by its label), every signal of the loop (for the seed's
+            model those of `CarFollowingModel.evaluate`: ``'v'`` [m/s],
+            ``'a_cmd'``, ``'a'`` [m/s^2], ...) and ``'d_<state>'``, the
+            states' derivatives.
 
         Examples
         --------
@@ -269,13 +380,25 @@ class PeriodicOrbit(FirstHarmonic):
             raise ValueError(f"times must lie in [0, {loop.horizon!r}] s")
         run = loop.propagate(self.initial_state, self.amplitude,
                              modes=_mode_index(self.modes[0]))
-        states = loop.sample(run, times)
-        out = self.model.evaluate(
-            states[:, piecewise.STATE_S],
-            self.omega * states[:, piecewise.STATE_C],
-            states[:, piecewise.STATE_V], states[:, piecewise.STATE_P])
-        out["t"] = times
-        return out
+        return _signals(loop, loop.sample(run, times), times)
+
+
+def _signals(loop, states, times):
+    """Every signal of the loop at augmented states (rows), by `view.evaluate`."""
+    view, n, w = loop.view, loop.n_states, loop.omega
+    s, c = states[:, loop.index_s], states[:, loop.index_c]
+    leader = np.stack([s, w * c, -w * w * s])
+    x = states[:, :n].T
+    names = [name for name in loop.model.signals if name not in view.state_labels]
+    evaluated = view.evaluate(x, leader, signals=names)
+    out = {"t": times, "p_lead": leader[0], "v_lead": leader[1], "a_lead": leader[2]}
+    for i, label in enumerate(view.state_labels):
+        out[label] = x[i]
+    for name in names:
+        out[name] = evaluated[name]
+    for i, label in enumerate(view.state_labels):
+        out["d_" + label] = evaluated["dx"][i]
+    return out
 
 
 def _regime(modes):
@@ -288,10 +411,37 @@ def _mode_index(names):
     return tuple(MODE_NAMES.index(name) for name in names)
 
 
+def _role_names(model):
+    """``{role: saturation block name}`` of every saturation block with a role."""
+    from .piecewise import block_roles
+
+    return block_roles(model)
+
+
 def _model_key(model):
-    sats = (model.accel_saturation, model.velocity_saturation)
-    return (type(model), model.kd, model.kv, model.time_gap, model.actuation_delay,
-            *((sat.lower, sat.upper) for sat in sats))
+    """Cache key of a loop: the seed's parameters, or the loop's own matrices.
+
+    Two `CarFollowingModel` objects with equal parameters share one
+    `PiecewiseLinearLoop`, without compiling their views; any other loop is
+    keyed by what the propagation reads (matrices, rows, limits, names), so
+    copies of one loop (e.g. unpickled in a worker process) share one too.
+    """
+    from .model import CarFollowingModel
+
+    if isinstance(model, CarFollowingModel):
+        arguments = model._arguments()
+        arguments.pop("name")
+        return (type(model), *arguments.items())
+    view = model.view
+    blocks = model.saturation_blocks
+    names = ("p", *(b.input for b in blocks))
+    C, D = view.rows(names)
+    return (type(model), view.state_labels, view.saturation_names,
+            tuple((b.name, b.input, b.saturation.lower, b.saturation.upper)
+                  for b in blocks),
+            tuple(sorted(_role_names(model).items())), view.q,
+            *(array.tobytes() for array in (view.A, view.B, view.C_y, view.D_y,
+                                             C, D)))
 
 
 _LOOPS = {}
@@ -311,283 +461,81 @@ def _loop(model, omega, periods):
 
 
 # --------------------------------------------------------------------------
-# Newton on the period map
-
-
-@dataclass
-class _Shot:
-    """Outcome of Newton from one seed."""
-
-    state: np.ndarray
-    run: object
-    converged: bool
-    iterations: int
-    history: list
-
-
-def _residual(loop, x, amplitude):
-    run = loop.propagate(x, amplitude)
-    residual = run.final_state[:2] - x
-    return run, residual, float(np.max(np.abs(residual)))
-
-
-def _state_scale(loop, amplitude):
-    """Typical sizes of (v_tilde [m/s], p [m]), to measure steps in."""
-    return np.array([max(amplitude * loop.omega, 1.0), max(amplitude, 1.0)])
-
-
-def _newton(loop, x, amplitude, *, tol, max_iterations):
-    """Trust-region Newton on P(x) - x (least-squares steps, see the module).
-
-    The step is the Newton step, shortened to the trust radius (measured in
-    `_state_scale` units) when longer. The radius starts at 0.1 and adapts
-    to how well the linear model predicted the residual; near the solution
-    the full Newton step is inside it, so convergence is quadratic. A small
-    initial radius keeps Newton near its seed, so seeds close to different
-    orbits reach different orbits.
-    """
-    x = np.asarray(x, dtype=float)
-    scale = _state_scale(loop, amplitude)
-    run, residual, norm = _residual(loop, x, amplitude)
-    history = [norm]
-    radius = 0.1
-    accepted = 0
-    for iteration in range(max_iterations + 1):
-        if not math.isfinite(norm):
-            break
-        if norm <= tol * (1.0 + amplitude + float(np.max(np.abs(x)))):
-            return _Shot(x, run, True, accepted, history)
-        if iteration == max_iterations or radius < 1e-12:
-            break
-        # Stalled: eight accepted steps without halving the residual.
-        if accepted >= 8 and history[-1] > 0.5 * history[-9]:
-            break
-        jacobian = run.transition[:2, :2] - np.eye(2)
-        newton = np.linalg.lstsq(jacobian, -residual, rcond=_RCOND)[0]
-        size = float(np.linalg.norm(newton / scale))
-        step = newton if size <= radius else newton * (radius / size)
-        predicted = residual @ residual - np.sum((residual + jacobian @ step) ** 2)
-        trial = x + step
-        trial_run, trial_residual, trial_norm = _residual(loop, trial, amplitude)
-        actual = residual @ residual - trial_residual @ trial_residual
-        ratio = actual / predicted if predicted > 0 else -1.0
-        if ratio < 0.25:
-            radius = 0.25 * min(radius, size)
-        elif ratio > 0.75 and size >= 0.99 * radius:
-            radius *= 2.0
-        if ratio > 1e-4 or (trial_norm < norm and size <= radius):
-            x, run, residual, norm = trial, trial_run, trial_residual, trial_norm
-            history.append(norm)
-            accepted += 1
-    return _Shot(x, run, False, accepted, history)
-
-
-def _iterate(loop, x, amplitude, count, *, settle=0.0):
-    """``count`` periods forward; stop early once a period changes x by less
-    than `settle` times the first period's change. Returns (x, periods run)."""
-    first = None
-    for done in range(1, count + 1):
-        new = loop.propagate(x, amplitude).final_state[:2]
-        change = float(np.max(np.abs(new - x)))
-        x = new
-        if not np.all(np.isfinite(x)):
-            break
-        first = change if first is None else first
-        if change <= settle * first:
-            return x, done
-    return x, count
-
-
-def _multipliers(monodromy):
-    mu = np.linalg.eigvals(monodromy)
-    order = np.argsort(-np.abs(mu), kind="stable")
-    return tuple(complex(m) for m in mu[order])
-
-
-def _verdict(multipliers, tolerance):
-    moduli = np.abs(multipliers)
-    marginal = bool(np.any(np.abs(moduli - 1.0) <= tolerance))
-    return bool(np.all(moduli < 1.0)) and not marginal, marginal
+# the record
 
 
 def _build_orbit(model, loop, omega, amplitude, shot, seeds, tolerance):
     run = shot.run
     horizon = loop.horizon
-    y = run.final_state
-    S = piecewise
-    position_phasor = 2 / horizon * complex(y[S.STATE_XP_IM], y[S.STATE_XP_RE])
-    velocity_phasor = 2 / horizon * complex(y[S.STATE_XV_IM], y[S.STATE_XV_RE])
-    g = loop.gains
-    jw = 1j * omega
-    accel_phasor = ((g["p_lead"] + jw * g["v_lead"]) * amplitude
-                    + (g["p"] + jw * g["v"]) * position_phasor)
+    sums = loop.integrals(run)
     if amplitude > 0:
-        response = position_phasor / amplitude
+        response = sums.position / amplitude
     else:
         response = complex(model.linear_frequency_response(omega))
-    monodromy = run.transition[:2, :2].copy()
-    multipliers = _multipliers(monodromy)
+    jacobian = monodromy(loop, run).copy()
+    multipliers = _multipliers(jacobian)
     stable, marginal = _verdict(multipliers, tolerance)
-    samples = loop.sample(run, np.arange(_THD_SAMPLES) * horizon / _THD_SAMPLES)
-    spectrum = np.abs(np.fft.rfft(samples[:, S.STATE_P]))
+    (position,) = loop.sample_signals(
+        run, np.arange(_THD_SAMPLES) * horizon / _THD_SAMPLES, ("p",))
+    spectrum = np.abs(np.fft.rfft(position))
     fundamental = spectrum[loop.periods]
     others = np.delete(spectrum[1:], loop.periods - 1)
     thd = (float(np.sqrt(np.sum(others**2)) / fundamental) if fundamental > 0
            else 0.0)
-    modes = tuple((MODE_NAMES[a], MODE_NAMES[v]) for a, v in run.segment_modes)
+    modes = tuple(tuple(MODE_NAMES[i] for i in key) for key in run.segment_modes)
+    names = loop.saturation_names
+    by_name = dict(zip(names, zip(sums.input_phasors, sums.input_means, strict=True),
+                       strict=True))
+    nan = (complex(math.nan, math.nan), math.nan)
+    roles = {role: by_name[name] for role, name in _role_names(model).items()}
+    accel, velocity = roles.get("accel", nan), roles.get("velocity", nan)
+    bounded = loop.view.saturation_names
     return PeriodicOrbit(
         omega=float(omega), amplitude=float(amplitude), periods=loop.periods,
-        initial_state=(float(shot.state[0]), float(shot.state[1])),
+        initial_state=tuple(float(v) for v in shot.state),
         response=complex(response), floquet_multipliers=multipliers,
         stable=stable, marginal=marginal,
         switch_times=tuple(float(t) for t in run.segment_starts[1:]),
         modes=modes,
-        accel_amplitude=abs(accel_phasor), accel_phase=_angle(accel_phasor),
-        velocity_amplitude=abs(velocity_phasor),
-        velocity_phase=_angle(velocity_phasor),
-        mean_position=float(y[S.STATE_IP] / horizon),
-        mean_velocity_state=float(y[S.STATE_IV] / horizon),
+        accel_amplitude=abs(accel[0]), accel_phase=_angle(accel[0]),
+        velocity_amplitude=abs(velocity[0]), velocity_phase=_angle(velocity[0]),
+        mean_position=float(sums.position_mean),
+        mean_velocity_state=float(velocity[1]),
         thd=thd, newton_iterations=shot.iterations,
         residual=float(shot.history[-1]), residual_history=tuple(shot.history),
-        seeds=tuple(seeds), monodromy=monodromy, model=model)
+        seeds=tuple(seeds), monodromy=jacobian, model=model,
+        state_labels=loop.state_labels, mean_state=tuple(sums.state_means),
+        state_phasors=tuple(sums.state_phasors), saturation_names=bounded,
+        input_amplitudes=tuple(abs(by_name[name][0]) for name in bounded),
+        input_phases=tuple(_angle(by_name[name][0]) for name in bounded),
+        input_biases=tuple(float(by_name[name][1]) for name in bounded),
+        mode_saturations=names)
 
 
 def _angle(z):
+    if z != z:          # NaN: no such saturation
+        return math.nan
     return math.atan2(z.imag, z.real) if z != 0 else 0.0
 
 
-def _harmonic_size(shot):
+def _harmonic_size(loop, shot):
     """|first harmonic of p| of a shot's orbit (orders attractors by size)."""
-    y = shot.run.final_state
-    return abs(complex(y[piecewise.STATE_XP_IM], y[piecewise.STATE_XP_RE]))
-
-
-# Early fate: the step of a point matches the attractor's linearised map to
-# this fraction of its distance, ...
-_LINEAR_AGREEMENT = 0.05
-# ... over this many consecutive periods, ...
-_LINEAR_PERIODS = 3
-# ... within this fraction of the (scaled) distance between the attractors.
-_LINEAR_REACH = 0.5
-
-
-def _fate(loop, x, amplitude, attractors, monodromies=None, *, radius=0.02,
-          max_periods=400):
-    """Index of the attractor the forward orbit of x goes to, or None if
-    undecided after `max_periods` periods.
-
-    Decided when the orbit comes within `radius` of an attractor (in
-    `_state_scale` units), or earlier, given the attractors' `monodromies`,
-    when its steps follow an attractor's linearised period map closely
-    (`_LINEAR_AGREEMENT`) for `_LINEAR_PERIODS` periods in a row while
-    nearer it than `_LINEAR_REACH` times the distance between the
-    attractors: the orbit is then in that attractor's contracting
-    neighbourhood. Near the saddle between them the linearisation about
-    either attractor is off by order one, so such points stay undecided.
-    """
-    scale = _state_scale(loop, amplitude)
-    targets = [np.asarray(target, dtype=float) for target in attractors]
-    reach = _LINEAR_REACH * min(
-        (np.linalg.norm((a - b) / scale)
-         for a, b in itertools.combinations(targets, 2)), default=math.inf)
-    streaks = [0] * len(targets)
-    for _ in range(max_periods):
-        for index, target in enumerate(targets):
-            if np.linalg.norm((x - target) / scale) < radius:
-                return index
-        new = loop.propagate(x, amplitude).final_state[:2]
-        if not np.all(np.isfinite(new)):
-            return None
-        if monodromies is not None:
-            for index, (target, monodromy) in enumerate(
-                    zip(targets, monodromies, strict=True)):
-                error = x - target
-                distance = np.linalg.norm(error / scale)
-                mismatch = np.linalg.norm((new - target - monodromy @ error) / scale)
-                close = distance < reach and mismatch <= _LINEAR_AGREEMENT * distance
-                streaks[index] = streaks[index] + 1 if close else 0
-                if streaks[index] >= _LINEAR_PERIODS:
-                    return index
-        x = new
-    return None
-
-
-# Fractions of the segment between two attractors from which Newton is tried
-# before edge tracking: the saddle between them is usually within reach.
-_SEGMENT_GUESSES = (0.5, 0.25, 0.75)
-
-
-def _edge_shot(loop, amplitude, first, second, *, tol, max_iterations, guesses=(),
-               monodromies=None, marginal_tolerance=MARGINAL_TOLERANCE):
-    """Newton on the saddle orbit between two attractors, by edge tracking.
-
-    First, Newton from points of the segment between the attractors
-    (`_SEGMENT_GUESSES`) and from `guesses` (the candidates' states): the
-    saddle is often in Newton's basin from one of them, at a cost of a few
-    periods. A shot counts only if it reaches an unstable orbit (neither
-    stable nor marginal), so it cannot stand in for either attractor.
-
-    Otherwise, edge tracking. In the plane of ``(v_tilde, p)`` the basins of
-    two stable orbits are separated by the stable manifold of a saddle
-    orbit. Bisection on the segment between them (classifying points by
-    where their forward orbit goes) gives a point near that manifold
-    (within 1e-3, 1e-5, then 1e-7 of the scaled distance between the
-    attractors, as needed); its forward orbit passes close to the saddle,
-    where Newton converges to it.
-    """
-    scale = _state_scale(loop, amplitude)
-    attractors = (first, second)
-    a, b = np.array(first, dtype=float), np.array(second, dtype=float)
-    starts = [a + fraction * (b - a) for fraction in _SEGMENT_GUESSES]
-    for x in [*starts, *guesses]:
-        # The full iteration budget: the trust region makes the approach
-        # slow from a far guess, and hopeless guesses stop by stalling.
-        shot = _newton(loop, x, amplitude, tol=tol, max_iterations=max_iterations)
-        if shot.converged and not any(_verdict(
-                _multipliers(shot.run.transition[:2, :2]), marginal_tolerance)):
-            return shot
-    # Coarse first: the forward orbit of a point at distance d from the
-    # stable manifold passes within about d**0.6 to d**0.9 of the saddle,
-    # which is often already inside Newton's basin.
-    for width in (1e-3, 1e-5, 1e-7):
-        while np.linalg.norm((b - a) / scale) > width:
-            middle = 0.5 * (a + b)
-            fate = _fate(loop, middle, amplitude, attractors, monodromies)
-            if fate is None:
-                return None
-            if fate == 0:
-                a = middle
-            else:
-                b = middle
-        x = 0.5 * (a + b)
-        for _ in range(40):
-            # The full budget: from near a strongly unstable saddle the
-            # trust region needs a dozen steps or so.
-            shot = _newton(loop, x, amplitude, tol=tol, max_iterations=max_iterations)
-            if shot.converged:
-                if all(np.linalg.norm((shot.state - target) / scale) > 1e-6
-                       for target in attractors):
-                    return shot
-                # The forward orbit has reached an attractor's Newton basin
-                # and stays there: try a point nearer the edge.
-                break
-            x = loop.propagate(x, amplitude).final_state[:2]
-    return None
+    return abs(loop.integrals(shot.run).position)
 
 
 # --------------------------------------------------------------------------
 # seeds
 
 
-def _linear_seed(model, omega, amplitude):
-    response = complex(model.linear_frequency_response(omega)) * amplitude
-    return np.array([omega * response.real, response.imag])
+def _linear_seed(loop, amplitude):
+    """The linear steady state at t = 0: ``Im(X R)`` for every state."""
+    X, _ = loop.linear_phasors()
+    return np.imag(X * amplitude)
 
 
 def _asymmetric(model):
     """Whether a limit pair is not symmetric about 0 (then a DC bias appears)."""
-    return any(sat.lower != -sat.upper
-               for sat in (model.accel_saturation, model.velocity_saturation))
+    return any(not sat.is_symmetric for sat in model.view.saturation_objects)
 
 
 def _describing_rules(model):
@@ -600,26 +548,56 @@ def _describing_rules(model):
 _CANDIDATE_LABELS = {"df": "candidate", "bias_aware": "didf candidate"}
 
 
-def _candidate_seeds(model, omega, amplitude, candidates):
-    if candidates is None:
-        from .balance import oscillation_candidates
+def _no_bounded_candidate(error):
+    """The balance's own "no bounded oscillation here" (no seed, as before)."""
+    return isinstance(error, ValueError) and str(error).startswith(
+        "no bounded oscillation")
 
-        candidates = []
-        for rule in _describing_rules(model):
-            try:
-                candidates += oscillation_candidates(model, omega, amplitude,
-                                                     describing=rule)
-            except ValueError:      # no bounded candidate at this point
-                pass
+
+def _compute_candidates(model, omega, amplitude):
+    """``(candidates, failed)``: the DF candidates of a point, and whether the
+    balance could not be solved on this loop (then seed linearly).
+
+    Any exception but the balance's "no bounded oscillation" counts as a
+    failure: on loops the balance does not handle (yet) the orbits are
+    still sought, from rest and from the linear response.
+    """
+    from .balance import oscillation_candidates
+
+    candidates, failed = [], False
+    for rule in _describing_rules(model):
+        try:
+            candidates += oscillation_candidates(model, omega, amplitude,
+                                                 describing=rule)
+        except Exception as error:  # see the docstring
+            if not _no_bounded_candidate(error):
+                failed = True
+    return candidates, failed
+
+
+def _candidate_seeds(loop, amplitude, candidates):
+    """``(seeds, fallback)``: labelled candidate states, and whether the linear
+    seed must stand in for some (candidates not computed, or with a state
+    of another length than the loop's)."""
+    failed = False
+    if candidates is None:
+        candidates, failed = _compute_candidates(loop.model, loop.omega, amplitude)
     out, counts = [], {}
     for c in candidates:
         label = _CANDIDATE_LABELS.get(c.describing, f"{c.describing} candidate")
         index = counts[label] = counts.get(label, -1) + 1
-        out.append((f"{label} {index}", np.array(c.initial_state, dtype=float)))
-    return out
+        try:
+            state = np.array(getattr(c, "initial_state", ()), dtype=float).ravel()
+        except (TypeError, ValueError):
+            state = np.zeros(0)
+        if state.size != loop.n_states or not np.all(np.isfinite(state)):
+            failed = True
+            continue
+        out.append((f"{label} {index}", state))
+    return out, failed
 
 
-def _seed_list(model, omega, amplitude, seeds, candidates):
+def _seed_list(loop, amplitude, seeds, candidates):
     """``[(label, state or 'rest')]`` from the `seeds` argument."""
     if isinstance(seeds, str):
         seeds = [seeds]
@@ -632,17 +610,21 @@ def _seed_list(model, omega, amplitude, seeds, candidates):
         out = []
         if "rest" in seeds or "candidates" in seeds:
             out.append(("rest", "rest"))
-        if "linear" in seeds:
-            out.append(("linear", _linear_seed(model, omega, amplitude)))
+        from_candidates, fallback = ([], False)
         if "candidates" in seeds:
-            out.extend(_candidate_seeds(model, omega, amplitude, candidates))
+            from_candidates, fallback = _candidate_seeds(loop, amplitude, candidates)
+        if "linear" in seeds or fallback:
+            out.append(("linear", _linear_seed(loop, amplitude)))
+        out.extend(from_candidates)
         return out
+    n = loop.n_states
     states = np.asarray(seeds, dtype=float)
     if states.ndim == 1:
         states = states[None, :]
-    if states.ndim != 2 or states.shape[1] != 2 or not np.all(np.isfinite(states)):
-        raise ValueError("seeds given as states must be finite and shaped (n, 2): "
-                         f"(v_tilde [m/s], p [m]) per row, got shape {states.shape}")
+    if states.ndim != 2 or states.shape[1] != n or not np.all(np.isfinite(states)):
+        raise ValueError(
+            f"seeds given as states must be finite and shaped (n, {n}): "
+            f"({', '.join(loop.state_labels)}) per row, got shape {states.shape}")
     return [(f"state {i}", row) for i, row in enumerate(states)]
 
 
@@ -681,8 +663,9 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
 
     Parameters
     ----------
-    model : CarFollowingModel
-        Without actuation delay.
+    model : SaturatedLoop
+        Any loop without delays, e.g. a `CarFollowingModel` without
+        actuation delay.
     omega : float
         Leader frequency [rad/s], > 0.
     amplitude : float
@@ -691,7 +674,9 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
         ``'candidates'`` (default: rest and every DF candidate, plus every
         bias-aware candidate for asymmetric limits), ``'rest'``,
         ``'linear'`` (the linear steady state), a list of these, or initial
-        states ``(v_tilde [m/s], p [m])`` shaped ``(n, 2)``.
+        states shaped ``(k, n)`` (per row the n states in
+        ``view.state_labels`` order; ``(v_tilde [m/s], p [m])`` for the
+        seed's model).
     candidates : list of OscillationCandidate, optional
         The candidates to seed from with ``'candidates'`` (labelled by their
         `describing` rule); by default `avsat.oscillation_candidates` of this
@@ -732,7 +717,7 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
     Raises
     ------
     NotImplementedError
-        For a model with ``actuation_delay > 0``.
+        For a loop with a delay (``actuation_delay > 0``).
     ValueError
         For omega or amplitude out of range, or bad seeds.
 
@@ -781,15 +766,15 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
         found.append(entry)
         return entry
 
-    seed_list = _seed_list(model, omega, amplitude, seeds, candidates)
+    seed_list = _seed_list(loop, amplitude, seeds, candidates)
     guesses = [seed for label, seed in seed_list if "candidate" in label]
     for label, seed in seed_list:
         if isinstance(seed, str):       # 'rest'
-            x, done = _iterate(loop, np.zeros(2), amplitude, transient_periods,
-                               settle=1e-2)
+            x, done = _iterate(loop, np.zeros(loop.n_states), amplitude,
+                               transient_periods, settle=1e-2)
             shot = _newton(loop, x, amplitude, **options)
             while done < max_transient_periods and not _is_stable(
-                    shot, marginal_tolerance):
+                    loop, shot, marginal_tolerance):
                 more = min(max(done, 1), max_transient_periods - done)
                 x = _iterate(loop, x, amplitude, more)[0]
                 done += more
@@ -805,17 +790,17 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
                 shot = _newton(loop, x, amplitude, **options)
             add(label, shot)
     if saddles:
-        verdicts = [_verdict(_multipliers(shot.run.transition[:2, :2]),
+        verdicts = [_verdict(_multipliers(monodromy(loop, shot.run)),
                              marginal_tolerance) for shot, _ in found]
         stable = [shot for (shot, _), (ok, _) in zip(found, verdicts, strict=True)
                   if ok]
         saddle_known = any(not ok and not marginal for ok, marginal in verdicts)
         if len(stable) >= 2 and not saddle_known:
-            stable.sort(key=_harmonic_size)
+            stable.sort(key=lambda shot: _harmonic_size(loop, shot))
             for first, second in itertools.pairwise(stable):
                 shot = _edge_shot(loop, amplitude, first.state, second.state,
                                   guesses=guesses,
-                                  monodromies=[shot.run.transition[:2, :2]
+                                  monodromies=[monodromy(loop, shot.run)
                                                for shot in (first, second)],
                                   marginal_tolerance=marginal_tolerance, **options)
                 if shot is not None:
@@ -825,10 +810,10 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
     return sorted(orbits, key=lambda o: (o.magnitude, o.initial_state))
 
 
-def _is_stable(shot, tolerance):
+def _is_stable(loop, shot, tolerance):
     if not shot.converged:
         return False
-    stable, marginal = _verdict(_multipliers(shot.run.transition[:2, :2]), tolerance)
+    stable, marginal = _verdict(_multipliers(monodromy(loop, shot.run)), tolerance)
     return stable or marginal
 
 
@@ -915,13 +900,18 @@ def _orbit_chunk(omegas, amplitudes, model, options):
         from .balance import candidate_lists
 
         candidates = [[] for _ in omegas]
-        for rule in _describing_rules(model):
-            lists, unbounded = candidate_lists(
-                model, np.asarray(omegas, dtype=float),
-                np.asarray(amplitudes, dtype=float), describing=rule)
-            for point, found, bad in zip(candidates, lists, unbounded, strict=True):
-                if not bad:
-                    point.extend(found)
+        try:
+            for rule in _describing_rules(model):
+                lists, unbounded = candidate_lists(
+                    model, np.asarray(omegas, dtype=float),
+                    np.asarray(amplitudes, dtype=float), describing=rule)
+                for point, found, bad in zip(candidates, lists, unbounded,
+                                             strict=True):
+                    if not bad:
+                        point.extend(found)
+        except Exception:  # a loop the balance cannot solve
+            # Per point then, where the failure adds the linear seed.
+            candidates = [None] * len(omegas)
     return [periodic_orbits(model, w, r, candidates=c, **options)
             for w, r, c in zip(omegas, amplitudes, candidates, strict=True)]
 
@@ -934,8 +924,9 @@ def periodic_orbit_response(model, omega, amplitude, *, primary="rest",
 
     Parameters
     ----------
-    model : CarFollowingModel
-        Without actuation delay.
+    model : SaturatedLoop
+        Any loop without delays, e.g. a `CarFollowingModel` without
+        actuation delay.
     omega : array_like
         Frequencies [rad/s], 1-D, > 0.
     amplitude : float or array_like
@@ -1001,7 +992,7 @@ def periodic_orbit_response(model, omega, amplitude, *, primary="rest",
     r = np.asarray(amplitude, dtype=float)
     if r.ndim > 1 or not np.all(np.isfinite(r)) or np.any(r < 0):
         raise ValueError("amplitude must be a scalar or 1-D, finite and >= 0 [m]")
-    if model.actuation_delay > 0:
+    if model.view.q:
         _loop(model, float(w[0]), 1)    # raises the NotImplementedError
     amplitudes = np.atleast_1d(r)
     # Omega-major order, so that consecutive points share a loop's tables.

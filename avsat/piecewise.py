@@ -1,116 +1,158 @@
-"""Exact propagation of the saturated loop, one linear mode at a time.
+"""Exact propagation of a saturated loop, one affine mode at a time.
 
-Each saturation is in one of three modes, ``'lower'``, ``'linear'`` or
-``'upper'``, so the loop has nine modes. In every mode the dynamics of
-``(v_tilde, p)`` are linear with sinusoidal forcing. Augmenting the state with
-the harmonic oscillator that generates the leader, ``s = R sin(wt)``,
-``c = R cos(wt)``, and with a constant state ``L`` that carries the limits, each
-mode becomes autonomous and homogeneous, ``y' = M y``, whose flow is
-``expm(M t)``. Six more states ride along without feeding back: the running
-integrals ``int e^{jwt} p dt``, ``int e^{jwt} v_tilde dt`` (first harmonics,
-as ``xi' = -jw xi + p``, which is exact over whole periods) and ``int p dt``,
-``int v_tilde dt`` (means). The augmented state has 11 entries, see the
-``STATE_*`` indices.
+Any `avsat.SaturatedLoop` without delays is piecewise affine: a *mode* says,
+per saturation, whether it sits at its lower limit, passes its input, or
+sits at its upper limit (``'lower'``, ``'linear'``, ``'upper'``, indices 0, 1,
+2 of `MODE_NAMES`), and in each mode the loop's compiled view gives an affine
+flow ``x' = A x + Bw w + b`` (`avsat.loopview.LoopView.mode_system`). A
+saturation with two finite limits has three modes, one with a one-sided
+limit two, one without limits (an identity) one; the modes of a loop with m
+saturations are built lazily, only when the flow reaches them.
 
-Propagation is exact up to rounding: on a uniform grid of step ``h`` the
-state is ``E^k y0`` with ``E = expm(M h)``, precomputed per mode (powers
+The exogenous leader ``w = (p_lead, v_lead, a_lead) = (s, omega c,
+-omega^2 s)`` comes from the harmonic oscillator ``s = R sin(omega t)``,
+``c = R cos(omega t)``, and the affine terms (the limits) from a constant
+state. With them each mode is autonomous and homogeneous, ``z' = M z`` on
+``z = (x, s, c, l)`` (n + 3 entries: the loop's states in
+``view.state_labels`` order, the oscillator, the constant ``l``, scaled to
+the largest finite limit so that ``||M||`` does not depend on the limits),
+whose flow is ``expm(M t)``.
+
+Propagation is exact up to rounding: on a uniform grid of step ``h`` (per
+mode) the state is ``E^k z0`` with ``E = expm(M h)``, precomputed (powers
 stacked, so a whole segment costs one matrix product); between grid points
 ``expm(M tau)`` is a degree-20 Taylor polynomial, whose truncation error is
-below ``(1/2)^21 / 21! ~ 1e-25`` because ``h`` is chosen with
-``||M h||_inf <= 1/2``. The same polynomials give the switching functions
-between grid points, so switch instants are located by safeguarded Newton
-iterations on a polynomial, to rounding.
+below ``(1/2)^21 / 21! ~ 1e-25`` because ``h`` is chosen with ``||M h||_inf <=
+1/2``. The same polynomials give the switching functions between grid
+points, so switch instants are located by safeguarded Newton iterations on a
+polynomial, to rounding.
 
-A switching function is ``a_cmd - a_max``, ``a_min - a_cmd``, ``v_tilde - v_max``
-or ``v_min - v_tilde``, oriented so that it is negative inside the current
-mode. A crossing is detected on the grid when the function becomes positive,
-and also when it has a local maximum inside a grid interval that the tangent
-lines at both ends allow to be positive (a grazing-type excursion that starts
-and ends inside one interval); that case is confirmed on the polynomial. A
-function touching zero tangentially is therefore either a switch of
-vanishing length or none; both give the same state, because the vector field
-is continuous across every switching surface (only its Jacobian jumps).
-Hence the saltation matrices are the identity and the monodromy matrix is
-the product of the mode-wise state-transition matrices.
+A switching function of saturation i is ``y_i - upper_i`` or ``lower_i - y_i``
+for its input ``y_i = Cy x + Dyw w + dy`` (the mode's rows; the input of a
+saturation may depend on the outputs of saturations before it in evaluation
+order, which the mode fixes), oriented so that it is negative inside the
+current mode. A crossing is detected on the grid when the function becomes
+positive, and also when it has a local maximum inside a grid interval that
+the tangent lines at both ends allow to be positive (a grazing-type
+excursion that starts and ends inside one interval); that case is confirmed
+on the polynomial.
+
+Saltation is the identity. The vector field is continuous across every
+switching surface: each saturation is a continuous function of its input,
+the saturation inputs are continuous functions of the state and the leader
+(the static graph is acyclic, so the outputs are compositions of continuous
+maps), and the LTI part is linear in them. On the surface ``y_i = upper_i``
+the saturation's output is ``upper_i`` whether it counts as linear or
+clipped, so both modes give the same ``x'`` there (only the Jacobian jumps).
+The saltation matrix ``I + (f+ - f-) n^T / (n^T f-)`` of a transversal
+crossing is therefore I, the monodromy matrix is the product of the
+mode-wise state-transition matrices, and a function touching zero
+tangentially is either a switch of vanishing length or none, with the same
+state either way.
+
+Delays are not supported: a delay makes the loop a delay-differential
+equation, whose state is a function on the delay interval.
+
+The harmonic and mean integrals that an orbit record needs (first harmonic
+and mean of p, of every saturation's input and of every state) do not feed
+back; `PiecewiseLinearLoop.integrals` adds them to a finished
+`Propagation` with the same exact scheme, on the extended (block-triangular)
+mode matrices, so the shooting iterations do not carry them.
 """
 
 import math
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
 
-__all__ = ["MODE_NAMES", "PiecewiseLinearLoop", "Propagation"]
+__all__ = ["MODE_NAMES", "Integrals", "PiecewiseLinearLoop", "Propagation"]
 
 #: Names of the three modes of one saturation, by index.
 MODE_NAMES = ("lower", "linear", "upper")
 LOWER, LINEAR, UPPER = 0, 1, 2
 
-# Augmented state layout.
-STATE_V, STATE_P, STATE_S, STATE_C, STATE_L = 0, 1, 2, 3, 4
-STATE_XP_RE, STATE_XP_IM, STATE_XV_RE, STATE_XV_IM = 5, 6, 7, 8
-STATE_IP, STATE_IV = 9, 10
-N_STATES = 11
+#: Indices of ``v_tilde`` and ``p`` in the state of the seed's model
+#: (`avsat.CarFollowingModel`, ``view.state_labels`` order).
+STATE_V, STATE_P = 0, 1
 
 TAYLOR_DEGREE = 20
 #: Bound on ||M h||_inf that sets the grid step.
 STEP_NORM = 0.5
+#: Fewest grid steps per horizon.
+MIN_STEPS = 16
 #: Above this many segments in one propagation, something is chattering.
 MAX_SEGMENTS = 2000
+#: Roles that come first in `PiecewiseLinearLoop.saturation_names` (the
+#: order of the seed's records: acceleration, then speed).
+ROLE_ORDER = ("accel", "velocity", "jerk")
 
 
-def _controller_gains(model):
-    """Gains of the controller block on (p_lead, v_lead, p, v), from the table."""
-    blocks = {block.name: block for block in model.blocks}
-    try:
-        controller = blocks["controller"]
-        accel_sat = blocks["accel_saturation"].function
-        velocity_sat = blocks["velocity_saturation"].function
-    except KeyError as err:
-        raise ValueError(f"model has no block {err} in its block table") from None
-    gains = dict(zip(controller.inputs, controller.linear_gain, strict=True))
-    expected = {"p_lead", "v_lead", "p", "v"}
-    if set(gains) != expected:
-        raise ValueError(f"controller inputs must be {sorted(expected)}, "
-                         f"got {list(controller.inputs)}")
-    return gains, accel_sat, velocity_sat
+def block_roles(loop):
+    """``{role: block name}`` of every saturation block whose role is known.
+
+    The rule of `avsat.loopview.LoopView.roles`, applied to all saturation
+    blocks, bounded or not (an unbounded block has no place in the view,
+    but the seed's records still name it).
+    """
+    from .loopview import _roles
+
+    blocks = loop.saturation_blocks
+    proxy = SimpleNamespace(
+        loop=loop, saturation_names=tuple(b.name for b in blocks),
+        saturation_inputs=tuple(b.input for b in blocks),
+        saturation_outputs=tuple(b.output for b in blocks))
+    return {role: blocks[i].name for role, i in _roles(proxy).items()}
 
 
 @dataclass(frozen=True)
 class _Exit:
-    """One switching function of a mode: row on y, and where it leads."""
+    """One switching function of a mode: row on z, and where it leads."""
 
-    row: np.ndarray         # h(y) = row @ y, negative inside the mode
-    saturation: int         # 0 accel, 1 velocity
+    row: np.ndarray         # h(z) = row @ z, negative inside the mode
+    saturation: int         # position in PiecewiseLinearLoop.saturation_names
     target: int             # mode index of that saturation after the crossing
 
 
-class _Mode:
-    """Precomputed flow data of one mode ``(accel_mode, velocity_mode)``."""
+class _Flow:
+    """``expm(M t)`` of one matrix on a uniform grid over the horizon."""
 
-    def __init__(self, loop, accel_mode, velocity_mode):
-        self.accel_mode, self.velocity_mode = accel_mode, velocity_mode
-        self.matrix = loop.mode_matrix(accel_mode, velocity_mode)
-        self.taylor = _taylor_terms(self.matrix)             # (K+1, n, n)
-        step = _taylor_eval(self.taylor, loop.step)
-        powers = np.empty((loop.n_steps + 1, N_STATES, N_STATES))
-        powers[0] = np.eye(N_STATES)
-        for k in range(loop.n_steps):
+    def __init__(self, matrix, horizon):
+        self.matrix = matrix
+        norm = float(np.abs(matrix).sum(axis=1).max())
+        self.n_steps = max(MIN_STEPS, math.ceil(horizon * norm / STEP_NORM))
+        self.step = horizon / self.n_steps
+        self.taylor = _taylor_terms(matrix)                   # (K+1, N, N)
+        step = _taylor_eval(self.taylor, self.step)
+        size = matrix.shape[0]
+        powers = np.empty((self.n_steps + 1, size, size))
+        powers[0] = np.eye(size)
+        for k in range(self.n_steps):
             powers[k + 1] = step @ powers[k]
         self.powers = powers                                  # E^k
-        self.exits = loop.exits(accel_mode, velocity_mode)
-        if self.exits:
-            rows = np.array([e.row for e in self.exits])      # (m, n)
-            # Values and slopes of the exit functions, stacked: (2m, n).
-            self.exit_rows = np.concatenate([rows, rows @ self.matrix])
-            self.exit_grid = np.einsum("mi,kij->kmj", self.exit_rows, powers)
-            # Flat rows: one matrix-vector product per segment (gemv).
-            self.exit_grid_rows = self.exit_grid.reshape(-1, N_STATES)
-            self.exit_taylor = np.einsum("mi,kij->kmj", rows, self.taylor)
 
-    def transition(self, tau, step, n_steps):
-        """expm(M tau) for 0 <= tau <= n_steps * step (+ one step)."""
-        k = min(int(tau // step), n_steps)
-        return _taylor_eval(self.taylor, tau - k * step) @ self.powers[k]
+    def transition(self, tau):
+        """expm(M tau) for 0 <= tau <= horizon (+ one step)."""
+        k = min(int(tau // self.step), self.n_steps)
+        return _taylor_eval(self.taylor, tau - k * self.step) @ self.powers[k]
+
+
+class _Mode(_Flow):
+    """Flow data and switching functions of one mode."""
+
+    def __init__(self, loop, key):
+        self.key = key
+        self.system = loop.mode_system(key)
+        super().__init__(loop.mode_matrix(key), loop.horizon)
+        self.exits = loop.exits(key)
+        if self.exits:
+            rows = np.array([e.row for e in self.exits])      # (m, N)
+            # Values and slopes of the exit functions, stacked: (2m, N).
+            self.exit_rows = np.concatenate([rows, rows @ self.matrix])
+            self.exit_grid = np.einsum("mi,kij->kmj", self.exit_rows, self.powers)
+            # Flat rows: one matrix-vector product per segment (gemv).
+            self.exit_grid_rows = self.exit_grid.reshape(-1, self.matrix.shape[0])
+            self.exit_taylor = np.einsum("mi,kij->kmj", rows, self.taylor)
 
 
 def _taylor_terms(matrix):
@@ -190,18 +232,20 @@ class Propagation:
 
     Attributes
     ----------
-    final_state : ndarray, shape (11,)
-        Augmented state at the end of the horizon.
-    transition : ndarray, shape (11, 11)
+    final_state : ndarray, shape (n + 3,)
+        Augmented state ``(x, s, c, l)`` at the end of the horizon; its first
+        n entries are the loop's states (``view.state_labels`` order).
+    transition : ndarray, shape (n + 3, n + 3)
         State-transition matrix of the augmented state over the horizon (the
         product of the mode-wise ``expm(M_i tau_i)``; saltation is the
-        identity). Its leading 2x2 block is d(v_tilde, p)(T) / d(v_tilde, p)(0).
+        identity). Its leading n x n block is ``dx(T) / dx(0)``.
     segment_starts : ndarray
         Start time [s] of each segment; the first is 0.
-    segment_modes : tuple of (int, int)
-        ``(accel_mode, velocity_mode)`` of each segment, indices into
-        `MODE_NAMES`.
-    segment_states : ndarray, shape (n_segments, 11)
+    segment_modes : tuple of tuple of int
+        Mode of each segment: per saturation, in the order of
+        `PiecewiseLinearLoop.saturation_names`, an index into `MODE_NAMES`
+        (for the seed's model ``(accel_mode, velocity_mode)``).
+    segment_states : ndarray, shape (n_segments, n + 3)
         Augmented state at the start of each segment.
     """
 
@@ -212,18 +256,63 @@ class Propagation:
     segment_states: np.ndarray
 
 
+@dataclass(frozen=True)
+class Integrals:
+    """First harmonics and means over the horizon of a `Propagation`.
+
+    Phasors follow ``x(t) = Im(X e^{j omega t})`` (first harmonic over the
+    horizon's ``periods`` forcing periods, i.e. at the forcing frequency).
+
+    Attributes
+    ----------
+    position, position_mean : complex, float
+        Of the follower's position p [m].
+    input_phasors, input_means : tuple
+        Of every saturation's input, in the order of
+        `PiecewiseLinearLoop.saturation_names`.
+    state_phasors, state_means : tuple
+        Of every state, in ``view.state_labels`` order.
+    """
+
+    position: complex
+    position_mean: float
+    input_phasors: tuple
+    input_means: tuple
+    state_phasors: tuple
+    state_means: tuple
+
+
 class PiecewiseLinearLoop:
-    """The saturated loop of a `CarFollowingModel` under ``p_lead = R sin(wt)``.
+    """A saturated loop under ``p_lead = R sin(wt)``, propagated exactly.
 
     Parameters
     ----------
-    model : CarFollowingModel
-        Without actuation delay. Gains and limits are read from its block
-        table.
+    model : SaturatedLoop
+        Any loop without delays (e.g. a `CarFollowingModel` without
+        actuation delay); read through its compiled view ``model.view``.
     omega : float
         Leader frequency [rad/s], > 0.
     periods : int, optional
         Horizon of `propagate` in forcing periods ``2 pi / omega``.
+
+    Attributes
+    ----------
+    saturation_names : tuple of str
+        Every saturation block of the loop, in the order of the mode tuples:
+        the blocks with a role (`avsat.loopview.LoopView.roles`) first, in
+        the order acceleration, speed, jerk, then the others in block
+        order. For the seed's model ``('accel_saturation',
+        'velocity_saturation')``, bounded or not, as in its legacy records.
+    n_states : int
+        States of the loop (``view.state_labels``); the augmented state has
+        ``n_states + 3`` entries.
+
+    Raises
+    ------
+    NotImplementedError
+        For a loop with a positive delay.
+    ValueError
+        For a bad omega.
 
     Examples
     --------
@@ -232,162 +321,238 @@ class PiecewiseLinearLoop:
     >>> run = loop.propagate([0.0, 0.0], 1.0)
     >>> run.segment_modes
     ((1, 1),)
+
+    A 3-state loop (actuator lag), driven into its acceleration limits:
+
+    >>> from avsat import CarFollowingModel
+    >>> model = CarFollowingModel(1, 2, 1, accel_limits=(-1, 1), actuator_lag=0.3)
+    >>> loop = PiecewiseLinearLoop(model, 1.0)
+    >>> loop.saturation_names
+    ('accel_saturation', 'velocity_saturation', 'jerk_saturation')
+    >>> run = loop.propagate([0.0, 0.0, 0.0], 5.0)
+    >>> sorted({MODE_NAMES[mode[0]] for mode in run.segment_modes})
+    ['linear', 'lower', 'upper']
     """
 
     def __init__(self, model, omega, *, periods=1):
-        if model.actuation_delay > 0:
+        view = model.view
+        if view.q:
+            delays = dict(zip(view.delay_names, view.delays.tolist(), strict=True))
             raise NotImplementedError(
-                "exact piecewise-linear propagation needs actuation_delay == 0 "
-                f"(got actuation_delay={model.actuation_delay!r} s): a delay makes "
-                "the loop a delay-differential equation; use a simulation instead")
+                "exact piecewise-linear propagation needs a loop without delays "
+                f"(actuation_delay == 0; got the delays {delays!r} [s]): a delay "
+                "makes the loop a delay-differential equation; use a simulation "
+                "instead")
         omega = float(omega)
         if not (math.isfinite(omega) and omega > 0):
             raise ValueError(f"omega must be finite and > 0 [rad/s], got {omega!r}")
+        self.model, self.view = model, view
         self.omega = omega
         self.periods = int(periods)
         self.horizon = self.periods * 2 * math.pi / omega
-        gains, self.accel_saturation, self.velocity_saturation = \
-            _controller_gains(model)
-        self.gains = gains
-        finite = [abs(x) for sat in (self.accel_saturation, self.velocity_saturation)
-                  for x in (sat.lower, sat.upper) if math.isfinite(x)]
+        n = self.n_states = view.n_states
+        self.state_labels = view.state_labels
+        self.index_s, self.index_c, self.index_const = n, n + 1, n + 2
+        self.size = n + 3
+        blocks = {block.name: block for block in model.saturation_blocks}
+        roles = block_roles(model)
+        first = [roles[role] for role in ROLE_ORDER if role in roles]
+        order = first + [name for name in blocks if name not in first]
+        self.saturation_names = tuple(order)
+        self.saturations = tuple(blocks[name].saturation for name in order)
+        self.roles = {role: order.index(name) for role, name in roles.items()}
+        position = {name: i for i, name in enumerate(view.saturation_names)}
+        self._view_index = tuple(position.get(name) for name in order)
+        # Record position of each bounded saturation, in view order.
+        self._record_index = tuple(order.index(name) for name in view.saturation_names)
+        finite = [abs(x) for sat in self.saturations for x in (sat.lower, sat.upper)
+                  if math.isfinite(x)]
         # The constant state carries the limits; scaling it to their size
         # keeps ||M|| (hence the number of grid steps) independent of them.
         self.scale = max(finite, default=1.0)
-        norm = max(np.abs(self.mode_matrix(a, v)).sum(axis=1).max()
-                   for a, v in self.reachable_modes())
-        self.n_steps = max(16, math.ceil(self.horizon * norm / STEP_NORM))
-        self.step = self.horizon / self.n_steps
-        self._modes = {}
-        self._command_rows = {}
+        self._modes, self._systems, self._extended = {}, {}, {}
+        self._signal_rows = {}
 
-    # -- mode construction ---------------------------------------------------
+    # -- modes -------------------------------------------------------------
+    def _view_mode(self, key):
+        """The mode as `LoopView.mode_system` takes it (-1/0/+1, view order)."""
+        return tuple(key[i] - 1 for i in self._record_index)
+
     def reachable_modes(self):
-        """The modes ``(accel_mode, velocity_mode)`` allowed by finite limits."""
+        """Every mode allowed by the finite limits (all, not only those reached)."""
+        import itertools
+
         def allowed(sat):
             return [mode for mode, limit in ((LOWER, sat.lower), (LINEAR, 0.0),
                                              (UPPER, sat.upper))
                     if math.isfinite(limit)]
-        return [(a, v) for a in allowed(self.accel_saturation)
-                for v in allowed(self.velocity_saturation)]
+        return list(itertools.product(*(allowed(sat) for sat in self.saturations)))
 
-    def _limit(self, saturation, mode):
-        sat = (self.accel_saturation, self.velocity_saturation)[saturation]
-        return sat.lower if mode == LOWER else sat.upper
+    def mode_system(self, key):
+        """`LoopView.mode_system` of a mode (cached)."""
+        system = self._systems.get(key)
+        if system is None:
+            system = self._systems[key] = self.view.mode_system(self._view_mode(key))
+        return system
 
-    def speed_row(self, velocity_mode):
-        """Row on y giving the saturated speed v in a velocity mode."""
-        row = np.zeros(N_STATES)
-        if velocity_mode == LINEAR:
-            row[STATE_V] = 1.0
-        else:
-            row[STATE_L] = self._limit(1, velocity_mode) / self.scale
-        return row
-
-    def accel_command_row(self, velocity_mode):
-        """Row on y giving a_cmd in a velocity mode (the controller block)."""
-        g = self.gains
-        row = g["v"] * self.speed_row(velocity_mode)
-        row[STATE_S] += g["p_lead"]
-        row[STATE_C] += g["v_lead"] * self.omega
-        row[STATE_P] += g["p"]
-        return row
-
-    def _command_row(self, velocity_mode):
-        """`accel_command_row`, cached (`select_mode` runs per propagation)."""
-        row = self._command_rows.get(velocity_mode)
-        if row is None:
-            row = self._command_rows[velocity_mode] = \
-                self.accel_command_row(velocity_mode)
-        return row
-
-    def accel_row(self, accel_mode, velocity_mode):
-        """Row on y giving the saturated acceleration a."""
-        if accel_mode == LINEAR:
-            return self.accel_command_row(velocity_mode)
-        row = np.zeros(N_STATES)
-        row[STATE_L] = self._limit(0, accel_mode) / self.scale
-        return row
-
-    def mode_matrix(self, accel_mode, velocity_mode):
-        """The 11x11 matrix M of ``y' = M y`` in one mode."""
+    def _leader_columns(self, D, const):
+        """Columns on ``(s, c, l)`` of rows ``D w + const`` (D on the leader)."""
         w = self.omega
-        m = np.zeros((N_STATES, N_STATES))
-        m[STATE_V] = self.accel_row(accel_mode, velocity_mode)
-        m[STATE_P] = self.speed_row(velocity_mode)
-        m[STATE_S, STATE_C], m[STATE_C, STATE_S] = w, -w
-        for re, im, source in ((STATE_XP_RE, STATE_XP_IM, STATE_P),
-                               (STATE_XV_RE, STATE_XV_IM, STATE_V)):
-            m[re, im], m[im, re], m[re, source] = w, -w, 1.0
-        m[STATE_IP, STATE_P] = 1.0
-        m[STATE_IV, STATE_V] = 1.0
+        return np.column_stack([D[:, 0] - w * w * D[:, 2], w * D[:, 1],
+                                np.asarray(const, dtype=float) / self.scale])
+
+    def signal_rows(self, key, names):
+        """Rows on z of named signals in a mode, shape (len(names), n + 3)."""
+        names = tuple(names)
+        cached = self._signal_rows.get((key, names))
+        if cached is None:
+            C, D, const = self.view.mode_rows(self.mode_system(key), names)
+            cached = np.hstack([C, self._leader_columns(D, const)])
+            self._signal_rows[(key, names)] = cached
+        return cached
+
+    def _input_rows(self, key):
+        """Rows on z of the bounded saturations' inputs (view order)."""
+        system = self.mode_system(key)
+        return np.hstack([system["Cy"],
+                          self._leader_columns(system["Dyw"], system["dy"])])
+
+    def mode_matrix(self, key):
+        """The (n + 3) x (n + 3) matrix M of ``z' = M z`` in one mode."""
+        system = self.mode_system(key)
+        n, w = self.n_states, self.omega
+        m = np.zeros((self.size, self.size))
+        m[:n, :n] = system["A"]
+        m[:n, n:] = self._leader_columns(system["Bw"], system["b"])
+        m[self.index_s, self.index_c], m[self.index_c, self.index_s] = w, -w
         return m
 
-    def exits(self, accel_mode, velocity_mode):
+    def exits(self, key):
         """Switching functions of a mode (finite limits only)."""
         out = []
-        signal_rows = (self.accel_command_row(velocity_mode),
-                       np.eye(N_STATES)[STATE_V])
-        for saturation, mode in ((0, accel_mode), (1, velocity_mode)):
-            signal = signal_rows[saturation]
+        inputs = self._input_rows(key) if self.view.m else None
+        for position, view_index in enumerate(self._view_index):
+            if view_index is None:
+                continue
+            sat, mode = self.saturations[position], key[position]
             for limit_mode, sign in ((UPPER, 1.0), (LOWER, -1.0)):
-                limit = self._limit(saturation, limit_mode)
+                limit = sat.upper if limit_mode == UPPER else sat.lower
                 if not math.isfinite(limit):
                     continue
-                row = signal.copy()
-                row[STATE_L] -= limit / self.scale
+                row = inputs[view_index].copy()
+                row[self.index_const] -= limit / self.scale
                 if mode == LINEAR:       # leave through the limit
-                    out.append(_Exit(sign * row, saturation, limit_mode))
+                    out.append(_Exit(sign * row, position, limit_mode))
                 elif mode == limit_mode:  # come back inside
-                    out.append(_Exit(-sign * row, saturation, LINEAR))
+                    out.append(_Exit(-sign * row, position, LINEAR))
         return tuple(out)
 
-    def mode(self, accel_mode, velocity_mode):
-        """Precomputed flow data of a mode (built on first use)."""
-        key = (accel_mode, velocity_mode)
-        if key not in self._modes:
-            self._modes[key] = _Mode(self, accel_mode, velocity_mode)
-        return self._modes[key]
+    def mode(self, *key):
+        """Precomputed flow data of a mode (built on first use).
+
+        ``mode(key)`` or, for the seed's model, ``mode(accel_mode,
+        velocity_mode)``.
+        """
+        if len(key) == 1 and isinstance(key[0], tuple):
+            key = key[0]
+        found = self._modes.get(key)
+        if found is None:
+            found = self._modes[key] = _Mode(self, key)
+        return found
+
+    def linear_phasors(self):
+        """Phasors of the states and of p on the linear loop, per unit R.
+
+        ``(X, P)``: ``x(t) = Im(X R e^{j omega t})`` and ``p(t) = Im(P R
+        e^{j omega t})`` with every saturation a unit gain (``P = T(j
+        omega)``). Cached.
+        """
+        cached = self.__dict__.get("_linear")
+        if cached is None:
+            view = self.view
+            G = view.frequency_matrices([self.omega])
+            lead = view.leader_vector(G.s)[0]                         # (3,)
+            if view.m:
+                through = np.linalg.solve(np.eye(view.m) - G.yu[0], G.yw[0] @ lead)
+            else:
+                through = np.zeros(0)
+            X = G.xw[0] @ lead + G.xu[0] @ through
+            P = complex((G.zw[0] @ lead + G.zu[0] @ through)[0])
+            cached = self._linear = (X, P)
+        return cached
+
+    # -- legacy rows of the seed's model -------------------------------------
+    def accel_command_row(self, velocity_mode):
+        """Row on z of the acceleration saturation's input (``a_cmd``) with the
+        speed saturation in `velocity_mode` (the seed's model)."""
+        key = [LINEAR] * len(self.saturation_names)
+        key[self.roles["velocity"]] = velocity_mode
+        accel = self.roles["accel"]
+        name = self.model.saturation_blocks[
+            [b.name for b in self.model.saturation_blocks].index(
+                self.saturation_names[accel])].input
+        return self.signal_rows(tuple(key), (name,))[0]
 
     # -- states ----------------------------------------------------------------
     def augment(self, x0, amplitude):
-        """Augmented state at t = 0 for loop state ``x0 = (v_tilde, p)``."""
-        y = np.zeros(N_STATES)
-        y[STATE_V], y[STATE_P] = x0
-        y[STATE_C] = amplitude
-        y[STATE_L] = self.scale
-        return y
+        """Augmented state at t = 0 for loop state `x0` (``view.state_labels``)."""
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (self.n_states,):
+            raise ValueError(f"the state must have {self.n_states} entries "
+                             f"{self.state_labels}, got shape {x0.shape}")
+        z = np.zeros(self.size)
+        z[:self.n_states] = x0
+        z[self.index_c] = amplitude
+        z[self.index_const] = self.scale
+        return z
 
-    def select_mode(self, y):
-        """Modes at state y; ties at a limit are broken by the signal's slope."""
-        v_sat = self.velocity_saturation
-        v_tilde = y[STATE_V]
-        tol = 1e-12 * (1.0 + abs(v_tilde))
-        a_guess = self.accel_saturation(float(self._command_row(LINEAR) @ y))
-        if v_tilde > v_sat.upper + tol or (
-                abs(v_tilde - v_sat.upper) <= tol and a_guess > 0):
-            velocity_mode = UPPER
-        elif v_tilde < v_sat.lower - tol or (
-                abs(v_tilde - v_sat.lower) <= tol and a_guess < 0):
-            velocity_mode = LOWER
-        else:
-            velocity_mode = LINEAR
-        a_sat = self.accel_saturation
-        command = self._command_row(velocity_mode)
-        a_cmd = float(command @ y)
-        tol = 1e-12 * (1.0 + abs(a_cmd))
-        slope = float(command @ self.mode(LINEAR, velocity_mode).matrix @ y)
-        if a_cmd > a_sat.upper + tol or (abs(a_cmd - a_sat.upper) <= tol and slope > 0):
-            accel_mode = UPPER
-        elif a_cmd < a_sat.lower - tol or (
-                abs(a_cmd - a_sat.lower) <= tol and slope < 0):
-            accel_mode = LOWER
-        else:
-            accel_mode = LINEAR
-        return accel_mode, velocity_mode
+    def select_mode(self, z):
+        """Mode at state z; a saturation input at a limit counts as clipped if
+        it is moving outwards.
+
+        The inputs are evaluated in evaluation order with the true clipped
+        outputs; the vector field is continuous, so ``x'`` does not depend on
+        how ties are resolved, and the rate of input i follows from ``x'``,
+        the leader's rate and the rates of the outputs before it (zero for a
+        clipped one).
+        """
+        view, n, w = self.view, self.n_states, self.omega
+        key = [LINEAR] * len(self.saturation_names)
+        m = view.m
+        if not m:
+            return tuple(key)
+        x = z[:n]
+        s, c = z[self.index_s], z[self.index_c]
+        lead = np.array([s, w * c, -w * w * s])
+        rate = np.array([w * c, -w * w * s, -w ** 3 * c])
+        D_yu = view.D_y[:, view.saturation_slice]
+        base = view.C_y @ x + view.D_y[:, :3] @ lead
+        y, u = np.empty(m), np.empty(m)
+        for i in range(m):
+            y[i] = base[i] + D_yu[i, :i] @ u[:i]
+            u[i] = view.saturation_objects[i](float(y[i]))
+        dx = view.A @ x + view.B[:, :3] @ lead + view.B[:, view.saturation_slice] @ u
+        slope_base = view.C_y @ dx + view.D_y[:, :3] @ rate
+        du = np.zeros(m)
+        for i in range(m):
+            sat = view.saturation_objects[i]
+            value = float(y[i])
+            slope = float(slope_base[i] + D_yu[i, :i] @ du[:i])
+            tol = 1e-12 * (1.0 + abs(value))
+            if value > sat.upper + tol or (abs(value - sat.upper) <= tol and slope > 0):
+                mode = UPPER
+            elif value < sat.lower - tol or (
+                    abs(value - sat.lower) <= tol and slope < 0):
+                mode = LOWER
+            else:
+                mode = LINEAR
+                du[i] = slope
+            key[self._record_index[i]] = mode
+        return tuple(key)
 
     # -- propagation -------------------------------------------------------------
-    def _first_switch(self, mode, y0, y_end, n_full, rest):
+    @staticmethod
+    def _first_switch(mode, y0, y_end, n_full, rest):
         """First exit (interval index, tau, exit, y_k) of a segment, or None."""
         if not mode.exits:
             return None
@@ -403,7 +568,7 @@ class PiecewiseLinearLoop:
         # tested below only in the few intervals where it happens.
         turn = (slopes[:-1] > 0) & (slopes[1:] < 0)
         for k in (rise | turn).any(axis=1).nonzero()[0]:
-            width = self.step if k < n_full else rest
+            width = mode.step if k < n_full else rest
             if width <= 0:
                 continue
             peak = turn[k] & (np.minimum(values[k] + slopes[k] * width,
@@ -415,7 +580,8 @@ class PiecewiseLinearLoop:
             coefs = mode.exit_taylor @ y_k                     # (K+1, m)
             best = None
             for j in flagged:
-                tau = self._exit_time(_trim(coefs[:, j], width), width, k == 0)
+                tau = PiecewiseLinearLoop._exit_time(_trim(coefs[:, j], width),
+                                                     width, k == 0)
                 if tau is not None and (best is None or tau < best[0]):
                     best = (tau, j)
             if best is not None:
@@ -450,16 +616,18 @@ class PiecewiseLinearLoop:
         return None
 
     def propagate(self, x0, amplitude, *, modes=None):
-        """Exact flow over the horizon from ``x0 = (v_tilde, p)`` at t = 0.
+        """Exact flow over the horizon from state `x0` at t = 0.
 
         Parameters
         ----------
-        x0 : array_like, shape (2,)
-            ``(v_tilde [m/s], p [m])`` at t = 0.
+        x0 : array_like, shape (n,)
+            The loop's states at t = 0, in ``view.state_labels`` order (for
+            the seed's model ``(v_tilde [m/s], p [m])``).
         amplitude : float
             Leader amplitude R [m].
-        modes : (int, int), optional
-            Initial modes; by default `select_mode`.
+        modes : tuple of int, optional
+            Initial mode (`saturation_names` order, indices into
+            `MODE_NAMES`); by default `select_mode`.
 
         Returns
         -------
@@ -468,7 +636,7 @@ class PiecewiseLinearLoop:
         y = self.augment(x0, amplitude)
         current = self.select_mode(y) if modes is None else tuple(modes)
         t = 0.0
-        transition = np.eye(N_STATES)
+        transition = np.eye(self.size)
         starts, mode_list, states = [], [], []
         while True:
             if len(starts) >= MAX_SEGMENTS:
@@ -478,10 +646,10 @@ class PiecewiseLinearLoop:
             starts.append(t)
             mode_list.append(current)
             states.append(y)
-            mode = self.mode(*current)
+            mode = self._modes.get(current) or self.mode(current)
             remaining = max(self.horizon - t, 0.0)
-            n_full = min(int(remaining // self.step), self.n_steps)
-            rest = max(remaining - n_full * self.step, 0.0)
+            n_full = min(int(remaining // mode.step), mode.n_steps)
+            rest = max(remaining - n_full * mode.step, 0.0)
             to_end = _taylor_eval(mode.taylor, rest) @ mode.powers[n_full]
             y_end = to_end @ y
             found = self._first_switch(mode, y, y_end, n_full, rest)
@@ -493,7 +661,7 @@ class PiecewiseLinearLoop:
             partial = _taylor_eval(mode.taylor, tau)
             y = partial @ y_k
             transition = partial @ mode.powers[k] @ transition
-            t = t + k * self.step + tau
+            t = t + k * mode.step + tau
             new = list(current)
             new[exit_.saturation] = exit_.target
             current = tuple(new)
@@ -505,21 +673,95 @@ class PiecewiseLinearLoop:
 
         Returns
         -------
-        ndarray, shape (len(times), 11)
+        ndarray, shape (len(times), n + 3)
         """
         times = np.asarray(times, dtype=float).ravel()
         index = np.clip(np.searchsorted(run.segment_starts, times, side="right") - 1,
                         0, len(run.segment_starts) - 1)
-        out = np.empty((times.size, N_STATES))
+        out = np.empty((times.size, self.size))
         for seg in np.unique(index):
             mask = index == seg
-            mode = self.mode(*run.segment_modes[seg])
+            mode = self.mode(run.segment_modes[seg])
             tau = np.maximum(times[mask] - run.segment_starts[seg], 0.0)
-            k = np.minimum((tau // self.step).astype(int), self.n_steps)
-            grid = mode.powers[k] @ run.segment_states[seg]          # (t, n)
-            rest = (tau - k * self.step)[:, None] ** _EXPONENTS      # (t, K+1)
+            k = np.minimum((tau // mode.step).astype(int), mode.n_steps)
+            grid = mode.powers[k] @ run.segment_states[seg]          # (t, N)
+            rest = (tau - k * mode.step)[:, None] ** _EXPONENTS       # (t, K+1)
             # The flows expm(M rest) as in `_taylor_eval`, one per instant.
             flows = (rest @ mode.taylor.reshape(TAYLOR_DEGREE + 1, -1)).reshape(
-                -1, N_STATES, N_STATES)
+                -1, self.size, self.size)
             out[mask] = (flows @ grid[:, :, None])[:, :, 0]
         return out
+
+    def sample_signals(self, run, times, names):
+        """Named signals of a `Propagation` at times in ``[0, horizon]``.
+
+        Returns
+        -------
+        ndarray, shape (len(names), len(times))
+            Each signal from its rows in the segment's mode.
+        """
+        times = np.asarray(times, dtype=float).ravel()
+        states = self.sample(run, times)
+        index = np.clip(np.searchsorted(run.segment_starts, times, side="right") - 1,
+                        0, len(run.segment_starts) - 1)
+        out = np.empty((len(names), times.size))
+        for seg in np.unique(index):
+            mask = index == seg
+            rows = self.signal_rows(run.segment_modes[seg], names)
+            out[:, mask] = rows @ states[mask].T
+        return out
+
+    # -- harmonic and mean integrals ----------------------------------------
+    def _input_signals(self):
+        blocks = {b.name: b for b in self.model.saturation_blocks}
+        return tuple(blocks[name].input for name in self.saturation_names)
+
+    def _extended_flow(self, key):
+        """The mode's flow with the running integrals appended.
+
+        Integrand rows r (on z; for named signals they depend on the mode):
+        p, every saturation input, every state. Per integrand a harmonic
+        pair ``xi' = -j omega xi + r z`` (exact over whole periods, where
+        ``e^{-j omega T} = 1``) and a mean ``eta' = r z``.
+        """
+        flow = self._extended.get(key)
+        if flow is not None:
+            return flow
+        rows = np.vstack([self.signal_rows(key, ("p", *self._input_signals())),
+                          np.eye(self.n_states, self.size)])
+        count, size, w = rows.shape[0], self.size, self.omega
+        big = np.zeros((size + 3 * count, size + 3 * count))
+        big[:size, :size] = self.mode_matrix(key)
+        for i in range(count):
+            re, im, mean = size + 2 * i, size + 2 * i + 1, size + 2 * count + i
+            big[re, im], big[im, re] = w, -w
+            big[re, :size] = rows[i]
+            big[mean, :size] = rows[i]
+        flow = self._extended[key] = _Flow(big, self.horizon)
+        return flow
+
+    def integrals(self, run):
+        """First harmonics and means of a `Propagation` (see `Integrals`).
+
+        Exact as the propagation: per segment the extended mode's flow from
+        the segment's start state, over the segment's length. Meaningful
+        for a periodic run (the harmonics are over the whole horizon).
+        """
+        size = self.size
+        count = 1 + len(self.saturation_names) + self.n_states
+        acc = np.zeros(3 * count)
+        ends = [*run.segment_starts[1:], self.horizon]
+        for start, end, key, state in zip(run.segment_starts, ends, run.segment_modes,
+                                          run.segment_states, strict=True):
+            flow = self._extended_flow(key)
+            acc = flow.transition(max(end - start, 0.0))[size:] @ np.concatenate(
+                [state, acc])
+        T = self.horizon
+        phasors = [2 / T * complex(acc[2 * i + 1], acc[2 * i]) for i in range(count)]
+        means = (acc[2 * count:] / T).tolist()
+        k = 1 + len(self.saturation_names)
+        return Integrals(position=phasors[0], position_mean=means[0],
+                         input_phasors=tuple(phasors[1:k]),
+                         input_means=tuple(means[1:k]),
+                         state_phasors=tuple(phasors[k:]),
+                         state_means=tuple(means[k:]))
