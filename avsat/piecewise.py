@@ -269,7 +269,18 @@ class Integrals:
         Of the follower's position p [m].
     input_phasors, input_means : tuple
         Of every saturation's input, in the order of
-        `PiecewiseLinearLoop.saturation_names`.
+        `PiecewiseLinearLoop.saturation_names`. The phasor of an input ``y =
+        c x + d_w w + d_u u`` whose dependence on the saturation outputs u
+        passes through the states' derivatives (``d_u = L B_u`` for the
+        view's ``x' = A x + B_w w + B_u u``) comes from the states' phasors
+        X and the identity ``harmonic(x') = j omega X`` of a periodic run:
+        ``(c - L A) X + (d_w - L B_w) W + j omega L X``; that is the seed's
+        closed form ``a_cmd = k1 (p_lead - p) + k2 v_lead + k3 v`` with ``v =
+        p'``. Other inputs (e.g. a jerk limit's, which sees the saturated
+        acceleration) are integrated directly, as in `direct_input_phasors`.
+        On an orbit the two agree to its periodicity residual (tested).
+    direct_input_phasors : tuple
+        The inputs' phasors, all integrated directly.
     state_phasors, state_means : tuple
         Of every state, in ``view.state_labels`` order.
     """
@@ -280,6 +291,7 @@ class Integrals:
     input_means: tuple
     state_phasors: tuple
     state_means: tuple
+    direct_input_phasors: tuple = ()
 
 
 class PiecewiseLinearLoop:
@@ -760,8 +772,44 @@ class PiecewiseLinearLoop:
         phasors = [2 / T * complex(acc[2 * i + 1], acc[2 * i]) for i in range(count)]
         means = (acc[2 * count:] / T).tolist()
         k = 1 + len(self.saturation_names)
+        states = np.array(phasors[k:])
+        amplitude = float(run.segment_states[0][self.index_c])
+        leader = amplitude * self.view.leader_vector([1j * self.omega])[0]
+        inputs = []
+        for direct, rows in zip(phasors[1:k], self._periodic_input_rows(),
+                                strict=True):
+            if rows is None:
+                inputs.append(direct)
+            else:
+                c, d, L = rows
+                inputs.append(complex(c @ states + d @ leader
+                                      + 1j * self.omega * (L @ states)))
         return Integrals(position=phasors[0], position_mean=means[0],
-                         input_phasors=tuple(phasors[1:k]),
+                         input_phasors=tuple(inputs),
                          input_means=tuple(means[1:k]),
                          state_phasors=tuple(phasors[k:]),
-                         state_means=tuple(means[k:]))
+                         state_means=tuple(means[k:]),
+                         direct_input_phasors=tuple(phasors[1:k]))
+
+    def _periodic_input_rows(self):
+        """Per saturation input, ``(c - L A, d_w - L B_w, L)`` or None (see
+        `Integrals.input_phasors`); cached."""
+        cached = self.__dict__.get("_periodic_rows")
+        if cached is not None:
+            return cached
+        view = self.view
+        B_u = view.B[:, view.saturation_slice]
+        out = []
+        for name in self._input_signals():
+            c, d = view.signal_rows[name]
+            d_u = d[view.saturation_slice]
+            if view.m and np.any(d_u):
+                L = np.linalg.lstsq(B_u.T, d_u, rcond=None)[0]
+                if np.max(np.abs(L @ B_u - d_u)) > 1e-12 * np.max(np.abs(d_u)):
+                    out.append(None)
+                    continue
+            else:
+                L = np.zeros(self.n_states)
+            out.append((c - L @ view.A, d[:3] - L @ view.B[:, :3], L))
+        self._periodic_rows = tuple(out)
+        return self._periodic_rows
