@@ -528,39 +528,58 @@ class PiecewiseLinearLoop:
         the leader's rate and the rates of the outputs before it (zero for a
         clipped one).
         """
-        view, n, w = self.view, self.n_states, self.omega
         key = [LINEAR] * len(self.saturation_names)
-        m = view.m
-        if not m:
+        if not self.view.m:
             return tuple(key)
-        x = z[:n]
-        s, c = z[self.index_s], z[self.index_c]
-        lead = np.array([s, w * c, -w * w * s])
-        rate = np.array([w * c, -w * w * s, -w ** 3 * c])
-        D_yu = view.D_y[:, view.saturation_slice]
-        base = view.C_y @ x + view.D_y[:, :3] @ lead
-        y, u = np.empty(m), np.empty(m)
-        for i in range(m):
-            y[i] = base[i] + D_yu[i, :i] @ u[:i]
-            u[i] = view.saturation_objects[i](float(y[i]))
-        dx = view.A @ x + view.B[:, :3] @ lead + view.B[:, view.saturation_slice] @ u
-        slope_base = view.C_y @ dx + view.D_y[:, :3] @ rate
-        du = np.zeros(m)
-        for i in range(m):
-            sat = view.saturation_objects[i]
-            value = float(y[i])
-            slope = float(slope_base[i] + D_yu[i, :i] @ du[:i])
+        inputs, field, rates, links, B_u, C_y, limits = self._selection_tables()
+        y = (inputs @ z).tolist()
+        u = []
+        for i, (lower, upper) in enumerate(limits):
+            value = y[i] + sum(gain * u[j] for j, gain in links[i])
+            y[i] = value
+            u.append(min(max(value, lower), upper))
+        dx = field @ z + B_u @ np.array(u)
+        slopes = (C_y @ dx + rates @ z).tolist()
+        du = [0.0] * len(limits)
+        for i, (lower, upper) in enumerate(limits):
+            value = y[i]
+            slope = slopes[i] + sum(gain * du[j] for j, gain in links[i])
             tol = 1e-12 * (1.0 + abs(value))
-            if value > sat.upper + tol or (abs(value - sat.upper) <= tol and slope > 0):
+            if value > upper + tol or (abs(value - upper) <= tol and slope > 0):
                 mode = UPPER
-            elif value < sat.lower - tol or (
-                    abs(value - sat.lower) <= tol and slope < 0):
+            elif value < lower - tol or (abs(value - lower) <= tol and slope < 0):
                 mode = LOWER
             else:
                 mode = LINEAR
                 du[i] = slope
             key[self._record_index[i]] = mode
         return tuple(key)
+
+    def _selection_tables(self):
+        """Rows on z for `select_mode`, cached: the inputs' leader and state
+        parts, ``x'`` without the saturation outputs, the leader's rate in
+        the inputs, the links between saturations, ``B_u``, ``C_y``, limits."""
+        cached = self.__dict__.get("_selection")
+        if cached is not None:
+            return cached
+        view, n, w = self.view, self.n_states, self.omega
+        zero = np.zeros(view.m)
+        inputs = np.hstack([view.C_y, self._leader_columns(view.D_y[:, :3], zero)])
+        field = np.hstack([view.A, self._leader_columns(view.B[:, :3],
+                                                        np.zeros(n))])
+        # (p_lead, v_lead, a_lead)' = (w c, -w^2 s, -w^3 c) on z
+        D = view.D_y[:, :3]
+        rates = np.zeros((view.m, self.size))
+        rates[:, self.index_c] = w * D[:, 0] - w ** 3 * D[:, 2]
+        rates[:, self.index_s] = -w * w * D[:, 1]
+        D_yu = view.D_y[:, view.saturation_slice]
+        links = [[(j, float(D_yu[i, j])) for j in range(i) if D_yu[i, j]]
+                 for i in range(view.m)]
+        limits = [(sat.lower, sat.upper) for sat in view.saturation_objects]
+        cached = self._selection = (inputs, field, rates, links,
+                                    view.B[:, view.saturation_slice], view.C_y,
+                                    limits)
+        return cached
 
     # -- propagation -------------------------------------------------------------
     @staticmethod

@@ -13,6 +13,7 @@ from avsat.piecewise import (
     LINEAR,
     STATE_P,
     STATE_V,
+    UPPER,
     PiecewiseLinearLoop,
 )
 from avsat.scenarios import default_model
@@ -155,3 +156,123 @@ def test_delay_is_refused():
 def test_bad_omega(omega):
     with pytest.raises(ValueError, match="omega must be finite and > 0"):
         PiecewiseLinearLoop(default_model(), omega)
+
+
+# --------------------------------------------------------------------------
+# any loop: modes from view.mode_system
+
+
+def _lagged(**options):
+    return CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2), actuator_lag=0.5,
+                             **options)
+
+
+def _view_reference(loop, omega, amplitude, x0, t_end):
+    """DOP853 (rtol 1e-12) on loop.view.evaluate, in one piece (kinks and all)."""
+    view = loop.view
+
+    def rhs(t, x):
+        s = amplitude * np.sin(omega * t)
+        lead = [s, amplitude * omega * np.cos(omega * t), -omega**2 * s]
+        return view.evaluate(x, lead)["dx"]
+
+    return solve_ivp(rhs, (0.0, t_end), x0, method="DOP853", rtol=1e-12,
+                     atol=1e-12, dense_output=True)
+
+
+LOOPS = {
+    "lag": (_lagged(), 0.1, 10.0, (0.0, 0.0, 0.0)),
+    "lag, speed": (_lagged(velocity_limits=(-6, 4)), 0.1, 10.0, (1.0, -2.0, 0.5)),
+    "lag, jerk, feed-forward": (_lagged(jerk_limits=(-3, 3), feedforward_gain=0.3,
+                                        velocity_limits=(-6, 4)), 0.1, 10.0,
+                                (0.0, 0.0, 0.0)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(LOOPS))
+def test_three_state_propagation_matches_tight_integration(name):
+    model, f_hz, amplitude, x0 = LOOPS[name]
+    omega = 2 * np.pi * f_hz
+    loop = PiecewiseLinearLoop(model, omega)
+    run = loop.propagate(x0, amplitude)
+    assert len(run.segment_modes) > 2
+    reference = _view_reference(model, omega, amplitude, x0, loop.horizon)
+    times = np.linspace(0, loop.horizon, 41)
+    exact = loop.sample(run, times)[:, :3]
+    assert_allclose(exact, reference.sol(times).T, rtol=0, atol=1e-7)
+    assert_allclose(run.final_state[:3], exact[-1], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", sorted(LOOPS))
+def test_three_state_monodromy_and_liouville(name):
+    """Saltation is the identity on any loop: the transition matches finite
+    differences, and det = exp(integral of the mode's trace)."""
+    model, f_hz, amplitude, x0 = LOOPS[name]
+    loop = PiecewiseLinearLoop(model, 2 * np.pi * f_hz)
+    x0 = np.add(x0, [0.3, -0.2, 0.1])
+    run = loop.propagate(x0, amplitude)
+    step = 1e-6
+    columns = []
+    for i in range(3):
+        dx = np.zeros(3)
+        dx[i] = step
+        plus = loop.propagate(x0 + dx, amplitude).final_state[:3]
+        minus = loop.propagate(x0 - dx, amplitude).final_state[:3]
+        columns.append((plus - minus) / (2 * step))
+    assert_allclose(run.transition[:3, :3], np.column_stack(columns), rtol=0,
+                    atol=1e-6)
+    ends = [*run.segment_starts[1:], loop.horizon]
+    exponent = sum((end - start) * np.trace(loop.mode_system(key)["A"])
+                   for start, end, key in zip(run.segment_starts, ends,
+                                              run.segment_modes, strict=True))
+    assert_allclose(np.linalg.det(run.transition[:3, :3]), math.exp(exponent),
+                    rtol=1e-10, atol=0)
+
+
+def test_switches_of_a_jerk_loop_sit_on_the_switching_surfaces():
+    model, f_hz, amplitude, x0 = LOOPS["lag, jerk, feed-forward"]
+    loop = PiecewiseLinearLoop(model, 2 * np.pi * f_hz)
+    run = loop.propagate(x0, amplitude)
+    names = loop.saturation_names
+    assert names == ("accel_saturation", "velocity_saturation", "jerk_saturation")
+    inputs = {b.name: b.input for b in model.saturation_blocks}
+    saturations = dict(zip(names, loop.saturations, strict=True))
+    changed_saturations = set()
+    for before, after, state in zip(run.segment_modes[:-1], run.segment_modes[1:],
+                                    run.segment_states[1:], strict=True):
+        (changed,) = [i for i in range(3) if before[i] != after[i]]
+        changed_saturations.add(names[changed])
+        (row,) = loop.signal_rows(after, (inputs[names[changed]],))
+        sat = saturations[names[changed]]
+        limit = sat.upper if UPPER in (before[changed], after[changed]) else sat.lower
+        assert_allclose(row @ state, limit, rtol=0, atol=1e-9)
+    assert changed_saturations == set(names)
+
+
+def test_modes_are_built_when_reached_and_one_sided_limits_have_two():
+    model = CarFollowingModel(1.0, 2.0, 1.0, accel_limits=(-INF, 1.0),
+                              velocity_limits=(-5.0, 5.0))
+    loop = PiecewiseLinearLoop(model, 1.0)
+    assert loop.saturation_names == ("accel_saturation", "velocity_saturation")
+    assert len(loop.reachable_modes()) == 2 * 3
+    run = loop.propagate([0.0, 0.0], 20.0)
+    assert set(loop._modes) == set(run.segment_modes)
+    assert all(key[0] != 0 for key in run.segment_modes)   # no lower accel limit
+
+
+def test_a_composed_loop_with_a_delay_is_refused():
+    import control as ct
+
+    import avsat
+
+    loop = avsat.SaturatedLoop([
+        ct.ss([], [], [], [[1.0, 2.0, -1.0, -3.0]],
+              inputs=["p_lead", "v_lead", "p", "v"], outputs=["a_cmd"],
+              name="controller"),
+        avsat.DelayBlock(0.2, "a_cmd", "a_late", name="delay"),
+        avsat.SaturationBlock(avsat.Saturation(-1, 1), "a_late", "a"),
+        ct.tf([1], [1, 0], inputs="a", outputs="v", name="speed"),
+        ct.tf([1], [1, 0], inputs="v", outputs="p", name="position"),
+    ])
+    with pytest.raises(NotImplementedError, match="delay"):
+        PiecewiseLinearLoop(loop, 1.0)
