@@ -2,14 +2,16 @@
 
 import itertools
 import math
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 
+import control as ct
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
+import avsat
 from avsat import CarFollowingModel
 from avsat.balance import oscillation_candidates
 from avsat.orbits import (
@@ -533,3 +535,378 @@ def test_early_fate_agrees_with_reaching_the_attractor():
         assert _fate(loop, x, amplitude, attractors, monodromies) == fate
         fates[fate] += 1
     assert min(fates.values()) >= 3      # both basins sampled
+
+
+# --------------------------------------------------------------------------
+# any loop: the issue's composed loop, lagged and jerk-limited loops
+
+# The seed's controller of the issue, with a 0.5 s actuator lag.
+KD, KV, TIME_GAP, LAG = 0.8, 1.0, 1.2, 0.5
+#: At 0.05 Hz and this leader amplitude [m], without the lag the loop has two
+#: stable orbits (|F| = 0.942 from rest, |F| = 1.022) and a saddle; with the
+#: lag the follower settles from rest on one orbit with |F| = 1.010.
+COEXISTING_AMPLITUDE = 30.0
+
+
+def _composed(kff=0.0, velocity=(-INF, INF), jerk=(-INF, INF)):
+    """The issue's loop composed from blocks (states: a, v_tilde, p)."""
+    k1, k2, k3 = KD, KV, -KV - KD * TIME_GAP
+    return avsat.SaturatedLoop([
+        ct.ss([], [], [], [[k1, k2, kff, -k1, k3]],
+              inputs=["p_lead", "v_lead", "a_lead", "p", "v"], outputs=["a_cmd"],
+              name="controller"),
+        avsat.SaturationBlock(avsat.Saturation(-3, 2), input="a_cmd", output="a_sat",
+                              name="sat_a"),
+        ct.ss([], [], [], [[1 / LAG, -1 / LAG]], inputs=["a_sat", "a"],
+              outputs=["j_cmd"], name="lag_gain"),
+        avsat.SaturationBlock(avsat.Saturation(*jerk), input="j_cmd", output="j",
+                              name="sat_j"),
+        ct.tf([1], [1, 0], inputs="j", outputs="a", name="lag_int"),
+        ct.tf([1], [1, 0], inputs="a", outputs="v_tilde", name="speed_int"),
+        avsat.SaturationBlock(avsat.Saturation(*velocity), input="v_tilde",
+                              output="v", name="sat_v"),
+        ct.tf([1], [1, 0], inputs="v", outputs="p", name="position_int"),
+    ])
+
+
+def _lagged(kff=0.0, velocity=(-INF, INF), jerk=(-INF, INF), lag=LAG):
+    return CarFollowingModel(KD, KV, TIME_GAP, accel_limits=(-3, 2),
+                             velocity_limits=velocity, actuator_lag=lag,
+                             feedforward_gain=kff, jerk_limits=jerk)
+
+
+# The composed loop's states in the model's order (v_tilde, p, a).
+_MODEL_ORDER = ("speed_int_x[0]", "position_int_x[0]", "lag_int_x[0]")
+
+COMPOSED = {
+    # name: (options, f [Hz], R [m], regimes of (accel, speed, jerk) limits)
+    "lag": ({}, 0.1, 10.0, ("both", "linear", "linear")),
+    "lag, speed limits": (dict(velocity=(-6, 4)), 0.1, 10.0,
+                          ("both", "upper", "linear")),
+    "feed-forward, lag": (dict(kff=0.3), 0.1, 10.0, ("both", "linear", "linear")),
+    "lag, jerk limit": (dict(jerk=(-3, 3)), 0.2, 5.0, ("both", "linear", "both")),
+}
+
+
+@pytest.mark.parametrize("name", sorted(COMPOSED))
+def test_composed_loop_has_the_orbits_of_the_model(name):
+    options, f_hz, amplitude, regimes = COMPOSED[name]
+    omega = HZ * f_hz
+    composed = periodic_orbits(_composed(**options), omega, amplitude)
+    model = periodic_orbits(_lagged(**options), omega, amplitude)
+    assert len(composed) == len(model) >= 1
+    assert tuple(primary_orbit(model).regime_of(f"{role}_saturation")
+                 for role in ("accel", "velocity", "jerk")) == regimes
+    for a, b in zip(composed, model, strict=True):
+        assert_allclose(a.response, b.response, rtol=0, atol=1e-10)
+        assert_allclose(_sorted(a.floquet_multipliers), _sorted(b.floquet_multipliers),
+                        rtol=0, atol=1e-9)
+        assert (a.stable, a.marginal) == (b.stable, b.marginal)
+        assert (a.accel_regime, a.velocity_regime) == (b.accel_regime,
+                                                       b.velocity_regime)
+        assert len(a.initial_state) == 3 and b.state_labels == ("v_tilde", "p", "a")
+        order = [a.state_labels.index(label) for label in _MODEL_ORDER]
+        assert_allclose(np.array(a.initial_state)[order], b.initial_state, rtol=0,
+                        atol=1e-9)
+        assert_allclose(a.accel_amplitude, b.accel_amplitude, rtol=0, atol=1e-9)
+        assert_allclose(a.switch_times, b.switch_times, rtol=0, atol=1e-9)
+
+
+def _integrate_loop(loop, omega, amplitude, x0, t_end, *, rtol=1e-12):
+    """DOP853 on loop.view.evaluate, restarted at every switch.
+
+    The switches are located by solve_ivp's event detection on each bounded
+    saturation's input at each finite limit, independently of
+    avsat.piecewise. Returns a callable x(t) (n, len(t)).
+    """
+    view = loop.view
+    last = {}
+
+    def evaluate(t, x):
+        key = (t, x.tobytes())
+        if key not in last:
+            last.clear()
+            s = amplitude * np.sin(omega * t)
+            lead = [s, amplitude * omega * np.cos(omega * t), -omega**2 * s]
+            last[key] = view.evaluate(x, lead)
+        return last[key]
+
+    events = []
+    for i, sat in enumerate(view.saturation_objects):
+        for limit in (sat.lower, sat.upper):
+            if math.isfinite(limit):
+                def event(t, x, i=i, limit=limit):
+                    return evaluate(t, x)["y"][i] - limit
+                event.terminal = True
+                events.append(event)
+    pieces, t, x = [], 0.0, np.asarray(x0, dtype=float)
+    while t < t_end:
+        sol = solve_ivp(lambda t, x: evaluate(t, x)["dx"], (t, t_end), x,
+                        method="DOP853", rtol=rtol, atol=rtol, dense_output=True,
+                        events=events)
+        pieces.append((t, sol.sol))
+        t_next = min(sol.t[-1] + 1e-12, t_end) if sol.status == 1 else t_end
+        x = sol.sol(t_next) if sol.status == 1 else sol.y[:, -1]
+        t = t_next
+    starts = np.array([start for start, _ in pieces])
+
+    def at(times):
+        times = np.atleast_1d(np.asarray(times, dtype=float))
+        index = np.maximum(np.searchsorted(starts, times, side="right") - 1, 0)
+        return np.column_stack([pieces[k][1](time_) for k, time_ in
+                                zip(index, times, strict=True)])
+
+    return at
+
+
+@pytest.mark.parametrize("loop, f_hz, amplitude", [
+    (_lagged(), 0.1, 10.0),
+    (_composed(kff=0.3, velocity=(-6, 4), jerk=(-3, 3)), 0.1, 10.0),
+], ids=["lag", "composed jerk loop"])
+def test_three_state_orbit_is_periodic_under_tight_integration(loop, f_hz, amplitude):
+    omega = HZ * f_hz
+    orbit = primary_orbit(periodic_orbits(loop, omega, amplitude))
+    assert orbit.stable and len(orbit.switch_times) >= 4
+    period = 2 * np.pi / omega
+    reference = _integrate_loop(loop, omega, amplitude, orbit.initial_state,
+                                3 * period)
+    times = np.linspace(0, period, 51)
+    signals = orbit.trajectory(times)
+    exact = np.array([signals[label] for label in orbit.state_labels])
+    for k in range(3):
+        assert_allclose(reference(times + k * period), exact, rtol=0, atol=1e-9)
+
+
+def _fate_near(loop, omega, amplitude, orbit, rng, periods):
+    """Distances to the orbit, at whole periods, of a DOP853 run started
+    near it, relative to the start's (a random perturbation of 1e-3 of the
+    state's size)."""
+    x0 = np.array(orbit.initial_state)
+    offset = rng.normal(size=x0.size)
+    offset *= 1e-3 * (1 + np.max(np.abs(x0))) / np.linalg.norm(offset)
+    run = _integrate_loop(loop, omega, amplitude, x0 + offset,
+                          periods * 2 * np.pi / omega, rtol=1e-10)
+    states = run(np.arange(periods + 1) * 2 * np.pi / omega)
+    return np.linalg.norm(states - x0[:, None], axis=0) / np.linalg.norm(offset)
+
+
+VERDICTS = {
+    # name: (loop, f [Hz], R [m], Floquet verdicts by increasing |F|)
+    "lag, coexisting orbits": (_lagged(), 0.05, 28.0, "SUS"),
+    "no lag, coexisting orbits": (_lagged(lag=0.0), 0.05, COEXISTING_AMPLITUDE,
+                                  "SUS"),
+    "composed jerk loop": (_composed(kff=0.3, velocity=(-6, 4), jerk=(-3, 3)),
+                           0.1, 10.0, "S"),
+    "composed jerk loop, unstable": (_composed(kff=0.3, velocity=(-6, 4),
+                                               jerk=(-3, 3)), 0.05, 20.0, "U"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(VERDICTS))
+def test_floquet_verdicts_agree_with_simulations_started_near_the_orbits(name):
+    """Started near a stable orbit, DOP853 on view.evaluate comes back (the
+    distance shrinks 10 x and is still shrinking); near an unstable one it
+    leaves (grows 30 x)."""
+    loop, f_hz, amplitude, verdicts = VERDICTS[name]
+    omega = HZ * f_hz
+    orbits = periodic_orbits(loop, omega, amplitude)
+    assert "".join(_letter(o.stable, o.marginal) for o in orbits) == verdicts
+    rng = np.random.default_rng(3)
+    for orbit in orbits:
+        mu = orbit.max_multiplier
+        if orbit.stable:
+            periods = min(max(math.ceil(math.log(1e-2) / math.log(mu)), 4), 15)
+            distance = _fate_near(loop, omega, amplitude, orbit, rng, periods)
+            assert distance[-1] < 0.1, (orbit.floquet_multipliers, distance)
+            assert distance[-1] < 0.5 * distance[periods // 2]
+        else:
+            periods = min(math.ceil(math.log(1e3) / math.log(mu)), 15)
+            distance = _fate_near(loop, omega, amplitude, orbit, rng, periods)
+            assert distance.max() > 30, (orbit.floquet_multipliers, distance)
+
+
+def test_coexisting_orbits_with_and_without_the_lag():
+    """The issue's point: kd = 0.8, kv = 1, tau = 1.2 s, a in [-3, 2] m/s^2,
+    0.05 Hz. Without the lag the exact orbits are a small stable one (from
+    rest, |F| < 1), a saddle, and a second stable one with |F| > 1 (the DF's
+    jump resonance); with a 0.5 s lag the follower settles from rest on an
+    orbit with |F| > 1."""
+    omega, amplitude = HZ * 0.05, COEXISTING_AMPLITUDE
+    small, saddle, large = periodic_orbits(_lagged(lag=0.0), omega, amplitude)
+    assert "rest" in small.seeds and small.stable and small.magnitude < 1
+    assert not saddle.stable and not saddle.marginal
+    assert large.stable and large.magnitude > 1
+    assert_allclose([small.magnitude, large.magnitude], [0.942, 1.0216], rtol=0,
+                    atol=5e-4)
+    lagged = _lagged()
+    orbit = primary_orbit(periodic_orbits(lagged, omega, amplitude))
+    assert "rest" in orbit.seeds and orbit.stable
+    assert_allclose(orbit.magnitude, 1.0097, rtol=0, atol=5e-4)
+    loop = PiecewiseLinearLoop(lagged, omega)
+    x = np.zeros(3)
+    for _ in range(120):
+        x = loop.propagate(x, amplitude).final_state[:3]
+    assert_allclose(x, orbit.initial_state, rtol=0, atol=1e-8)
+
+
+def test_general_record_fields_on_a_composed_loop():
+    loop = _composed(kff=0.3, velocity=(-6, 4), jerk=(-3, 3))
+    omega, amplitude = HZ * 0.1, 10.0
+    orbit = primary_orbit(periodic_orbits(loop, omega, amplitude))
+    view = loop.view
+    assert orbit.state_labels == view.state_labels
+    assert orbit.saturation_names == view.saturation_names == ("sat_v", "sat_a",
+                                                               "sat_j")
+    assert orbit.mode_saturations == ("sat_a", "sat_v", "sat_j")
+    assert orbit.regimes == {"sat_v": "upper", "sat_a": "both", "sat_j": "both"}
+    assert orbit.velocity_regime == "upper" and orbit.accel_regime == "both"
+    n = 8192
+    times = np.arange(n + 1) * (2 * np.pi / omega) / n
+    sig = orbit.trajectory(times)
+    assert {"t", "p_lead", "v_lead", "a_lead", "a_cmd", "a_sat", "j_cmd", "j", "v",
+            "p", "d_lag_int_x[0]"} <= set(sig)
+    assert sig["j"].max() <= 3 and sig["a_sat"].min() >= -3
+
+    def harmonic(x):
+        return 2 * np.mean(x[:-1] * np.exp(-1j * omega * times[:-1])) * 1j
+
+    assert_allclose(harmonic(sig["p"]) / amplitude, orbit.response, rtol=0, atol=1e-9)
+    for name, amp, phase, bias in zip(orbit.saturation_names, orbit.input_amplitudes,
+                                      orbit.input_phases, orbit.input_biases,
+                                      strict=True):
+        signal = sig[view.saturation_inputs[view.saturation_names.index(name)]]
+        # Sampling error: the inputs have kinks in a derivative.
+        assert_allclose(abs(harmonic(signal)), amp, rtol=0, atol=1e-6)
+        assert_allclose(np.angle(harmonic(signal)), phase, rtol=0, atol=1e-6)
+        assert_allclose(np.mean(signal[:-1]), bias, rtol=0, atol=1e-6)
+    for label, mean, phasor in zip(orbit.state_labels, orbit.mean_state,
+                                   orbit.state_phasors, strict=True):
+        assert_allclose(np.mean(sig[label][:-1]), mean, rtol=0, atol=1e-8)
+        assert_allclose(harmonic(sig[label]), phasor, rtol=0, atol=1e-8)
+    assert orbit.accel_amplitude == orbit.input_amplitudes[1]
+    assert orbit.mean_velocity_state == orbit.input_biases[0]
+    # The switching structure by name.
+    events = orbit.switch_events
+    assert [t for t, *_ in events] == sorted(t for t, *_ in events)
+    assert {name for _, name, _, _ in events} == {"sat_v", "sat_a", "sat_j"}
+    for t, _, before, after in events:
+        assert t in orbit.switch_times and before != after
+        assert "linear" in (before, after)
+
+
+def test_a_loop_without_a_speed_limit_role_reports_nan():
+    """The example of SaturatedLoop: one saturation, no block outputs v."""
+    loop = avsat.SaturatedLoop([
+        ct.ss([], [], [], [[0.8, 1.0, -0.8, -1.96]],
+              inputs=["p_lead", "v_lead", "p", "v"], outputs=["a_cmd"],
+              name="controller"),
+        avsat.SaturationBlock(avsat.Saturation(-3, 2), "a_cmd", "a_sat"),
+        ct.tf([1], [0.5, 1], inputs="a_sat", outputs="a", name="lag"),
+        ct.tf([1], [1, 0], inputs="a", outputs="v", name="speed"),
+        ct.tf([1], [1, 0], inputs="v", outputs="p", name="position"),
+    ])
+    orbit = primary_orbit(periodic_orbits(loop, HZ * 0.1, 10.0))
+    assert orbit.accel_regime == "both" and orbit.velocity_regime == "linear"
+    assert math.isnan(orbit.velocity_amplitude) and math.isnan(orbit.velocity_phase)
+    assert math.isnan(orbit.mean_velocity_state)
+    assert_allclose(orbit.response, periodic_orbits(_lagged(), HZ * 0.1, 10.0)[0]
+                    .response, rtol=0, atol=1e-10)
+
+
+def test_seeds_fall_back_to_the_linear_response(monkeypatch):
+    """Candidates of another state size, or a balance that fails on the
+    loop, add the 'linear' seed; the orbit is found either way."""
+    model, omega, amplitude = _lagged(), HZ * 0.1, 10.0
+    reference = primary_orbit(periodic_orbits(model, omega, amplitude, seeds="rest"))
+    two_state = oscillation_candidates(_lagged(lag=0.0), omega, amplitude)
+    assert len(two_state[0].initial_state) == 2
+    orbits = periodic_orbits(model, omega, amplitude, candidates=two_state)
+    assert "linear" in orbits[0].seeds
+    assert_allclose(orbits[0].response, reference.response, rtol=0, atol=1e-10)
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("this loop is not supported")
+
+    import avsat.balance
+
+    monkeypatch.setattr(avsat.balance, "oscillation_candidates", broken)
+    monkeypatch.setattr(avsat.balance, "candidate_lists", broken)
+    (orbit,) = periodic_orbits(model, omega, amplitude)
+    assert orbit.seeds == ("rest", "linear")
+    (point,) = periodic_orbit_response(model, [omega], amplitude).candidates
+    assert [o.seeds for o in point] == [("rest", "linear")]
+    # The balance's own "no bounded oscillation" adds no seed, as before.
+    assert [label for label, _ in avsat.orbits._seed_list(
+        avsat.orbits._loop(model, omega, 1), amplitude, "rest", None)] == ["rest"]
+
+
+def test_state_scale_is_the_seeds_and_grows_with_the_states_order():
+    from avsat.orbit_search import state_scale
+
+    omega, amplitude = HZ * 0.2, 20.0
+    loop = PiecewiseLinearLoop(default_model(accel=True, velocity=True), omega)
+    assert_allclose(state_scale(loop, amplitude), [amplitude * omega, amplitude],
+                    rtol=1e-14, atol=0)
+    assert_allclose(state_scale(loop, 0.0), [1.0, 1.0], rtol=0, atol=0)
+    lagged = PiecewiseLinearLoop(_lagged(), omega)
+    assert_allclose(state_scale(lagged, amplitude),
+                    [amplitude * omega, amplitude, amplitude * omega**2],
+                    rtol=1e-14, atol=0)
+
+
+def test_input_harmonics_from_the_states_equal_the_integrals():
+    """The saturation inputs' phasors via harmonic(x') = j omega X (the
+    seed's closed form, general) equal their direct integrals on an orbit
+    converged tightly, and the seed's closed form itself."""
+    from avsat.orbits import _loop
+
+    model, omega, amplitude = default_model(accel=True, velocity=True), HZ * 0.3, 20.0
+    (orbit,) = periodic_orbits(model, omega, amplitude, seeds="rest", tol=1e-14)
+    loop = _loop(model, omega, 1)
+    sums = loop.integrals(loop.propagate(orbit.initial_state, amplitude))
+    assert_allclose(sums.input_phasors, sums.direct_input_phasors, rtol=0,
+                    atol=1e-10)
+    position = orbit.response * amplitude
+    closed = ((model.k1 + 1j * omega * model.k2) * amplitude
+              + (-model.k1 + 1j * omega * model.k3) * position)
+    assert_allclose(sums.input_phasors[0], closed, rtol=0, atol=1e-12)
+    # A jerk limit's input sees the saturated acceleration: integrated.
+    jerk = _loop(_lagged(jerk=(-3, 3)), omega, 1)
+    assert [rows is None for rows in jerk._periodic_input_rows()] == [False, False,
+                                                                      True]
+
+
+def test_three_state_grid_response_in_threads_and_processes():
+    model = _lagged(velocity=(-6, 4))
+    omega, amplitude = HZ * np.array([0.1, 0.2]), np.array([5.0, 10.0])
+    resp = periodic_orbit_response(model, omega, amplitude, seeds="rest")
+    assert resp.shape == (2, 2) and resp.converged.all()
+    single = periodic_orbits(model, omega[1], amplitude[1], seeds="rest")
+    assert resp.complex[1, 1] == primary_orbit(single).response
+    with ThreadPoolExecutor(2) as pool:
+        threads = periodic_orbit_response(model, omega, amplitude, seeds="rest",
+                                          executor=pool, chunk_size=1)
+    with ProcessPoolExecutor(1) as pool:
+        processes = periodic_orbit_response(model, omega, amplitude, seeds="rest",
+                                            executor=pool, chunk_size=2)
+    assert np.array_equal(threads.complex, resp.complex)
+    assert np.array_equal(processes.complex, resp.complex)
+    assert processes.candidates[1][1][0].trajectory([0.0])["p"].shape == (1,)
+
+
+@pytest.mark.parametrize("kwargs, error, message", [
+    (dict(seeds=[[1.0, 2.0]]), ValueError, r"shaped \(n, 3\)"),
+    (dict(model=_composed().__class__([
+        ct.tf([1.0], [1, 0], inputs="a", outputs="v", name="speed"),
+        ct.tf([1.0], [1, 0], inputs="v", outputs="p", name="position"),
+        ct.ss([], [], [], [[1.0, -1.0]], inputs=["p_lead", "p"], outputs=["a_cmd"],
+              name="controller"),
+        avsat.DelayBlock(0.3, "a_cmd", "a"),
+    ])), NotImplementedError, "delay"),
+])
+def test_bad_arguments_on_general_loops(kwargs, error, message):
+    args = dict(model=_lagged(), omega=1.0, amplitude=5.0)
+    args.update(kwargs)
+    with pytest.raises(error, match=message):
+        periodic_orbits(args.pop("model"), args.pop("omega"), args.pop("amplitude"),
+                        **args)
