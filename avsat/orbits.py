@@ -197,16 +197,33 @@ def _no_bounded_candidate(error):
         "no bounded oscillation")
 
 
+def _balance_fits(model):
+    """Whether the balance's candidates can seed this loop: always once its
+    records carry the general ``state_phasors`` (n states), else (the seed's
+    two-state records) only for a loop with two states."""
+    import dataclasses
+
+    from .balance import OscillationCandidate
+
+    general = "state_phasors" in {f.name for f in dataclasses.fields(
+        OscillationCandidate)}
+    return general or model.view.n_states == 2
+
+
 def _compute_candidates(model, omega, amplitude):
     """``(candidates, failed)``: the DF candidates of a point, and whether the
     balance could not be solved on this loop (then seed linearly).
 
     Any exception but the balance's "no bounded oscillation" counts as a
     failure: on loops the balance does not handle (yet) the orbits are
-    still sought, from rest and from the linear response.
+    still sought, from rest and from the linear response. So does a
+    balance whose records carry only the seed's two states
+    (`_balance_fits`), which is not run on a loop with other states.
     """
     from .balance import oscillation_candidates
 
+    if not _balance_fits(model):
+        return [], True
     candidates, failed = [], False
     for rule in _describing_rules(model):
         try:
@@ -537,8 +554,9 @@ def match_candidates(candidates, orbits):
 
 
 def _orbit_chunk(omegas, amplitudes, model, options):
+    # None: each point computes (or fails to compute) its own candidates.
     candidates = [None] * len(omegas)
-    if _uses_candidates(options.get("seeds", "candidates")):
+    if _uses_candidates(options.get("seeds", "candidates")) and _balance_fits(model):
         # One vectorised harmonic balance per describing rule for the chunk.
         from .balance import candidate_lists
 

@@ -83,6 +83,8 @@ STEP_NORM = 0.5
 MIN_STEPS = 16
 #: Above this many segments in one propagation, something is chattering.
 MAX_SEGMENTS = 2000
+# Grid intervals in the first block of the switch search (then doubling).
+_FIRST_BLOCK = 16
 #: Roles that come first in `PiecewiseLinearLoop.saturation_names` (the
 #: order of the seed's records: acceleration, then speed).
 ROLE_ORDER = ("accel", "velocity", "jerk")
@@ -584,29 +586,58 @@ class PiecewiseLinearLoop:
     # -- propagation -------------------------------------------------------------
     @staticmethod
     def _first_switch(mode, y0, y_end, n_full, rest):
-        """First exit (interval index, tau, exit, y_k) of a segment, or None."""
+        """First exit (interval index, tau, exit, y_k) of a segment, or None.
+
+        The grid is scanned in growing blocks of intervals, so a segment
+        that ends early costs little more than its own length; each
+        interval's test depends only on its two ends, so the result is that
+        of one scan over the whole horizon.
+        """
         if not mode.exits:
             return None
         m = len(mode.exits)
-        grid = np.empty((n_full + 2, 2 * m))
-        grid[:-1] = (mode.exit_grid_rows[:(n_full + 1) * 2 * m] @ y0).reshape(
-            n_full + 1, 2 * m)
-        grid[-1] = mode.exit_rows @ y_end
+        rows = 2 * m
+        start, block = 0, _FIRST_BLOCK
+        while start <= n_full:
+            stop = min(start + block, n_full + 1)      # intervals start .. stop-1
+            last = min(stop, n_full)                   # grid points start .. last
+            grid = np.empty((stop - start + 1, rows))
+            grid[:last - start + 1] = (
+                mode.exit_grid_rows[start * rows:(last + 1) * rows] @ y0).reshape(
+                last - start + 1, rows)
+            if stop > n_full:
+                grid[-1] = mode.exit_rows @ y_end
+            found = PiecewiseLinearLoop._scan(mode, grid, m, start, n_full, rest, y0)
+            if found is not None:
+                return found
+            start, block = stop, 2 * block
+        return None
+
+    @staticmethod
+    def _scan(mode, grid, m, start, n_full, rest, y0):
+        """First confirmed exit in the intervals of one block of the grid."""
         values, slopes = grid[:, :m], grid[:, m:]
-        values[0] = np.minimum(values[0], 0.0)
+        if start == 0:
+            values[0] = np.minimum(values[0], 0.0)
         rise = values[1:] > 0
         # Slope turning from + to - inside an interval: a possible peak,
-        # tested below only in the few intervals where it happens.
+        # which the tangent lines at both ends allow to be positive.
         turn = (slopes[:-1] > 0) & (slopes[1:] < 0)
-        for k in (rise | turn).any(axis=1).nonzero()[0]:
+        count = rise.shape[0]
+        ends_horizon = start + count > n_full
+        if turn.any():
+            width = np.full((count, 1), mode.step)
+            if ends_horizon:
+                width[-1] = rest
+            turn &= np.minimum(values[:-1] + slopes[:-1] * width,
+                               values[1:] - slopes[1:] * width) > 0
+            rise |= turn
+        if ends_horizon and rest <= 0:
+            rise[-1] = False
+        for i in rise.any(axis=1).nonzero()[0]:
+            k = start + int(i)
             width = mode.step if k < n_full else rest
-            if width <= 0:
-                continue
-            peak = turn[k] & (np.minimum(values[k] + slopes[k] * width,
-                                         values[k + 1] - slopes[k + 1] * width) > 0)
-            flagged = (rise[k] | peak).nonzero()[0]
-            if not flagged.size:
-                continue
+            flagged = rise[i].nonzero()[0]
             y_k = mode.powers[k] @ y0
             coefs = mode.exit_taylor @ y_k                     # (K+1, m)
             best = None

@@ -4,6 +4,9 @@ Run with ``python benchmarks/bench_orbits.py [--grid N] [--workers W]``.
 
 1. One orbit: `avsat.periodic_orbits` (default seeds: rest and every DF
    candidate) at representative points of the seed's sensitivity grid.
+   The same for a 3-state loop (the seed's default controller with a 0.3 s
+   actuator lag), with the default seeds and with the rest seed alone
+   (``--sections three``).
 2. The sensitivity map, both saturations (0.1-0.5 Hz x R/a_bound 0-8,
    a_bound = 5 m/s^2, v~ bound 10 m/s), N x N, serial and with a process pool.
 3. The same numbers by simulation with python-control's
@@ -25,6 +28,7 @@ from functools import partial
 import control as ct
 import numpy as np
 
+from avsat import CarFollowingModel
 from avsat.orbits import periodic_orbit_response, periodic_orbits
 from avsat.scenarios import (
     ACCEL_BOUND,
@@ -34,6 +38,10 @@ from avsat.scenarios import (
 )
 
 SETTLE = 1e-6
+SECTIONS = ("one", "three", "grid", "python-control", "fast")
+# Representative points (f [Hz], R [m]) of the sensitivity grid.
+POINTS = ((0.1, 5.0), (0.3, 10.0), (0.2, 20.0), (0.3, 20.0), (0.5, 40.0), (0.1, 40.0),
+          (0.1, 19.0))
 
 
 def best_of(function, repeats=3):
@@ -50,8 +58,7 @@ def one_orbit(model):
     print(f"{'f [Hz]':>7} {'R [m]':>6} {'orbits':>6} {'max|mu|':>8} "
           f"{'regimes (a, v)':>16} {'time [ms]':>10}")
     worst = 0.0
-    for f_hz, amplitude in ((0.1, 5.0), (0.3, 10.0), (0.2, 20.0), (0.3, 20.0),
-                            (0.5, 40.0), (0.1, 40.0), (0.1, 19.0)):
+    for f_hz, amplitude in POINTS:
         omega = 2 * np.pi * f_hz
         periodic_orbits(model, omega, amplitude)        # build the mode tables
         elapsed, orbits = best_of(partial(periodic_orbits, model, omega, amplitude))
@@ -64,6 +71,31 @@ def one_orbit(model):
     elapsed, _ = best_of(partial(periodic_orbits, model, omega, amplitude,
                                  saddles=False))
     print(f"last row with saddles=False: {1e3 * elapsed:.1f} ms\n")
+
+
+def three_state():
+    """One orbit of a 3-state loop: the seed's default controller with a
+    0.3 s actuator lag, a in +-5 m/s^2, v~ in +-10 m/s."""
+    model = CarFollowingModel(1, 2, 1, accel_limits=(-5, 5), velocity_limits=(-10, 10),
+                              actuator_lag=0.3)
+    print(f"## One orbit of a 3-state loop, {model!r}, best of 3")
+    print(f"{'f [Hz]':>7} {'R [m]':>6} {'orbits':>6} {'max|mu|':>8} "
+          f"{'regimes (a, v)':>16} {'default [ms]':>13} {'rest seed [ms]':>15}")
+    worst = {"default": 0.0, "rest": 0.0}
+    for f_hz, amplitude in POINTS:
+        omega = 2 * np.pi * f_hz
+        periodic_orbits(model, omega, amplitude)        # build the mode tables
+        elapsed, orbits = best_of(partial(periodic_orbits, model, omega, amplitude))
+        rest, _ = best_of(partial(periodic_orbits, model, omega, amplitude,
+                                  seeds="rest"))
+        worst = {"default": max(worst["default"], elapsed),
+                 "rest": max(worst["rest"], rest)}
+        o = orbits[-1]
+        print(f"{f_hz:7.2f} {amplitude:6.1f} {len(orbits):6d} {o.max_multiplier:8.4f} "
+              f"{o.accel_regime + ', ' + o.velocity_regime:>16} {1e3 * elapsed:13.1f} "
+              f"{1e3 * rest:15.1f}")
+    print(f"worst: {1e3 * worst['default']:.1f} ms with the default seeds, "
+          f"{1e3 * worst['rest']:.1f} ms from rest (target < 50 ms)\n")
 
 
 def grid(model, n, workers):
@@ -192,13 +224,26 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--grid", type=int, default=41)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--sections", default=",".join(SECTIONS),
+                        help=f"comma-separated, among {', '.join(SECTIONS)} "
+                             "(python-control and fast need grid)")
     args = parser.parse_args()
+    sections = set(args.sections.split(","))
+    unknown = sections - set(SECTIONS)
+    if unknown:
+        parser.error(f"unknown sections {sorted(unknown)}")
     model = default_model(accel=True, velocity=True)
     print(f"# bench_orbits: {model!r}\n")
-    one_orbit(model)
-    resp, serial = grid(model, args.grid, args.workers)
-    python_control(model, resp, serial)
-    fast_backend(model, resp, serial, args.grid)
+    if "one" in sections:
+        one_orbit(model)
+    if "three" in sections:
+        three_state()
+    if "grid" in sections:
+        resp, serial = grid(model, args.grid, args.workers)
+        if "python-control" in sections:
+            python_control(model, resp, serial)
+        if "fast" in sections:
+            fast_backend(model, resp, serial, args.grid)
 
 
 if __name__ == "__main__":
