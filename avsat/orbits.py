@@ -103,8 +103,8 @@ its complex multipliers lie on the unit circle, and nearby motions neither
 decay nor grow: a simulation from rest circles the orbit without settling.
 The IDF calls these orbits stable; they are ``marginal`` here. The seed's
 misjudged truck at 0.02 Hz, R = 189.98 m, is such a case (the seed's
-example without a periodic steady state), and so are 42 of the 1681 points of the
-seed's both-saturations sensitivity map (0.1-0.11 Hz, R >= 20 m). The DF can
+example without a periodic steady state), and so are 42 of the 1681 points
+of the seed's both-saturations sensitivity map (0.1-0.11 Hz, R >= 20 m). The DF can
 also miss orbits: at 0.1 Hz, R = 19 m on that map it has one candidate,
 while the loop has two stable orbits and a saddle between them. And it can
 misplace folds: with the seed's default gains, a in +-5 m/s^2, at 0.02 Hz,
@@ -125,6 +125,19 @@ saturations with those roles, `avsat.loopview.LoopView.roles`, NaN or
 ``input_phases``, ``input_biases`` and ``switch_events``. The verdicts are
 checked against simulations started near each orbit (``tests/test_orbits.py``:
 lagged, jerk-limited and composed loops).
+
+Coexisting orbits with |F| > 1: the seed's controller with kd = 0.8, kv =
+1, tau = 1.2 s, a in [-3, 2] m/s^2 at 0.05 Hz (linearly ``|T| = 0.921``
+without a lag, 0.931 with a 0.5 s lag). Without the lag, for R from 28 to
+30.5 m (scanned in steps of 0.5 m), a small stable orbit (reached from rest,
+``|F| = 0.94``), a saddle and a large stable orbit with ``|F| > 1`` (1.09 at
+28 m, 1.022 at 30 m) coexist; at 28-30 m the DF's three candidates
+predict them. With
+the lag the window moves to 27.5-29 m, where the follower settles from rest
+on the large orbit (``|F| = 1.08`` at 28 m; the small one is reached from the
+linear seed, the saddle, a three-state one, by edge tracking), and at R =
+30 m the follower settles from rest on the only orbit, ``|F| = 1.010``
+(tested, with simulations started near each orbit).
 
 Actuation delay
 ---------------
@@ -166,6 +179,8 @@ _SEED_NAMES = ("rest", "linear", "candidates")
 # Orbits whose initial states differ by less than this (relative to the size
 # of the states) are one orbit.
 _SAME_ORBIT = 1e-7
+
+
 # --------------------------------------------------------------------------
 # seeds
 
@@ -399,6 +414,19 @@ def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=N
     >>> orbits = periodic_orbits(model, 2 * np.pi * 0.3, 20.0)
     >>> [(o.accel_regime, o.velocity_regime, o.stable) for o in orbits]
     [('both', 'linear', True)]
+
+    Any loop without delays, e.g. three states with an actuator lag: at
+    0.05 Hz, R = 30 m the follower of the seed's controller with a 0.5 s lag
+    settles on an orbit with ``|F| > 1``:
+
+    >>> from avsat import CarFollowingModel
+    >>> lagged = CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2),
+    ...                            actuator_lag=0.5)
+    >>> (orbit,) = periodic_orbits(lagged, 2 * np.pi * 0.05, 30.0)
+    >>> orbit.state_labels, orbit.regimes, orbit.stable
+    (('v_tilde', 'p', 'a'), {'accel_saturation': 'both'}, True)
+    >>> round(orbit.magnitude, 4)
+    1.0097
     """
     omega, amplitude = _check_scalars(omega, amplitude)
     periods = _check_positive_int("periods", periods, 1)
