@@ -82,6 +82,7 @@ def three_state():
     print(f"{'f [Hz]':>7} {'R [m]':>6} {'orbits':>6} {'max|mu|':>8} "
           f"{'regimes (a, v)':>16} {'default [ms]':>13} {'rest seed [ms]':>15}")
     worst = {"default": 0.0, "rest": 0.0}
+    settled = dict(worst)       # over the points with a stable orbit from rest
     for f_hz, amplitude in POINTS:
         omega = 2 * np.pi * f_hz
         periodic_orbits(model, omega, amplitude)        # build the mode tables
@@ -90,12 +91,19 @@ def three_state():
                                   seeds="rest"))
         worst = {"default": max(worst["default"], elapsed),
                  "rest": max(worst["rest"], rest)}
+        if any(o.stable and "rest" in o.seeds for o in orbits):
+            settled = {"default": max(settled["default"], elapsed),
+                       "rest": max(settled["rest"], rest)}
         o = orbits[-1]
         print(f"{f_hz:7.2f} {amplitude:6.1f} {len(orbits):6d} {o.max_multiplier:8.4f} "
               f"{o.accel_regime + ', ' + o.velocity_regime:>16} {1e3 * elapsed:13.1f} "
               f"{1e3 * rest:15.1f}")
     print(f"worst: {1e3 * worst['default']:.1f} ms with the default seeds, "
-          f"{1e3 * worst['rest']:.1f} ms from rest (target < 50 ms)\n")
+          f"{1e3 * worst['rest']:.1f} ms from rest; where the orbit from rest is "
+          f"stable {1e3 * settled['default']:.1f} ms and {1e3 * settled['rest']:.1f} "
+          "ms (target < 50 ms). Where it is not (the lag makes the windup orbit "
+          "at 0.1 Hz, 40 m unstable), the rest seed runs the transient up to "
+          "max_transient_periods.\n")
 
 
 def grid(model, n, workers):
