@@ -310,17 +310,6 @@ class CarFollowingModel(SaturatedLoop):
         return cls(kd, kv, time_gap, velocity_limits=(v_min - v_e, v_max - v_e),
                    **options)
 
-    def __getstate__(self):
-        # The built blocks and the compiled view hold python-control systems,
-        # which do not pickle; they are rebuilt from the parameters on use
-        # (a worker process compiles its own view and returns records that
-        # refer to the model).
-        state = self.__dict__.copy()
-        for derived in ("_loop_blocks", "_structure_cache", "_blocks"):
-            state.pop(derived, None)
-        state["_compiled"] = None
-        return state
-
     def _arguments(self):
         def pair(sat):
             return (sat.lower, sat.upper)
