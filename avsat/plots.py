@@ -90,14 +90,16 @@ def _heatmap(ax, x, y, values, *, label, cmap, norm=None, vmin=None, vmax=None):
 def saturation_onset(model, omega):
     """Leader amplitude R [m] at which the *linear* loop first reaches a limit.
 
-    In the linear loop ``a_cmd = s^2 T p_lead`` and ``v~ = s T p_lead``, so the
-    acceleration limit is reached at ``R = a_bound / (w^2 |T|)`` and the speed
-    limit at ``R = v_bound / (w |T|)``; the onset is the smaller of the two
-    (``a_bound``, ``v_bound`` being the nearer limit of each saturation).
+    In the linear loop (saturations as unit gains) the input of each
+    bounded saturation i is ``Y_i = y_i(j omega) R``, with ``y_i`` from the
+    loop's view; its limit is reached at ``R = L_i / |y_i|`` (``L_i`` the
+    nearer limit), and the onset is the smallest over the saturations. For
+    the seed's loop ``y_a = (j omega)^2 T`` and ``y_v = j omega T``.
 
     Parameters
     ----------
-    model : CarFollowingModel
+    model : SaturatedLoop
+        Any loop (e.g. a `CarFollowingModel`).
     omega : array_like
         Frequencies [rad/s], > 0.
 
@@ -108,16 +110,24 @@ def saturation_onset(model, omega):
 
     Examples
     --------
+    >>> import numpy as np
+    >>> from avsat.plots import saturation_onset
     >>> from avsat.scenarios import default_model
     >>> r = saturation_onset(default_model(accel=True), [1.0])
     >>> bool(np.isclose(r[0], 5 / abs(default_model().linear_frequency_response(1.0))))
     True
     """
+    from .response import _linear_phasors
+
     w = np.asarray(omega, dtype=float)
-    gain = np.abs(model.linear_frequency_response(w))
-    accel = model.accel_saturation.linear_amplitude / (w**2 * gain)
-    velocity = model.velocity_saturation.linear_amplitude / (w * gain)
-    return np.minimum(accel, velocity)
+    view = model.view
+    if view.m == 0:
+        return np.full(w.shape, np.inf)
+    y, _ = _linear_phasors(model, w.ravel())
+    edges = np.array([sat.linear_amplitude for sat in view.saturation_objects])
+    with np.errstate(divide="ignore"):
+        onset = (edges[None, :] / np.abs(y)).min(axis=1)
+    return onset.reshape(w.shape)
 
 
 def response_maps_plot(responses, ratio, *, quantities=("magnitude", "phase"),
