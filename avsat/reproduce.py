@@ -980,3 +980,7 @@ def _run(out, names, ctx, pdf):
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     (out / "summary.md").write_text(_markdown(summary) + "\n")
     return summary
+
+
+# Figures beyond the seed's loop register themselves in FIGURES on import.
+from . import reproduce_general as _reproduce_general  # noqa: E402, F401

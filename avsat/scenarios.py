@@ -357,3 +357,79 @@ def platoon_scenario(name, num=None):
                          f"got {name!r}")
     function = PLATOON_SCENARIOS[name]
     return function() if num is None else function(num=num)
+
+
+# --------------------------------------------------------------------------
+# Beyond the seed: actuator lag, feed-forward, jerk limits (`avsat reproduce`
+# figure ``actuator_lag_and_jerk``, notebook 07)
+
+__all__ += [
+    "COEXISTING_AMPLITUDE",
+    "COEXISTING_FREQUENCY_HZ",
+    "LAG_MAP_AMPLITUDE",
+    "LAG_MAP_FREQUENCY_HZ",
+    "LAG_VALUES",
+    "coexisting_orbits",
+    "lagged_model",
+]
+
+#: Actuator lags tau_a [s] of the lag figure's rows.
+LAG_VALUES = (0.0, 0.2, 0.5)
+#: Frequencies [Hz] and leader amplitudes R [m] of the lag figure's maps:
+#: the band where this controller's limits start to be reached.
+LAG_MAP_FREQUENCY_HZ = (0.02, 0.12)
+LAG_MAP_AMPLITUDE = (1.0, 40.0)
+#: A point where a small and a large stable orbit coexist (|F| > 1 on the
+#: large one), with and without the 0.5 s lag.
+COEXISTING_FREQUENCY_HZ = 0.05
+COEXISTING_AMPLITUDE = 28.0
+
+
+def lagged_model(actuator_lag=0.5, **kwargs):
+    """A linearly string-stable controller with an actuator lag.
+
+    The seed's controller with kd = 0.8 s^-2, kv = 1.0 s^-1, time gap 1.2 s
+    and a in [-3, 2] m/s^2 (an asymmetric truck-like limit), with a
+    first-order lag `actuator_lag` [s] from the saturated command to the
+    realised acceleration. ``|T(jw)| < 1`` at every frequency for the lags
+    of `LAG_VALUES` (it tends to 1 as omega -> 0), so linear theory calls it
+    string stable.
+
+    Parameters
+    ----------
+    actuator_lag : float
+        tau_a [s], >= 0.
+    **kwargs
+        Passed to `CarFollowingModel` (e.g. ``jerk_limits``,
+        ``feedforward_gain``, ``velocity_limits``).
+
+    Examples
+    --------
+    >>> from avsat.scenarios import lagged_model
+    >>> lagged_model()  # doctest: +NORMALIZE_WHITESPACE
+    CarFollowingModel(kd=0.8, kv=1.0, time_gap=1.2, accel_limits=(-3.0, 2.0),
+                      actuator_lag=0.5)
+    """
+    return CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3.0, 2.0),
+                             actuator_lag=actuator_lag, **kwargs)
+
+
+def coexisting_orbits(actuator_lag=0.5):
+    """``(model, omega, amplitude)`` where two stable orbits coexist.
+
+    `lagged_model` at `COEXISTING_FREQUENCY_HZ` and R =
+    `COEXISTING_AMPLITUDE`: a small orbit (|F| = 0.96), a saddle and a large
+    orbit with |F| = 1.08, which the follower reaches from rest: the limits
+    amplify the oscillation where the linear |T| = 0.93 calls it attenuated.
+    Without the lag (``actuator_lag=0``) the two stable orbits coexist
+    too, and rest goes to the small one.
+
+    Examples
+    --------
+    >>> from avsat.scenarios import coexisting_orbits
+    >>> model, omega, amplitude = coexisting_orbits()
+    >>> round(omega, 4), amplitude
+    (0.3142, 28.0)
+    """
+    return (lagged_model(actuator_lag), 2 * np.pi * COEXISTING_FREQUENCY_HZ,
+            COEXISTING_AMPLITUDE)
