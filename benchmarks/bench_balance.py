@@ -1,6 +1,9 @@
 """Benchmark: the vectorised harmonic balance on the seed's sensitivity grid.
 
-Run with ``python benchmarks/bench_balance.py [--grid N] [--subset K]``.
+Run with ``python benchmarks/bench_balance.py [--grid N] [--subset K]
+[--loop seed|lagged]``; ``--loop lagged`` runs the same on the seed's
+controller with a 0.3 s actuator lag (three states, two saturations: the
+general chain path of the balance, read off the loop's view).
 
 1. `avsat.frequency_response` (``method='idf'``: every candidate of the
    harmonic balance plus its incremental-DF verdict) with both saturations
@@ -26,7 +29,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from avsat import frequency_response, oscillation_candidates
-from avsat.balance import _root_range, loop_coefficients
+from avsat.balance import _root_range
 from avsat.scenarios import (
     ACCEL_BOUND,
     SENSITIVITY_FREQUENCY_HZ,
@@ -44,10 +47,23 @@ def best_of(function, repeats=3):
     return min(times), value
 
 
+def _chain_terms(model, omega):
+    """``(c, |Q|, |g_va|)``: loop gain, forcing per unit R and the transfer from
+    the acceleration saturation's output to the speed saturation's input, read
+    off the loop's view (for the seed ``c = k1/w^2 - j k3/w``, ``Q = k1 + j w
+    k2``, ``g_va = 1/(j w)``)."""
+    view = model.view
+    G = view.frequency_matrices([omega])
+    a, v = view.roles["accel"], view.roles["velocity"]
+    W = view.leader_vector(G.s)[0]
+    return (G.yu[0, a, v] * G.yu[0, v, a], abs(G.yw[0, a] @ W),
+            abs(G.yu[0, v, a]))
+
+
 def pycontrol_roots(model, omega, amplitude, n_sweep=200):
     """Seed Section 4.2.4 with python-control's DF: sweep brackets, then Brent."""
-    c, q = loop_coefficients(model, omega)
-    forcing = amplitude * abs(q)
+    c, q, g_va = _chain_terms(model, omega)
+    forcing = amplitude * q
     if forcing == 0:
         return [0.0]
     sat_a, sat_v = model.accel_saturation, model.velocity_saturation
@@ -55,7 +71,7 @@ def pycontrol_roots(model, omega, amplitude, n_sweep=200):
     def g(b):
         b = np.atleast_1d(b)
         n_a = ct.describing_function(sat_a, b).real
-        n_v = ct.describing_function(sat_v, b * n_a / omega).real
+        n_v = ct.describing_function(sat_v, b * n_a * g_va).real
         out = b * np.abs(1 - n_a * n_v * c) - forcing
         return out if out.size > 1 else float(out[0])
 
@@ -72,9 +88,13 @@ def main():
     parser.add_argument("--grid", type=int, default=81)
     parser.add_argument("--subset", type=int, default=10,
                         help="point-by-point baselines on every K-th amplitude row")
+    parser.add_argument("--loop", choices=("seed", "lagged"), default="seed",
+                        help="the seed's default model, or the same with a 0.3 s "
+                             "actuator lag (goal: 81 x 81 under 3 s)")
     args = parser.parse_args()
     n = args.grid
-    model = default_model(accel=True, velocity=True)
+    model = default_model(accel=True, velocity=True,
+                          actuator_lag=0.3 if args.loop == "lagged" else 0.0)
     omega = 2 * np.pi * np.linspace(*SENSITIVITY_FREQUENCY_HZ, n)
     amplitude = ACCEL_BOUND * np.linspace(*SENSITIVITY_RATIO, n)
     print(f"# bench_balance: {model!r}")
