@@ -323,6 +323,15 @@ class SaturatedLoop:
         self._structure_cache = structure
         return structure
 
+    def __getstate__(self):
+        # The compiled view and the built blocks hold python-control systems,
+        # which do not pickle (process pools); they are rebuilt on first use.
+        state = self.__dict__.copy()
+        for key in ("_structure_cache", "_loop_blocks", "_blocks"):
+            state.pop(key, None)
+        state["_compiled"] = None
+        return state
+
     # -- descriptions ----------------------------------------------------------
     @property
     def view(self):

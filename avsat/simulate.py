@@ -1,20 +1,22 @@
-"""Nonlinear time-domain simulation of the loop under a sinusoidal leader.
+"""Nonlinear time-domain simulation of any saturated loop under a sinusoidal leader.
 
-The leader is ``p_lead = R sin(omega t)``, ``v_lead = R omega cos(omega t)``
-from ``t = 0``. Two backends run the same model definition:
+The leader is ``p_lead = R sin(omega t)``, ``v_lead = R omega cos(omega t)``,
+``a_lead = -R omega^2 sin(omega t)`` from ``t = 0`` (each loop reads the ones
+it uses, `SaturatedLoop.exogenous_inputs`). Two backends run the same loop
+definition (`avsat.simulate_runs`):
 
 ``'fast'``
-    `avsat.fastsim.BatchIntegrator`: a batched RK4 in numpy whose right-hand
-    side is `CarFollowingModel.evaluate` (the block table behind
-    `CarFollowingModel.nonlinear_system`), with steps split at the
-    saturations' switching times and the exact actuation delay on a history
+    `avsat.fastsim.BatchIntegrator`: a batched RK4 in numpy on the loop's
+    compiled view (`SaturatedLoop.view`, the matrices and `Saturation`
+    objects behind `SaturatedLoop.nonlinear_system`), with steps split at
+    the saturations' switching times and every delay exact on a history
     buffer. Each case takes a fixed number N of steps per period of its own
     leader, ``N = max(steps_per_period, T / max_step, 5 T / delay)`` rounded
     up onto a fixed ladder, so a case's result never depends on the other
     cases of its batch.
 ``'control'``
-    `control.input_output_response` on `CarFollowingModel.nonlinear_system`
-    (the delay as its Padé block of order `pade_order`), one case at a time.
+    `control.input_output_response` on `SaturatedLoop.nonlinear_system`
+    (each delay as its Padé block of order `pade_order`), one case at a time.
     The solver settings are `CONTROL_SOLVER` unless `solver_options` says
     otherwise: ``method='LSODA'``, ``rtol=1e-10``, ``atol=1e-10`` (error
     control rejects the steps that straddle a saturation switch, which is
@@ -27,10 +29,16 @@ from ``t = 0``. Two backends run the same model definition:
     ``input_points_per_period = 8192`` points per period (interpolation error
     ``(2 pi / 8192)^2 / 8 = 7e-8`` of R).
 
+States are in the loop's order, ``loop.view.state_labels`` (the seed's
+``(v_tilde, p)``, and ``a`` with an actuator lag); a delay's history before
+``t = 0`` is the phasor H of its input, ``r(t) = Im(H exp(j omega t))``
+(``accel_history`` is the seed's name for the one delay of its loop).
+
 `simulated_frequency_response` runs each case to its periodic steady state
 and reports ``F = p / p_lead`` from the first harmonic of p over one period;
 `avsat.steady_state` says how a steady state is recognised, and how
-subharmonic, unsettled and diverging responses are told apart.
+subharmonic, unsettled and diverging responses are told apart, and
+`avsat.simulate_runs` which signals are watched (p and every state).
 """
 
 import math
@@ -41,15 +49,22 @@ from dataclasses import dataclass, field
 import control as ct
 import numpy as np
 
+from . import simulate_runs as runs
 from . import steady_state as ss
 from .balance import FirstHarmonic
-from .fastsim import BatchIntegrator, hermite, steps_per_period
 from .parallel import executor_workers, map_chunks
 from .response import NonlinearFrequencyResponse
+from .simulate_runs import (
+    CONTROL_MAX_STEP_PER_PERIOD,
+    CONTROL_SOLVER,
+    CONTROL_WINDOW_PERIODS,
+)
 
 __all__ = [
     "BACKENDS",
+    "CONTROL_MAX_STEP_PER_PERIOD",
     "CONTROL_SOLVER",
+    "CONTROL_WINDOW_PERIODS",
     "SimulatedSteadyState",
     "frequency_sweep",
     "simulate_sinusoid",
@@ -58,13 +73,6 @@ __all__ = [
 
 BACKENDS = ("fast", "control")
 
-#: Default settings of the control backend (see the module notes).
-CONTROL_SOLVER = {"method": "LSODA", "rtol": 1e-10, "atol": 1e-10,
-                  "input_points_per_period": 8192}
-#: Default ``max_step`` of the control backend, as a fraction of the period.
-CONTROL_MAX_STEP_PER_PERIOD = 1 / 64
-#: Periods per call of `control.input_output_response` in a steady-state run.
-CONTROL_WINDOW_PERIODS = 4
 #: Default Padé order of the delay in the control backend.
 DEFAULT_PADE_ORDER = 6
 #: Default period budget of `simulated_frequency_response`.
@@ -142,72 +150,63 @@ def _options(model, backend, *, steps_per_period_, max_step, solver_options,
             "max_step": max_step, "solver": solver, "pade_order": int(pade_order)}
 
 
-def _initial_arrays(initial_state, accel_history, shape):
-    """Broadcast (v_tilde, p) and the history phasor to `shape`."""
+def _initial_arrays(loop, initial_state, accel_history, shape, delay_history=None):
+    """The initial states (n_cases, n_states) and delay histories (n_cases, q).
+
+    `initial_state` has the states of ``loop.view.state_labels`` along its
+    last axis, `delay_history` the phasors of the q delay inputs along its
+    last axis; `accel_history` (the seed's name) is that of a loop's one
+    delay, and is ignored by a loop without delay (as it always was).
+    """
+    view = loop.view
+    n, q = view.n_states, view.q
+    labels = ", ".join(view.state_labels)
     if initial_state is None or (isinstance(initial_state, str)
                                  and initial_state == "rest"):
-        state = np.zeros((*shape, 2))
+        state = np.zeros((*shape, n))
     elif isinstance(initial_state, str):
-        raise ValueError(f"initial_state must be None, 'rest' or an array of "
-                         f"(v_tilde, p) pairs, got {initial_state!r}")
+        raise ValueError(f"initial_state must be None, 'rest' or an array of states "
+                         f"({labels}) along the last axis, got {initial_state!r}")
     else:
         state = np.asarray(initial_state, dtype=float)
-        if state.ndim == 0 or state.shape[-1] != 2:
-            raise ValueError("initial_state must have a last axis of length 2: "
-                             "(v_tilde [m/s], p [m])")
+        if state.ndim == 0 or state.shape[-1] != n:
+            raise ValueError(f"initial_state must have a last axis of length {n}: "
+                             f"({labels})")
         if not np.all(np.isfinite(state)):
             raise ValueError("initial_state must be finite")
         try:
-            state = np.broadcast_to(state, (*shape, 2))
+            state = np.broadcast_to(state, (*shape, n))
         except ValueError:
             raise ValueError(f"initial_state of shape {state.shape} does not "
                              f"broadcast to the batch shape {shape}") from None
-    history = np.zeros(shape, dtype=complex) if accel_history is None else (
-        np.asarray(accel_history, dtype=complex))
-    if not np.all(np.isfinite(history)):
-        raise ValueError("accel_history must be finite")
+    name = "accel_history"
+    if accel_history is not None and delay_history is not None:
+        raise ValueError("give delay_history or accel_history, not both")
+    if accel_history is not None:
+        if q > 1:
+            raise ValueError(f"accel_history is for a loop with one delay; this one "
+                             f"has {q} (use delay_history)")
+        history = np.asarray(accel_history, dtype=complex)
+        if q and not np.all(np.isfinite(history)):
+            raise ValueError("accel_history must be finite")
+        history = history[..., None][..., :q]
+    elif delay_history is not None:
+        name = "delay_history"
+        history = np.asarray(delay_history, dtype=complex)
+        if history.ndim == 0 or history.shape[-1] != q:
+            raise ValueError(f"delay_history must have a last axis of length {q}: "
+                             f"the delays {view.delay_names}")
+        if not np.all(np.isfinite(history)):
+            raise ValueError("delay_history must be finite")
+    else:
+        history = np.zeros((q,), dtype=complex)
     try:
-        history = np.broadcast_to(history, shape)
+        history = np.broadcast_to(history, (*shape, q))
     except ValueError:
-        raise ValueError(f"accel_history of shape {history.shape} does not "
+        raise ValueError(f"{name} of shape {history.shape[:-1]} does not "
                          f"broadcast to the batch shape {shape}") from None
-    return state[..., 0].ravel(), state[..., 1].ravel(), history.ravel()
-
-
-# --------------------------------------------------------------------------
-# the control backend
-
-
-def _pade_state(system, omega, history):
-    """Delay states on the periodic response to ``Im(H exp(j w t))``, at t = 0."""
-    delay = next((s for s in system.syslist if s.name == "delay"), None)
-    if delay is None:
-        return np.zeros(0)
-    n = delay.nstates
-    phasor = np.linalg.solve(1j * omega * np.eye(n) - delay.A,
-                             delay.B[:, 0] * history)
-    return phasor.imag
-
-
-def _control_run(model, system, omega, amplitude, v_tilde, p, history, t_eval,
-                 options, state=None):
-    """One `control.input_output_response` call from ``t_eval[0]``."""
-    solver = options["solver"]
-    period = 2 * np.pi / omega
-    start, stop = float(t_eval[0]), float(t_eval[-1])
-    points = int(solver["input_points_per_period"])
-    count = max(2, math.ceil((stop - start) / period * points) + 1)
-    times = np.linspace(start, stop, count)
-    inputs = [amplitude * np.sin(omega * times),
-              amplitude * omega * np.cos(omega * times)]
-    if state is None:
-        state = np.concatenate([[v_tilde, p], _pade_state(system, omega, history)])
-    max_step = options["max_step"] or CONTROL_MAX_STEP_PER_PERIOD * period
-    return ct.input_output_response(
-        system, times, inputs, state, t_eval=t_eval,
-        solve_ivp_method=solver["method"],
-        solve_ivp_kwargs={"rtol": solver["rtol"], "atol": solver["atol"],
-                          "max_step": max_step})
+    cases = math.prod(shape)
+    return state.reshape(cases, n).copy(), history.reshape(cases, q).copy()
 
 
 # --------------------------------------------------------------------------
@@ -236,80 +235,16 @@ def _timepts(timepts):
     return t
 
 
-def _fast_trajectories(model, omega, amplitude, v_tilde, p, history, timepts,
-                       options):
-    """Signals of every case at `timepts` (dict of (n, n_t) arrays)."""
-    n = omega.size
-    out = {name: np.empty((n, timepts.size)) for name in model.outputs}
-    counts = steps_per_period(model, omega, minimum=options["steps_per_period"],
-                              max_step=options["max_step"])
-    for count in np.unique(counts):
-        rows = np.flatnonzero(counts == count)
-        run = BatchIntegrator(model, omega[rows], amplitude[rows], count,
-                              v_tilde=v_tilde[rows], p=p[rows],
-                              accel_history=history[rows])
-        last = math.ceil(float(np.max(timepts[-1] / run.step))) + 1
-        record = np.empty((5, rows.size, last + 1))
-        for k in range(last + 1):
-            sample = run.sample()
-            for i, key in enumerate(("v_tilde", "p", "d_v_tilde", "d_p", "a_cmd")):
-                record[i, :, k] = sample[key]
-            if k < last:
-                run.advance()
-        position = timepts[None, :] / run.step[:, None]
-        base = np.clip(np.floor(position).astype(np.int64), 0, last - 1)
-        theta = position - base
-        step = run.step[:, None]
-        at = np.arange(rows.size)[:, None]
-
-        def dense(value, slope, base=base, theta=theta, step=step, at=at):
-            return hermite(theta, step, value[at, base], value[at, base + 1],
-                           slope[at, base], slope[at, base + 1])
-
-        v_now = dense(record[0], record[2])
-        p_now = dense(record[1], record[3])
-        delayed = None
-        if model.actuation_delay > 0:
-            times = np.broadcast_to(timepts, (rows.size, timepts.size))
-            delayed = run.delayed_command(times, record[4])
-        w = omega[rows, None]
-        r = amplitude[rows, None]
-        signals = model.evaluate(r * np.sin(w * timepts), r * w * np.cos(w * timepts),
-                                 v_now, p_now, a_cmd_delayed=delayed)
-        for name in model.outputs:
-            out[name][rows] = signals[name]
-    return out
-
-
-def _control_trajectories(model, omega, amplitude, v_tilde, p, history, timepts,
-                          options):
-    system = model.nonlinear_system(pade_order=options["pade_order"])
-    n = omega.size
-    out = {name: np.empty((n, timepts.size)) for name in model.outputs}
-    states = np.empty((system.nstates, n, timepts.size))
-    t_eval = timepts if timepts[0] == 0 else np.concatenate([[0.0], timepts])
-    for i in range(n):
-        resp = _control_run(model, system, omega[i], amplitude[i], v_tilde[i], p[i],
-                            history[i], t_eval, options)
-        if not resp.success:
-            raise RuntimeError(f"control backend failed at omega={omega[i]!r}, "
-                               f"R={amplitude[i]!r}: {resp.message}")
-        skip = t_eval.size - timepts.size
-        for name in model.outputs:
-            out[name][i] = resp.outputs[system.output_labels.index(name)][skip:]
-        states[:, i] = resp.states[:, skip:]
-    return out, states, list(system.state_labels)
-
-
 def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
-                      initial_state=None, accel_history=None, periods=10,
-                      steps_per_period=None, max_step=None, solver_options=None,
-                      pade_order=DEFAULT_PADE_ORDER):
+                      initial_state=None, accel_history=None, delay_history=None,
+                      periods=10, steps_per_period=None, max_step=None,
+                      solver_options=None, pade_order=DEFAULT_PADE_ORDER):
     """Time response of the loop to the leader ``p_lead = R sin(omega t)``.
 
     Parameters
     ----------
-    model : CarFollowingModel
+    model : SaturatedLoop
+        Any loop (a `CarFollowingModel` included).
     omega : float or array_like
         Leader frequency [rad/s], > 0.
     amplitude : float or array_like
@@ -322,19 +257,27 @@ def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
     backend : {'fast', 'control'}
         See the module notes.
     initial_state : array_like, optional
-        ``(v_tilde(0) [m/s], p(0) [m])`` along the last axis; broadcasts
-        with `omega` and `amplitude`. Default (None or ``'rest'``): zeros.
+        The states at t = 0 in the order of ``model.view.state_labels``
+        along the last axis (the seed's ``(v_tilde(0) [m/s], p(0) [m])``);
+        broadcasts with `omega` and `amplitude`. Default (None or
+        ``'rest'``): zeros.
     accel_history : complex or array_like, optional
-        With an actuation delay: ``a_cmd(t) = Im(H exp(j omega t))`` [m/s^2]
-        for ``t < 0`` (``H = B_a exp(j phi_a)`` puts the history on a
-        sinusoidal orbit). Default 0. The control backend starts its Padé
-        states on that sinusoid's periodic response.
+        The seed's name for the history of a loop's one delay: ``a_cmd(t) =
+        Im(H exp(j omega t))`` [m/s^2] for ``t < 0`` (``H = B_a exp(j
+        phi_a)`` puts the history on a sinusoidal orbit). Ignored without a
+        delay.
+    delay_history : array_like of complex, optional
+        Per delay (``model.view.delay_names``, along the last axis), the
+        phasor H of its input ``r(t) = Im(H exp(j omega t))`` for t < 0.
+        Default 0 (rest). The control backend starts each Padé block on the
+        periodic response to its sinusoid.
     periods : float, optional
         Length of the default `timepts`, in periods of the lowest frequency.
     steps_per_period : int, optional
         Fast backend: least RK4 steps per period (default 256).
     max_step : float, optional
-        Largest step [s]. Fast: default ``0.2 / |fastest linear pole|``;
+        Largest step [s]. Fast: default ``0.2 / |fastest eigenvalue|`` over
+        the loop's modes (`avsat.fastsim.default_max_step`);
         control: default ``T / 64`` (passed to `scipy.integrate.solve_ivp`).
     solver_options : dict, optional
         Control backend: keys of `CONTROL_SOLVER` (``method``, ``rtol``,
@@ -345,10 +288,14 @@ def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
     Returns
     -------
     control.TimeResponseData
-        Outputs ``p`` [m], ``v`` [m/s] (saturated oscillatory speed),
-        ``a_cmd``, ``a`` [m/s^2] (commanded and saturated acceleration),
-        ``v_tilde`` [m/s]; inputs ``p_lead`` [m], ``v_lead`` [m/s]; states
-        ``v_tilde``, ``p`` (the control backend adds its Padé states). For a
+        Outputs: the loop's signals, ``model.system_outputs`` (for a
+        `CarFollowingModel` its ``outputs``: ``p`` [m], ``v`` [m/s]
+        (saturated oscillatory speed), ``a_cmd``, ``a`` [m/s^2] (commanded
+        and saturated acceleration), ``v_tilde`` [m/s], and the lag's
+        signals); inputs ``model.exogenous_inputs`` (``p_lead`` [m],
+        ``v_lead`` [m/s], ``a_lead`` [m/s^2] where used); states
+        ``model.view.state_labels`` (the control backend adds its Padé
+        states). For a
         single case the arrays are ``(n_signals, n_t)``. For a batch the
         cases broadcast to ``batch_shape`` and are the traces, in C order:
         ``(n_signals, n_traces, n_t)``. Extra attributes: ``batch_shape``,
@@ -363,9 +310,8 @@ def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
     -----
     Between its grid points the fast backend interpolates the state with the
     cubic Hermite dense output of RK4 (fourth order, second order inside a
-    step that contains a switch) and evaluates the signals from it with
-    `CarFollowingModel.evaluate`, so the saturated outputs never leave their
-    limits.
+    step that contains a switch) and evaluates the signals from it on the
+    loop's view, so the saturated outputs never leave their limits.
 
     Examples
     --------
@@ -399,21 +345,22 @@ def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
     options = _options(model, backend, steps_per_period_=steps_per_period,
                        max_step=max_step, solver_options=solver_options,
                        pade_order=pade_order)
-    v0, p0, history = _initial_arrays(initial_state, accel_history, shape)
+    state0, history = _initial_arrays(model, initial_state, accel_history, shape,
+                                      delay_history)
     w_all = np.broadcast_to(w, shape).ravel()
     r_all = np.broadcast_to(r, shape).ravel()
     t = _default_timepts(w_all, periods) if timepts is None else _timepts(timepts)
+    names = list(model.system_outputs)
     if backend == "fast":
-        out = _fast_trajectories(model, w_all, r_all, v0, p0, history, t, options)
-        states = np.stack([out["v_tilde"], out["p"]])
-        state_labels = ["v_tilde", "p"]
+        out, states = runs.fast_trajectories(model, w_all, r_all, state0, history, t,
+                                             options, names)
+        state_labels = list(model.view.state_labels)
     else:
-        out, states, state_labels = _control_trajectories(
-            model, w_all, r_all, v0, p0, history, t, options)
-    phase = w_all[:, None] * t
-    inputs = np.stack([r_all[:, None] * np.sin(phase),
-                       (r_all * w_all)[:, None] * np.cos(phase)])
-    outputs = np.stack([out[name] for name in model.outputs])
+        out, states, state_labels = runs.control_trajectories(
+            model, w_all, r_all, state0, history, t, options, names)
+    inputs = np.stack(runs.leader_signals(model.exogenous_inputs, w_all[:, None],
+                                          r_all[:, None], t))
+    outputs = np.stack([out[name] for name in names])
     if shape == ():
         outputs, inputs, states = outputs[:, 0], inputs[:, 0], states[:, 0]
         trace_labels = None
@@ -422,8 +369,8 @@ def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
                         for wi, ri in zip(w_all, r_all, strict=True)]
     resp = ct.TimeResponseData(
         t, outputs, states, inputs, issiso=False,
-        output_labels=list(model.outputs), state_labels=state_labels,
-        input_labels=list(model.inputs), multi_trace=shape != (),
+        output_labels=names, state_labels=state_labels,
+        input_labels=list(model.exogenous_inputs), multi_trace=shape != (),
         trace_labels=trace_labels, sysname=model.name,
         title=f"Sinusoidal-leader response of {model.name} ({backend} backend)")
     resp.batch_shape = shape
@@ -435,153 +382,24 @@ def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
 # steady states
 
 
-def _empty_results(n, max_order=1):
-    return {"response": np.full(n, np.nan, dtype=complex),
-            "cycle": np.full((n, max_order), np.nan, dtype=complex),
-            "status": np.zeros(n, dtype=np.int8),
-            "order": np.zeros(n, dtype=np.int64),
-            "thd": np.full(n, np.nan), "periods": np.zeros(n, dtype=np.int64),
-            "dc_offset": np.full(n, np.nan), "change": np.full(n, np.inf),
-            "v_tilde_end": np.full(n, np.nan), "p_end": np.full(n, np.nan),
-            "accel_history": np.full(n, np.nan, dtype=complex)}
-
-
-def _store(results, rows, monitor, summary, amplitude, v_tilde, p, picked):
-    """Write the decided cases `picked` (indices into the batch) at `rows`."""
-    index = rows[picked]
-    response, thd = ss.response_from_sums(
-        {key: value[picked] for key, value in summary.items()}, amplitude[picked])
-    status = monitor.status[picked]
-    periodic = status == ss.PERIODIC
-    results["response"][index] = np.where(periodic, response, np.nan)
-    results["thd"][index] = np.where(periodic, thd, np.nan)
-    results["dc_offset"][index] = np.where(periodic, summary["p_mean"][picked], np.nan)
-    results["status"][index] = status
-    results["order"][index] = monitor.order[picked]
-    results["periods"][index] = monitor.periods
-    results["change"][index] = monitor.change[picked]
-    results["v_tilde_end"][index] = v_tilde[picked]
-    results["p_end"][index] = p[picked]
-    results["accel_history"][index] = summary["a_harmonic"][picked]
-    # F of each period of a subharmonic cycle, oldest first, NaN-padded to
-    # max_order: what tells two subharmonic steady states apart.
-    width = results["cycle"].shape[1]
-    recent = monitor.recent("p_harmonic", width)[picked] / amplitude[picked, None]
-    subharmonic = status == ss.SUBHARMONIC
-    orders = monitor.order[picked]
-    cycle = np.full((picked.size, width), np.nan, dtype=complex)
-    for row in np.flatnonzero(subharmonic):
-        cycle[row, :orders[row]] = recent[row, width - orders[row]:]
-    results["cycle"][index] = cycle
-
-
-def _fast_steady_states(model, omega, amplitude, v_tilde, p, history, settings,
-                        progress):
-    n = omega.size
-    results = _empty_results(n, settings["max_order"])
-    counts = steps_per_period(model, omega, minimum=settings["steps_per_period"],
-                              max_step=settings["max_step"])
-    for count in np.unique(counts):
-        rows = np.flatnonzero(counts == count)
-        run = BatchIntegrator(model, omega[rows], amplitude[rows], count,
-                              v_tilde=v_tilde[rows], p=p[rows],
-                              accel_history=history[rows])
-        monitor = ss.SteadyStateMonitor(omega[rows], amplitude[rows],
-                                        rtol=settings["rtol"],
-                                        max_order=settings["max_order"])
-        sums = ss.PeriodSums(rows.size, count)
-        for period in range(settings["max_periods"]):
-            sums.reset(rows.size)
-            for j in range(count):
-                sample = run.sample()
-                sums.add(j, sample["p"], sample["v_tilde"], sample["a_cmd"])
-                run.advance()
-            summary = sums.summary()
-            decided = monitor.update(summary)
-            if period == settings["max_periods"] - 1:
-                monitor.give_up()
-                decided = np.ones(rows.size, dtype=bool)
-            if decided.any():
-                picked = np.flatnonzero(decided)
-                _store(results, rows, monitor, summary, run.amplitude, run.v_tilde,
-                       run.p, picked)
-                if progress is not None:
-                    progress(picked.size)
-                keep = ~decided
-                rows = rows[keep]
-                if rows.size == 0:
-                    break
-                run.select(keep)
-                monitor.select(keep)
-    return results
-
-
-def _control_steady_states(model, omega, amplitude, v_tilde, p, history, settings,
-                           progress):
-    system = model.nonlinear_system(pade_order=settings["pade_order"])
-    labels = system.output_labels
-    n = omega.size
-    results = _empty_results(n, settings["max_order"])
-    samples = settings["steps_per_period"] or 256
-    for i in range(n):
-        w, r = omega[i], amplitude[i]
-        period = 2 * np.pi / w
-        monitor = ss.SteadyStateMonitor(omega[i:i + 1], amplitude[i:i + 1],
-                                        rtol=settings["rtol"],
-                                        max_order=settings["max_order"])
-        sums = ss.PeriodSums(1, samples)
-        state, done = None, 0
-        while True:
-            window = min(CONTROL_WINDOW_PERIODS, settings["max_periods"] - done)
-            t_eval = period * (done + np.arange(window * samples + 1) / samples)
-            resp = _control_run(model, system, w, r, v_tilde[i], p[i], history[i],
-                                t_eval, settings, state=state)
-            if not resp.success:
-                raise RuntimeError(f"control backend failed at omega={w!r}, "
-                                   f"R={r!r}: {resp.message}")
-            y = resp.outputs
-            for k in range(window):
-                sums.reset(1)
-                for j in range(samples):
-                    at = k * samples + j
-                    sums.add(j, y[labels.index("p"), at:at + 1],
-                             y[labels.index("v_tilde"), at:at + 1],
-                             y[labels.index("a_cmd"), at:at + 1])
-                summary = sums.summary()
-                decided = monitor.update(summary)
-                done += 1
-                if done == settings["max_periods"] and not decided[0]:
-                    monitor.give_up()
-                    decided[0] = True
-                if decided[0]:
-                    end = resp.states[:, (k + 1) * samples]
-                    _store(results, np.array([i]), monitor, summary,
-                           np.array([r]), end[:1], end[1:2], np.array([0]))
-                    break
-            if decided[0]:
-                break
-            state = resp.states[:, -1]
-        if progress is not None:
-            progress(1)
-    return results
-
-
-def _steady_state_chunk(omega, amplitude, v_tilde, p, history, model, settings,
+def _steady_state_chunk(omega, amplitude, state, history, model, settings,
                         progress=None):
     """Top-level chunk function for `avsat.parallel.map_chunks`."""
-    engine = (_fast_steady_states if settings["backend"] == "fast"
-              else _control_steady_states)
-    real = [np.asarray(a, dtype=float) for a in (omega, amplitude, v_tilde, p)]
-    results = engine(model, *real, np.asarray(history, dtype=complex), settings,
-                     progress)
+    engine = (runs.fast_steady_states if settings["backend"] == "fast"
+              else runs.control_steady_states)
+    results = engine(model, np.asarray(omega, dtype=float),
+                     np.asarray(amplitude, dtype=float), np.asarray(state, dtype=float),
+                     np.asarray(history, dtype=complex), settings, progress)
     keys = sorted(results)
     return [tuple(results[key][i] for key in keys) for i in range(omega.size)]
 
 
-def _unpack(points):
-    keys = sorted(_empty_results(0))
-    columns = list(zip(*points, strict=True)) if points else [[] for _ in keys]
-    template = _empty_results(0)
+def _unpack(points, n_states, n_delays):
+    template = runs.empty_results(0, n_states, n_delays)
+    keys = sorted(template)
+    if not points:
+        return template
+    columns = list(zip(*points, strict=True))
     return {key: np.asarray(column, dtype=template[key].dtype)
             for key, column in zip(keys, columns, strict=True)}
 
@@ -617,12 +435,12 @@ class _CountingExecutor:
         return future
 
 
-def _run_cases(model, omega, amplitude, v_tilde, p, history, settings, *, executor,
+def _run_cases(model, omega, amplitude, state, history, settings, *, executor,
                chunk_size, progress):
     """Steady states of flat arrays of cases (fanned out when asked)."""
     n = omega.size
     reporter = _Progress(n) if progress else None
-    arrays = [omega, amplitude, v_tilde, p, history]
+    arrays = [omega, amplitude, state, history]
     if executor is None:
         points = map_chunks(_steady_state_chunk, arrays, chunk_size=chunk_size,
                             args=(model, settings, reporter))
@@ -634,7 +452,7 @@ def _run_cases(model, omega, amplitude, v_tilde, p, history, settings, *, execut
         pool = _CountingExecutor(executor, reporter) if reporter else executor
         points = map_chunks(_steady_state_chunk, arrays, executor=pool,
                             chunk_size=chunk_size, args=(model, settings))
-    return _unpack(points)
+    return _unpack(points, model.view.n_states, model.view.q)
 
 
 def _settings(model, backend, *, rtol, max_periods, max_order, steps_per_period_,
@@ -694,17 +512,41 @@ class SimulatedSteadyState(FirstHarmonic):
 
 
 def _candidate_starts(model, omega, amplitude):
-    """Per point, the IDF candidates' states at t = 0 and history phasors."""
+    """Per point, the IDF candidates' states at t = 0 and delay history phasors.
+
+    A candidate's ``initial_state`` is the n-tuple of the loop's states on
+    its predicted orbit at t = 0 and its ``delay_phasors`` the phasors of
+    the delay inputs. A candidate record of the seed's balance (a 2-tuple
+    ``(v_tilde, p)`` and an ``accel_phasor``) is mapped onto the states of
+    those labels, the others starting at 0, and onto a loop's one delay.
+    """
     from .balance import oscillation_candidates  # lazy: balance is optional here
 
+    view = model.view
     starts = []
     for w, r in zip(omega, amplitude, strict=True):
         try:
             found = oscillation_candidates(model, float(w), float(r))
         except ValueError:
             found = []   # no bounded candidate: only the run from rest
-        starts.append([(c.initial_state, c.accel_phasor) for c in found])
+        starts.append([_candidate_start(view, c) for c in found])
     return starts
+
+
+def _candidate_start(view, candidate):
+    legacy = np.asarray(candidate.initial_state, dtype=float)
+    if legacy.size == view.n_states:
+        state = legacy
+    else:
+        state = np.zeros(view.n_states)
+        for label, value in zip(("v_tilde", "p"), legacy, strict=False):
+            if label in view.state_labels:
+                state[view.state_labels.index(label)] = value
+    phasors = getattr(candidate, "delay_phasors", None)
+    if phasors is None:
+        phasors = ([getattr(candidate, "accel_phasor", 0.0)] if view.q == 1
+                   else np.zeros(view.q))
+    return state, np.asarray(phasors, dtype=complex).reshape(view.q)
 
 
 def _same(a, b, rtol):
@@ -769,10 +611,10 @@ def _grid(omega, amplitude):
 
 def simulated_frequency_response(
         model, omega, amplitude, *, backend="fast", initial_state=None,
-        accel_history=None, rtol=1e-5, max_periods=DEFAULT_MAX_PERIODS, max_order=4,
-        steps_per_period=None, max_step=None, solver_options=None,
-        pade_order=DEFAULT_PADE_ORDER, executor=None, chunk_size=None,
-        progress=False):
+        accel_history=None, delay_history=None, rtol=1e-5,
+        max_periods=DEFAULT_MAX_PERIODS, max_order=4, steps_per_period=None,
+        max_step=None, solver_options=None, pade_order=DEFAULT_PADE_ORDER,
+        executor=None, chunk_size=None, progress=False):
     """Frequency response ``F = p / p_lead`` from simulation to steady state.
 
     Each grid point is simulated, period by period, until its steady state is
@@ -783,7 +625,8 @@ def simulated_frequency_response(
 
     Parameters
     ----------
-    model : CarFollowingModel
+    model : SaturatedLoop
+        Any loop (a `CarFollowingModel` included).
     omega : float or array_like
         Frequencies [rad/s], > 0, scalar or 1-D.
     amplitude : float or array_like
@@ -791,15 +634,16 @@ def simulated_frequency_response(
     backend : {'fast', 'control'}
         See the module notes of `avsat.simulate`.
     initial_state : None, 'rest', 'candidates' or array_like
-        Start from rest (default), from ``(v_tilde, p)`` pairs broadcast to
-        the grid (last axis of length 2), or ``'candidates'``: from rest and
-        from the orbit predicted by every candidate of
-        `avsat.oscillation_candidates` (its `initial_state` and, with a delay,
-        its `accel_phasor` as the history). Every distinct steady state
-        reached is then listed in `candidates`; F, `converged` and the other
-        arrays are those of the run from rest.
-    accel_history : complex or array_like, optional
-        History phasor of ``a_cmd`` before ``t = 0`` (see
+        Start from rest (default), from states broadcast to the grid (the
+        loop's ``view.state_labels`` along the last axis; the seed's
+        ``(v_tilde, p)`` pairs), or ``'candidates'``: from rest and from the
+        orbit predicted by every candidate of `avsat.oscillation_candidates`
+        (its `initial_state` and, with delays, its `delay_phasors` as the
+        histories). Every distinct steady state reached is then listed in
+        `candidates`; F, `converged` and the other arrays are those of the
+        run from rest.
+    accel_history, delay_history : array_like of complex, optional
+        History phasors of the delay inputs before ``t = 0`` (see
         `simulate_sinusoid`), broadcast to the grid; not with 'candidates'.
     rtol : float, optional
         Relative tolerance on the settled first harmonic (default 1e-5). It
@@ -835,10 +679,14 @@ def simulated_frequency_response(
         ``thd`` (total harmonic distortion of p), ``periods`` (periods
         simulated), ``dc_offset`` (mean of p [m]), ``change`` (last
         extrapolated relative change of the harmonics), ``final_state``
-        (``(v_tilde, p)`` at the end of the last period, leader phase 0,
-        shaped ``(..., 2)``; a valid `initial_state` to continue from) and
-        ``final_accel_history`` (first harmonic of ``a_cmd`` over the last
-        period, a valid `accel_history`). With
+        (the states at the end of the last period, leader phase 0, shaped
+        ``(..., n_states)``; a valid `initial_state` to continue from),
+        ``final_delay_history`` (first harmonic of each delay input over the
+        last period, shaped ``(..., q)``, a valid `delay_history`) and
+        ``final_accel_history`` (first harmonic of the acceleration command,
+        the input of the ``'accel'`` saturation before any delay: the seed's
+        ``a_cmd``, a valid `accel_history`; NaN for a loop without that
+        role). With
         ``initial_state='candidates'``: ``candidates`` (per point a list of
         `SimulatedSteadyState`) and ``multivalued`` (more than one).
 
@@ -875,11 +723,11 @@ def simulated_frequency_response(
     grid_w = np.broadcast_to(w, shape).ravel()
     grid_r = np.broadcast_to(r[..., None] if r.ndim else r, shape).ravel()
     want_candidates = isinstance(initial_state, str) and initial_state == "candidates"
-    if want_candidates and accel_history is not None:
+    if want_candidates and (accel_history is not None or delay_history is not None):
         raise ValueError("accel_history cannot be combined with "
                          "initial_state='candidates' (the candidates set it)")
-    v0, p0, history = _initial_arrays(None if want_candidates else initial_state,
-                                      accel_history, shape)
+    state0, history = _initial_arrays(model, None if want_candidates else initial_state,
+                                      accel_history, shape, delay_history)
     start = np.full(grid_w.size, -1)
     point = np.arange(grid_w.size)
     if want_candidates:
@@ -889,10 +737,9 @@ def simulated_frequency_response(
         if extra:
             point = np.concatenate([point, [i for i, _, _ in extra]])
             start = np.concatenate([start, [k for _, k, _ in extra]])
-            v0 = np.concatenate([v0, [s[0][0] for _, _, s in extra]])
-            p0 = np.concatenate([p0, [s[0][1] for _, _, s in extra]])
+            state0 = np.concatenate([state0, [s[0] for _, _, s in extra]])
             history = np.concatenate([history, [s[1] for _, _, s in extra]])
-    results = _run_cases(model, grid_w[point], grid_r[point], v0, p0, history,
+    results = _run_cases(model, grid_w[point], grid_r[point], state0, history,
                          settings, executor=executor, chunk_size=chunk_size,
                          progress=progress)
     rest = slice(0, grid_w.size)
@@ -905,8 +752,10 @@ def simulated_frequency_response(
         "periods": results["periods"][rest].reshape(shape),
         "dc_offset": results["dc_offset"][rest].reshape(shape),
         "change": results["change"][rest].reshape(shape),
-        "final_state": np.stack([results["v_tilde_end"][rest],
-                                 results["p_end"][rest]], axis=-1).reshape((*shape, 2)),
+        "final_state": results["state_end"][rest].reshape(
+            (*shape, model.view.n_states)),
+        "final_delay_history": results["delay_history"][rest].reshape(
+            (*shape, model.view.q)),
         "final_accel_history": results["accel_history"][rest].reshape(shape),
     }
     candidates = multivalued = None
@@ -932,26 +781,24 @@ def simulated_frequency_response(
 # frequency_sweep
 
 
-def _sweep_chunk(amplitude, v_tilde, p, history, model, omega, direction, settings,
+def _sweep_chunk(amplitude, state, history, model, omega, direction, settings,
                  progress=None):
     """Top-level chunk function of `frequency_sweep`: sweeps of a few amplitudes.
 
     Returns one dict per amplitude, of arrays over `omega` (increasing).
     """
-    engine = (_fast_steady_states if settings["backend"] == "fast"
-              else _control_steady_states)
+    engine = (runs.fast_steady_states if settings["backend"] == "fast"
+              else runs.control_steady_states)
     amplitude = np.asarray(amplitude, dtype=float)
-    v_tilde, p = np.asarray(v_tilde, dtype=float), np.asarray(p, dtype=float)
+    state = np.asarray(state, dtype=float)
     history = np.asarray(history, dtype=complex)
     order = range(omega.size) if direction == "up" else range(omega.size - 1, -1, -1)
     columns = {}
     for index in order:
         frequency = np.full(amplitude.size, omega[index])
-        res = engine(model, frequency, amplitude, v_tilde, p, history, settings,
-                     progress)
+        res = engine(model, frequency, amplitude, state, history, settings, progress)
         columns[index] = res
-        v_tilde, p = res["v_tilde_end"], res["p_end"]
-        history = np.nan_to_num(res["accel_history"])
+        state, history = res["state_end"], np.nan_to_num(res["delay_history"])
     keys = [key for key in columns[0] if key != "cycle"]
     return [{key: np.array([columns[i][key][row] for i in range(omega.size)])
              for key in keys} for row in range(amplitude.size)]
@@ -966,16 +813,17 @@ def frequency_sweep(model, omega, amplitude, direction="up", *, backend="fast",
 
     The frequencies are visited in increasing (``direction='up'``) or
     decreasing (``'down'``) order. Each starts from the state that the
-    previous one ended in: ``(v_tilde, p)`` at the end of its last period
-    (leader phase 0, so ``p_lead`` is continuous) and, with a delay, the
-    first harmonic of ``a_cmd`` as the history. This is how a slow physical
+    previous one ended in: the loop's states at the end of its last period
+    (leader phase 0, so ``p_lead`` is continuous) and, per delay, the first
+    harmonic of its input as the history. This is how a slow physical
     sweep behaves, so where two stable steady states coexist the sweep stays
     on its branch until the branch ends: the two directions differ there
     (hysteresis, the jump resonance).
 
     Parameters
     ----------
-    model : CarFollowingModel
+    model : SaturatedLoop
+        Any loop (a `CarFollowingModel` included).
     omega : array_like
         Frequencies [rad/s], > 0, 1-D, strictly increasing.
     amplitude : float or array_like
@@ -1021,9 +869,9 @@ solver_options, pade_order, progress
                          max_step=max_step, solver_options=solver_options,
                          pade_order=pade_order)
     amplitudes = np.atleast_1d(r)
-    v0, p0, history = _initial_arrays(initial_state, None, (amplitudes.size,))
+    state0, history = _initial_arrays(model, initial_state, None, (amplitudes.size,))
     reporter = _Progress(w.size * amplitudes.size, "swept") if progress else None
-    arrays = [amplitudes, v0, p0, history]
+    arrays = [amplitudes, state0, history]
     if executor is None:
         rows = map_chunks(_sweep_chunk, arrays, chunk_size=chunk_size,
                           args=(model, w, direction, settings, reporter))

@@ -3,21 +3,26 @@
 A simulation driven by ``p_lead = R sin(omega t)`` is cut into windows of one
 leader period, each sampled at ``N`` equally spaced points from the start of
 the period (leader phase 0). `PeriodSums` accumulates, per case, the sums
-that give the first harmonic, the mean and the power of ``p``, and the first
-harmonic and the mean of ``v_tilde`` and ``a_cmd``. For a periodic signal the
+that give the first harmonic and the mean of each signal it is given (by
+default the seed's ``p``, ``v_tilde`` and ``a_cmd``, named ``p``, ``v`` and
+``a``), and the power of the first (``p``). For a periodic signal the
 rectangle rule on equally spaced samples is the discrete Fourier transform: a
 harmonic k of the signal aliases onto the first only from k = N +- 1, so the
 first harmonic of ``p`` (a C^1 signal whose Fourier coefficients fall like
 k^-3) is exact to O(N^-3).
 
 `SteadyStateMonitor` compares consecutive windows. The relative change of a
-window against the window m periods earlier is
+window against the window m periods earlier is the largest of
 
-    change_m = max(|dP1|, |dP0|) / |P1|  and  max(|dV1|, |dV0|) / scale_v
+    max(|dP1|, |dP0|) / |P1|   and, per monitored signal x,   max(|dX1|, |dX0|) / scale_x
 
-with P1, P0 the first harmonic and the mean of ``p``, V1, V0 those of the
-speed state ``v_tilde`` (its mean catches windup drift), and ``scale_v =
-max(|V1|, omega |P1|)``. A case is *periodic* when, for the last three
+with P1, P0 the first harmonic and the mean of ``p``, X1, X0 those of x,
+and ``scale_x = max(|X1|, ratio_x |P1|)``: ``ratio_x`` is what x is per unit
+of p (for the seed's speed state ``v_tilde``, omega). The simulators monitor
+every state of the loop besides p (`avsat.simulate`): a periodic steady state
+is one whose whole state repeats, and the means catch the windup drift of an
+integrator that a saturation holds open (``v_tilde`` for the seed, whose
+speed limit hides it from p). A case is *periodic* when, for the last three
 comparisons, the change shrinks geometrically and its extrapolated remaining
 total, ``change / (1 - rho)``, is at most `rtol`; the contraction ``rho`` is
 the larger of the last two ratios of changes, capped at ``1 - 1e-3`` (so a
@@ -56,6 +61,10 @@ class PeriodSums:
         Number of cases.
     n_samples : int
         Samples per period, taken at leader phases ``2 pi j / n_samples``.
+    signals : sequence of str, optional
+        Names of the signals added at each sample, in `add`'s order; the
+        first is ``p``, whose power is summed too. Default ``('p', 'v',
+        'a')``: the seed's ``p``, ``v_tilde`` and ``a_cmd``.
 
     Examples
     --------
@@ -67,11 +76,14 @@ class PeriodSums:
     array([2.63274769+1.43827662j])
     """
 
-    def __init__(self, size, n_samples):
+    def __init__(self, size, n_samples, signals=("p", "v", "a")):
         self.n_samples = int(n_samples)
+        self.signals = tuple(signals)
+        if not self.signals:
+            raise ValueError("PeriodSums needs at least one signal (p)")
         angle = 2 * np.pi * np.arange(self.n_samples) / self.n_samples
-        # Per sample, the weights of p, v_tilde and a_cmd in the sums: the
-        # first harmonic's sin and cos, and 1 for the mean.
+        # Per sample, the weights of every signal in the sums: the first
+        # harmonic's sin and cos, and 1 for the mean.
         self._weights = np.stack([np.sin(angle), np.cos(angle),
                                   np.ones(self.n_samples)], axis=1)
         self._buffer = None
@@ -84,20 +96,30 @@ class PeriodSums:
         # of the fast simulators less than ten running sums, and a big batch
         # buffers as little as one sample. Either way the sums run over the
         # samples in order, from 0: the running sums, bit for bit.
-        rows = max(1, min(self.n_samples, _BUFFER_FLOATS // (3 * max(size, 1))))
-        if self._buffer is None or self._buffer.shape != (rows, 3, size):
-            self._buffer = np.empty((rows, 3, size))
+        count = len(self.signals)
+        rows = max(1, min(self.n_samples, _BUFFER_FLOATS // (count * max(size, 1))))
+        if self._buffer is None or self._buffer.shape != (rows, count, size):
+            self._buffer = np.empty((rows, count, size))
             self._phases = np.empty(rows, dtype=np.int64)
         self._filled = 0
-        self._weighted, self._square = np.zeros((3, 3, size)), np.zeros(size)
+        self._weighted = np.zeros((count, 3, size))
+        self._square = np.zeros(size)
         self.count = 0
 
-    def add(self, index, p, v_tilde, a_cmd):
-        """Add the samples at phase index `index` of the period."""
+    def add(self, index, *values):
+        """Add the samples at phase index `index` of the period.
+
+        One array per signal, in the order of `signals` (the seed's default:
+        ``add(index, p, v_tilde, a_cmd)``).
+        """
         if self._filled == self._buffer.shape[0]:
             self._flush()
         row = self._buffer[self._filled]
-        row[0], row[1], row[2] = p, v_tilde, a_cmd
+        if len(values) != row.shape[0]:
+            raise ValueError(f"add() takes {row.shape[0]} signals {self.signals}, "
+                             f"got {len(values)}")
+        for i, value in enumerate(values):
+            row[i] = value
         self._phases[self._filled] = index
         self._filled += 1
         self.count += 1
@@ -105,7 +127,7 @@ class PeriodSums:
     def _flush(self):
         """Add the buffered samples to the sums, in order, and empty the buffer."""
         samples = self._buffer[:self._filled]
-        # weighted[i, j] sums signal i (p, v_tilde, a_cmd) times weight j.
+        # weighted[i, j] sums signal i times weight j.
         products = (samples[:, :, None, :]
                     * self._weights[self._phases[:self._filled], None, :, None])
         squares = samples[:, 0] * samples[:, 0]
@@ -120,26 +142,23 @@ class PeriodSums:
         Returns
         -------
         dict of ndarray
-            ``p_harmonic``, ``v_harmonic``, ``a_harmonic``: complex amplitudes
-            X of the first harmonic, in the convention ``x(t) ~ Im(X exp(j
-            omega t))`` (so ``R sin(omega t)`` has X = R); ``p_mean``,
-            ``v_mean``, ``a_mean``: the means; ``p_power``: mean of ``p^2``.
+            Per signal x of `signals`: ``x_harmonic``, the complex amplitude
+            X of its first harmonic, in the convention ``x(t) ~ Im(X exp(j
+            omega t))`` (so ``R sin(omega t)`` has X = R), and ``x_mean``;
+            ``p_power``: the mean of the first signal's square.
         """
         if self.count != self.n_samples:
             raise RuntimeError(f"period incomplete: {self.count} of "
                                f"{self.n_samples} samples")
         self._flush()
-        (p, v, a), square = self._weighted, self._square
         n = self.n_samples
-        return {
-            "p_harmonic": 2 * (p[0] + 1j * p[1]) / n,
-            "p_mean": p[2] / n,
-            "p_power": square / n,
-            "v_harmonic": 2 * (v[0] + 1j * v[1]) / n,
-            "v_mean": v[2] / n,
-            "a_harmonic": 2 * (a[0] + 1j * a[1]) / n,
-            "a_mean": a[2] / n,
-        }
+        out = {}
+        for name, sums in zip(self.signals, self._weighted, strict=True):
+            out[name + "_harmonic"] = 2 * (sums[0] + 1j * sums[1]) / n
+            out[name + "_mean"] = sums[2] / n
+            if name == self.signals[0]:
+                out[name + "_power"] = self._square / n
+        return out
 
 
 def response_from_sums(summary, amplitude):
@@ -167,6 +186,12 @@ class SteadyStateMonitor:
         Relative tolerance on the settled first harmonic.
     max_order : int
         Largest subharmonic order looked for.
+    monitored : sequence of (str, array_like), optional
+        Besides p, the signals whose harmonic and mean must settle, as
+        ``(name, ratio)``: ``name`` as in the `PeriodSums` summary, ``ratio``
+        per case (or scalar) the signal's size per unit of p (its scale
+        floor, see the module notes). Default: the seed's ``(('v', omega),)``,
+        the speed state ``v_tilde``.
 
     Attributes
     ----------
@@ -181,9 +206,14 @@ class SteadyStateMonitor:
         Windows seen.
     """
 
-    def __init__(self, omega, amplitude, *, rtol, max_order=4):
+    def __init__(self, omega, amplitude, *, rtol, max_order=4, monitored=None):
         self.omega = np.asarray(omega, dtype=float)
         self.amplitude = np.asarray(amplitude, dtype=float)
+        if monitored is None:
+            monitored = (("v", self.omega),)
+        self.monitored = [(str(name), np.broadcast_to(np.asarray(ratio, dtype=float),
+                                                      self.omega.shape))
+                          for name, ratio in monitored]
         self.rtol = float(rtol)
         self.max_order = int(max_order)
         self._history = []
@@ -198,20 +228,22 @@ class SteadyStateMonitor:
         self.omega, self.amplitude = self.omega[keep], self.amplitude[keep]
         self.status, self.order = self.status[keep], self.order[keep]
         self.change = self.change[keep]
+        self.monitored = [(name, ratio[keep]) for name, ratio in self.monitored]
         self._history = [{key: value[keep] for key, value in item.items()}
                          for item in self._history]
 
     def _difference(self, newer, older):
         p1 = np.abs(newer["p_harmonic"])
         scale_p = np.maximum(p1, 1e-12 * self.amplitude)
-        scale_v = np.maximum.reduce([np.abs(newer["v_harmonic"]), self.omega * p1,
-                                     1e-12 * self.amplitude * self.omega])
-        return np.maximum.reduce([
-            np.abs(newer["p_harmonic"] - older["p_harmonic"]) / scale_p,
-            np.abs(newer["p_mean"] - older["p_mean"]) / scale_p,
-            np.abs(newer["v_harmonic"] - older["v_harmonic"]) / scale_v,
-            np.abs(newer["v_mean"] - older["v_mean"]) / scale_v,
-        ])
+        changes = [np.abs(newer["p_harmonic"] - older["p_harmonic"]) / scale_p,
+                   np.abs(newer["p_mean"] - older["p_mean"]) / scale_p]
+        for name, ratio in self.monitored:
+            harmonic, mean = name + "_harmonic", name + "_mean"
+            scale = np.maximum.reduce([np.abs(newer[harmonic]), ratio * p1,
+                                       1e-12 * self.amplitude * ratio])
+            changes += [np.abs(newer[harmonic] - older[harmonic]) / scale,
+                        np.abs(newer[mean] - older[mean]) / scale]
+        return np.maximum.reduce(changes)
 
     def _settled(self, lag):
         """(passes, extrapolated change) for lag `lag`, over all its phases."""

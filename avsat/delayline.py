@@ -1,0 +1,302 @@
+"""One exact delay of the fast simulator: a history on the time grid, interpolated.
+
+A `DelayLine` keeps the delay input ``r`` of every case at the grid points
+of the last few delays (a ring buffer) and returns the delay output
+``e(t) = r(t - d)`` at the Runge-Kutta stage times:
+
+* the cubic Lagrange interpolant of the four nearest grid values (fourth
+  order where r is smooth). This needs ``h <= d / 5`` (`DELAY_STEPS`), so
+  that no stencil, the one-sided ones below included, reaches the step being
+  taken; `avsat.fastsim.steps_per_period` enforces it;
+* before ``t = 0`` the history sinusoid ``Im(H exp(j omega t))`` of the
+  history phasor H (0, rest, by default), exactly; r generally jumps at
+  ``t = 0`` (the leader starts there), so in the first step after 0 the
+  quadratic through grid points 0, 1, 2 replaces the cubic;
+* r has *kinks* (a jump of its derivative) and *bends* (of its second
+  derivative) at known times: where a saturation switches, and where an
+  earlier kink or the jump at 0 arrives at a delay output and passes through
+  the loop (`avsat.loopplan.LoopPlan.relative_degree`). The line remembers
+  them (`KINK_SLOTS` of each per case), and no stencil reaches across one:
+  a one-sided cubic is used instead, on the side of a reference point (the
+  middle of the piece being integrated). A kink always wins; a bend is
+  avoided only where its one-sided stencil holds no kink.
+
+The integrator splits the step in which a kink, a bend or the jump arrives
+at the delay output there (`arrivals`, `onset`), so RK4 keeps its order.
+"""
+
+import numpy as np
+
+__all__ = ["DELAY_STEPS", "KINK_SLOTS", "DelayLine", "lagrange_weights", "one_sided"]
+
+#: Largest step over the delay: no interpolation, one-sided ones at kinks
+#: included, may reach ahead of the step being taken.
+DELAY_STEPS = 5
+#: Kinks (and bends) of r remembered per case until their delayed copy has passed.
+KINK_SLOTS = 12
+#: Crossings closer than this to a grid point (in steps) are not split off.
+MIN_PIECE = 1e-9
+
+
+def lagrange_weights(theta):
+    """Cubic Lagrange weights on nodes -1, 0, 1, 2 at ``theta`` in [0, 1)."""
+    return np.stack([
+        -theta * (theta - 1) * (theta - 2) / 6,
+        (theta + 1) * (theta - 1) * (theta - 2) / 2,
+        -(theta + 1) * theta * (theta - 2) / 2,
+        (theta + 1) * theta * (theta - 1) / 6,
+    ], axis=-1)
+
+
+def one_sided(position, value, history, n_steps, fetch):
+    """Delay output near the jump at t = 0 (position in steps from t = 0).
+
+    Before 0: the history sinusoid, exactly. In [0, 1): the quadratic
+    through grid points 0, 1, 2 (`fetch(index)` returns their values).
+    Elsewhere: `value` unchanged.
+    """
+    angle = (2 * np.pi / n_steps) * np.minimum(position, 0.0)
+    before = history.imag * np.cos(angle) + history.real * np.sin(angle)
+    x = np.clip(position, 0.0, 1.0)
+    zero = np.zeros(np.shape(position), dtype=np.int64)
+    first = (fetch(zero) * (x - 1) * (x - 2) / 2 - fetch(zero + 1) * x * (x - 2)
+             + fetch(zero + 2) * x * (x - 1) / 2)
+    return np.where(position < 0, before, np.where(position < 1, first, value))
+
+
+class DelayLine:
+    """The history of one delay input for a batch of cases, and its interpolation.
+
+    Parameters
+    ----------
+    seconds : float
+        The delay d [s], > 0.
+    step : ndarray
+        Step of each case [s].
+    n_steps : int
+        Steps per leader period (shared by the batch).
+    history : ndarray of complex
+        Per case, the phasor H of ``r(t) = Im(H exp(j omega t))`` for t < 0.
+    phase_table : (ndarray, ndarray)
+        ``sin``, ``cos`` of the leader's phase at half steps
+        (`avsat.fastsim.phase_table`).
+    name : str
+        Name of the delay block (for messages).
+
+    Attributes
+    ----------
+    lag : ndarray
+        The delay in steps, per case (>= `DELAY_STEPS`).
+    kinks, bends : ndarray, shape (n_cases, KINK_SLOTS)
+        Positions (in steps from t = 0) of the remembered kinks and bends of
+        r; NaN for a free slot.
+    """
+
+    def __init__(self, seconds, step, n_steps, history, phase_table, name):
+        self.seconds = float(seconds)
+        self.name = name
+        self.n_steps = int(n_steps)
+        self.step = step
+        self.lag = self.seconds / step
+        if np.any(self.lag < DELAY_STEPS):
+            raise ValueError(
+                f"n_steps={self.n_steps} is too few for actuation_delay="
+                f"{self.seconds!r} s (delay block {name!r}): the step must be "
+                f"<= delay / {DELAY_STEPS} (see steps_per_period)")
+        # Node offsets (relative to the current step k) and weights of the
+        # interpolation for the stages at k, k + 1/2 and k + 1.
+        self.base, self.weights = [], []
+        for stage in (0.0, 0.5, 1.0):
+            shift = stage - self.lag
+            base = np.floor(shift)
+            self.base.append(base.astype(np.int64))
+            self.weights.append(lagrange_weights(shift - base))
+        # The jump of r at t = 0 arrives at the output at t = d, inside this step.
+        self.onset_step = np.floor(self.lag).astype(np.int64)
+        self.onset_theta = self.lag - self.onset_step
+        self.history = history
+        size = self.lag.size
+        self.kinks = np.full((size, KINK_SLOTS), np.nan)
+        self.bends = np.full((size, KINK_SLOTS), np.nan)
+        self.ring = int(np.max(np.ceil(self.lag))) + DELAY_STEPS + 1
+        self.rows = np.arange(size)
+        self.buffer = np.empty((size, self.ring))
+        sin, cos = phase_table
+        # The history before t = 0, at grid indices -ring+1 .. -1.
+        for index in range(-self.ring + 1, 0):
+            j = (2 * index) % (2 * self.n_steps)
+            value = history.imag * cos[j] + history.real * sin[j]
+            self.buffer[:, index % self.ring] = value
+
+    # -- writing ------------------------------------------------------------------
+    def write(self, k, values, rows=None):
+        """Store r at grid point k (for all cases, or for `rows`)."""
+        if rows is None:
+            self.buffer[:, k % self.ring] = values
+        else:
+            self.buffer[rows, k % self.ring] = values
+
+    def remember(self, kind, rows, positions):
+        """Store kinks or bends (``kind``) of r at `positions` [steps] of `rows`.
+
+        A full table drops its oldest entry.
+        """
+        table = self.kinks if kind == "kink" else self.bends
+        for row, position in zip(rows, positions, strict=True):
+            slots = table[row]
+            free = np.flatnonzero(np.isnan(slots))
+            slots[free[0] if free.size else int(np.argmin(slots))] = position
+
+    def remember_all(self, kind, positions):
+        """Store one kink or bend per case (positions per case), in its first free slot."""
+        table = self.kinks if kind == "kink" else self.bends
+        free = np.isnan(table)
+        if not free.any(axis=1).all():
+            self.remember(kind, self.rows, positions)
+            return
+        table[self.rows, np.argmax(free, axis=1)] = positions
+
+    def forget(self, k):
+        """Drop kinks and bends whose delayed copy is past every stencil."""
+        horizon = (k - self.lag - DELAY_STEPS - 2)[:, None]
+        self.kinks[self.kinks < horizon] = np.nan
+        self.bends[self.bends < horizon] = np.nan
+
+    # -- arrivals in step k --------------------------------------------------------
+    def onset(self, k):
+        """Cases whose jump at t = 0 arrives strictly inside step k."""
+        return ((self.onset_step == k) & (self.onset_theta > MIN_PIECE)
+                & (self.onset_theta < 1 - MIN_PIECE))
+
+    def arrivals(self, k):
+        """Where in step k (fraction) each kink and bend arrives; 1 for none."""
+        arrivals = (np.concatenate([self.kinks, self.bends], axis=1)
+                    + (self.lag - k)[:, None])
+        return np.where((arrivals > MIN_PIECE) & (arrivals < 1 - MIN_PIECE),
+                        arrivals, 1.0)
+
+    # -- reading ----------------------------------------------------------------------
+    def _interpolate(self, rows, base, weights):
+        total = 0.0
+        for node in range(4):
+            column = (base + node - 1) % self.ring
+            total = total + weights[..., node] * self.buffer[rows, column]
+        return total
+
+    def _near_start(self, rows, position, value):
+        """Replace `value` where `position` (in steps) is below 1 (see the notes)."""
+        if not np.any(position < 1):
+            return value
+
+        def fetch(node):
+            return self.buffer[rows, node % self.ring]
+
+        return one_sided(position, value, self.history[rows], self.n_steps, fetch)
+
+    def _one_sided_cubic(self, rows, position, reference, breaks):
+        """The cubic on the `reference` side of the break nearest `position`.
+
+        Returns ``(hit, value, origin)``: the rows whose usual stencil has a
+        break strictly inside, the one-sided value there, and its first node.
+        """
+        base = np.floor(position)[:, None]
+        inside = (breaks > base - 1) & (breaks < base + 2)
+        hit = inside.any(axis=1)
+        if not hit.any():
+            return hit, None, None
+        distance = np.where(inside, np.abs(breaks - position[:, None]), np.inf)
+        nearest = breaks[np.arange(breaks.shape[0]), np.argmin(distance, axis=1)]
+        nearest = np.where(hit, nearest, 0.0)
+        origin = np.where(reference < nearest, np.floor(nearest) - 3, np.ceil(nearest))
+        x = position - origin
+        weights = (-(x - 1) * (x - 2) * (x - 3) / 6, x * (x - 2) * (x - 3) / 2,
+                   -x * (x - 1) * (x - 3) / 2, x * (x - 1) * (x - 2) / 6)
+        start = origin.astype(np.int64)
+        value = 0.0
+        for node, weight in enumerate(weights):
+            value = value + weight * self.buffer[rows, (start + node) % self.ring]
+        return hit, value, origin
+
+    def _across_kinks(self, rows, position, reference, value):
+        """Interpolate r without reaching across its kinks and bends."""
+        kinks = self.kinks[rows]
+        hit, side, _ = self._one_sided_cubic(rows, position, reference, kinks)
+        if hit.any():
+            value = np.where(hit, side, value)
+        bent, side, origin = self._one_sided_cubic(rows, position, reference,
+                                                   self.bends[rows])
+        if bent.any():
+            clash = ((kinks > origin[:, None]) & (kinks < origin[:, None] + 3)).any(
+                axis=1)
+            value = np.where(bent & ~hit & ~clash, side, value)
+        return value
+
+    def stage(self, index, k):
+        """The delay output of every case at stage `index` (0, 1/2, 1) of step k."""
+        value = self._interpolate(self.rows, k + self.base[index], self.weights[index])
+        position = k + index / 2 - self.lag
+        value = self._across_kinks(self.rows, position, position, value)
+        return self._near_start(self.rows, position, value)
+
+    def at_grid(self, rows, k):
+        """The delay output of some cases at grid point k."""
+        value = self._interpolate(rows, k + self.base[0][rows], self.weights[0][rows])
+        position = k - self.lag[rows]
+        value = self._across_kinks(rows, position, position, value)
+        return self._near_start(rows, position, value)
+
+    def at(self, rows, k, theta, reference=None):
+        """The delay output of some cases at ``t = (k + theta) step``.
+
+        `reference` (in steps from t = 0, delayed) picks the side of a kink,
+        a bend and of the jump at 0: a piece ending or starting at one sees
+        only its own side, whatever the rounding of its end points.
+        """
+        position = (k + theta) - self.lag[rows]
+        if reference is None:
+            reference = position
+        else:
+            position = np.where(reference < 0, np.minimum(position, -1e-300),
+                                np.maximum(position, 0.0))
+        base = np.floor(position)
+        value = self._interpolate(rows, base.astype(np.int64),
+                                  lagrange_weights(position - base))
+        value = self._across_kinks(rows, position, reference, value)
+        return self._near_start(rows, position, value)
+
+    def output(self, times, grid):
+        """``r(t - d)`` at output times, interpolated from r on the grid.
+
+        Parameters
+        ----------
+        times : ndarray, shape (n_cases, n_t)
+            Output times per case [s].
+        grid : ndarray, shape (n_cases, K + 1)
+            r at grid points 0..K.
+        """
+        position = (times - self.seconds) / self.step[:, None]
+        base = np.floor(position)
+        weights = lagrange_weights(position - base)
+        base = base.astype(np.int64)
+        last = grid.shape[1] - 1
+        rows = np.arange(grid.shape[0])[:, None]
+
+        def fetch(node):
+            return grid[rows, np.clip(node, 0, last)]
+
+        total = 0.0
+        for node in range(4):
+            total = total + weights[..., node] * fetch(base + node - 1)
+        return one_sided(position, total, self.history[:, None], self.n_steps, fetch)
+
+    def select(self, keep):
+        """Keep only the cases in `keep` (index array)."""
+        self.lag, self.step = self.lag[keep], self.step[keep]
+        self.onset_step = self.onset_step[keep]
+        self.onset_theta = self.onset_theta[keep]
+        self.history = self.history[keep]
+        self.kinks, self.bends = self.kinks[keep], self.bends[keep]
+        self.base = [base[keep] for base in self.base]
+        self.weights = [w[keep] for w in self.weights]
+        self.buffer = self.buffer[keep]
+        self.rows = np.arange(keep.size)

@@ -1,0 +1,333 @@
+"""The right-hand side of a saturated loop, compiled for small batches.
+
+`LoopPlan` is built once per `avsat.loopview.LoopView` (`plan_for`) and
+evaluates the view's equations elementwise::
+
+    y_i = C_y[i] x + D_y[i] s,   u_i = sat_i(y_i)     in evaluation order
+    x'  = A x + B s,             r_k = C_r[k] x + D_r[k] s
+    s   = (p_lead, v_lead, a_lead, u, e)
+
+`LoopView.evaluate` is the dense reference (one `numpy.tensordot` per matrix
+and a concatenation of the sources); on the batches of the fast simulators
+(one to a few hundred cases) its per-call overhead is most of its cost. The
+plan keeps, per row, the list of nonzero coefficients and walks it with one
+multiply-add per entry (a coefficient of +-1 costs a single add), so a row
+costs as many operations as it has entries, and each case is computed by
+itself: a case's values never depend on the other cases of its batch.
+
+The plan also reads the loop's structure (`LoopPlan.relative_degree`): how
+smooth a delay input stays where a saturation switches or where a kink
+arrives at a delay output, which the fast simulator's delay lines need.
+"""
+
+import weakref
+
+import numpy as np
+
+__all__ = ["LoopPlan", "Stage", "plan_for"]
+
+N_LEADER = 3
+#: Relative degrees at or above this are not tracked (`LoopPlan.relative_degree`).
+UNTRACKED = 3
+
+_PLANS = weakref.WeakKeyDictionary()
+
+
+def plan_for(view):
+    """The `LoopPlan` of a view, built at first use and kept with it."""
+    plan = _PLANS.get(view)
+    if plan is None:
+        plan = _PLANS[view] = LoopPlan(view)
+    return plan
+
+
+def _terms(n, c, d):
+    """Nonzero coefficients of a row on the value slots (states, then sources)."""
+    return tuple([(int(j), float(c[j])) for j in np.flatnonzero(c)]
+                 + [(n + int(j), float(d[j])) for j in np.flatnonzero(d)])
+
+
+def _combine(values, terms, shape):
+    """``sum(coefficient * values[slot])`` over `terms`, left to right."""
+    if not terms:
+        return np.zeros(shape)
+    (slot, gain), *rest = terms
+    total = values[slot] if gain == 1.0 else (
+        -values[slot] if gain == -1.0 else gain * values[slot])
+    for slot, gain in rest:
+        if gain == 1.0:
+            total = total + values[slot]
+        elif gain == -1.0:
+            total = total - values[slot]
+        else:
+            total = total + gain * values[slot]
+    return total
+
+
+class Stage:
+    """The loop's signals at one Runge-Kutta stage (or grid point), for a batch.
+
+    Attributes
+    ----------
+    x, dx : ndarray, shape (n_states, ...)
+        States and their derivatives.
+    y, u : list of ndarray
+        Inputs and outputs of the bounded saturations (evaluation order).
+    e : list of ndarray
+        Delay outputs.
+    leader : tuple
+        ``(p_lead, v_lead, a_lead)`` (``a_lead`` None where the loop does
+        not use it).
+
+    ``stage[name]`` gives any named signal of the loop, a state label, a
+    leader signal or ``'d_' + state label``; `r` the delay inputs.
+    """
+
+    __slots__ = ("_cache", "_r", "_values", "dx", "e", "leader", "plan", "u", "x", "y")
+
+    def __init__(self, plan, x, dx, y, u, leader, e, values):
+        self.plan, self.x, self.dx, self.y, self.u = plan, x, dx, y, u
+        self.leader, self.e, self._values = leader, e, values
+        self._r = None
+        self._cache = {}
+
+    @property
+    def r(self):
+        """Delay inputs (list of q arrays)."""
+        if self._r is None:
+            shape = self.x.shape[1:]
+            self._r = [_combine(self._values, terms, shape)
+                       for terms in self.plan.r_terms]
+        return self._r
+
+    def __getitem__(self, name):
+        value = self._cache.get(name)
+        if value is None:
+            value = self._cache[name] = self.plan.signal(self, name)
+        return value
+
+    def __contains__(self, name):
+        return self.plan.knows(name)
+
+    def select(self, keep):
+        """The stage of the cases in `keep` only (index array)."""
+        leader = tuple(None if v is None else v[keep] for v in self.leader)
+        values = None
+        out = Stage(self.plan, self.x[:, keep], self.dx[:, keep],
+                    [v[keep] for v in self.y], [v[keep] for v in self.u], leader,
+                    [v[keep] for v in self.e], values)
+        out._values = self.plan.values(out.x, leader, out.u, out.e)
+        if self._r is not None:
+            out._r = [v[keep] for v in self._r]
+        return out
+
+    def update_rows(self, rows, fresh):
+        """Write the values of `fresh` (a stage of the cases `rows`) into these rows.
+
+        The state rows are expected to hold their new values already (the
+        integrator writes its state first). Every other array is replaced by
+        an updated copy, so arrays shared with other stages are left alone.
+        """
+        self.dx[:, rows] = fresh.dx
+
+        def patched(old, new):
+            out = np.array(old, dtype=float, copy=True)
+            out[rows] = new
+            return out
+
+        self.y = [patched(a, b) for a, b in zip(self.y, fresh.y, strict=True)]
+        self.u = [patched(a, b) for a, b in zip(self.u, fresh.u, strict=True)]
+        self.e = [patched(a, b) for a, b in zip(self.e, fresh.e, strict=True)]
+        if self._r is not None:
+            self._r = [patched(a, b) for a, b in zip(self._r, fresh.r, strict=True)]
+        self._values = self.plan.values(self.x, self.leader, self.u, self.e)
+        self._cache = {}
+
+
+class LoopPlan:
+    """Per-row coefficient lists of a `LoopView`, evaluated elementwise.
+
+    Parameters
+    ----------
+    view : avsat.loopview.LoopView
+
+    Examples
+    --------
+    The plan gives the view's own right-hand side:
+
+    >>> import numpy as np
+    >>> from avsat.loopplan import plan_for
+    >>> from avsat.scenarios import default_model
+    >>> view = default_model(accel=True, velocity=True).view
+    >>> x, leader = np.array([[1.0], [2.0]]), (np.array([3.0]), np.array([0.5]), None)
+    >>> stage = plan_for(view).evaluate(x, leader, [])
+    >>> reference = view.evaluate(x, [[3.0], [0.5], [0.0]], signals=["a_cmd"])
+    >>> bool(np.allclose(stage.dx, reference["dx"], rtol=1e-15, atol=0))
+    True
+    >>> float(stage["a_cmd"][0]), float(reference["a_cmd"][0])
+    (-1.0, -1.0)
+    """
+
+    def __init__(self, view):
+        self.view = view
+        n, m, q = view.n_states, view.m, view.q
+        self.n_states, self.m, self.q = n, m, q
+        self.saturations = tuple(view.saturation_objects)
+        self.y_terms = [_terms(n, view.C_y[i], view.D_y[i]) for i in range(m)]
+        self.r_terms = [_terms(n, view.C_r[k], view.D_r[k]) for k in range(q)]
+        self.dx_terms = [_terms(n, view.A[a], view.B[a]) for a in range(n)]
+        self._signal_terms = {name: _terms(n, c, d)
+                              for name, (c, d) in view.signal_rows.items()}
+        used = np.zeros(N_LEADER, dtype=bool)
+        for matrix in (view.B, view.D_y, view.D_r,
+                       *(d[None, :] for _, d in view.signal_rows.values())):
+            if matrix.size:
+                used |= np.any(matrix[:, :N_LEADER] != 0, axis=0)
+        #: Which of (p_lead, v_lead, a_lead) the loop reads.
+        self.uses_leader = tuple(bool(v) for v in used)
+        self.state_index = {label: i for i, label in enumerate(view.state_labels)}
+        #: Per saturation, the state that is its input (coefficient 1, nothing
+        #: else), or None: its values inside a step come from the dense output.
+        self.input_state = [terms[0][0] if len(terms) == 1 and terms[0][1] == 1.0
+                            and terms[0][0] < n else None for terms in self.y_terms]
+        self._derived = {}
+        for i, label in enumerate(view.state_labels):
+            self._derived["d_" + label] = ("dx", i)
+            self._derived[label] = ("x", i)
+        for i, name in enumerate(view.saturation_inputs):
+            self._derived.setdefault(name, ("y", i))
+        for i, name in enumerate(view.saturation_outputs):
+            self._derived.setdefault(name, ("u", i))
+        for k, name in enumerate(view.delay_outputs):
+            self._derived.setdefault(name, ("e", k))
+        for k, name in enumerate(view.delay_inputs):
+            self._derived.setdefault(name, ("r", k))
+        for k, name in enumerate(("p_lead", "v_lead", "a_lead")):
+            self._derived.setdefault(name, ("leader", k))
+        self._degrees = _relative_degrees(view)
+
+    # -- evaluation --------------------------------------------------------------
+    def values(self, x, leader, u, e):
+        """The value slots: states, leader signals, saturation outputs, delay outputs."""
+        return [*x, *leader, *u, *e]
+
+    def evaluate(self, x, leader, delayed):
+        """The loop's signals at states `x` (n_states, ...).
+
+        Parameters
+        ----------
+        x : ndarray, shape (n_states, ...)
+        leader : tuple
+            ``(p_lead, v_lead, a_lead)``, arrays broadcasting against a row
+            of `x`; an entry the loop does not use (`uses_leader`) may be
+            None.
+        delayed : sequence of ndarray
+            The q delay outputs.
+
+        Returns
+        -------
+        Stage
+        """
+        n = self.n_states
+        shape = x.shape[1:]
+        values = [*x, *leader, *([None] * self.m), *delayed]
+        y, u = [], []
+        for i, terms in enumerate(self.y_terms):
+            value = _combine(values, terms, shape)
+            out = self.saturations[i](value)
+            y.append(value)
+            u.append(out)
+            values[n + N_LEADER + i] = out
+        dx = np.empty(x.shape)
+        for a, terms in enumerate(self.dx_terms):
+            dx[a] = _combine(values, terms, shape)
+        return Stage(self, x, dx, y, u, leader, list(delayed), values)
+
+    def knows(self, name):
+        return name in self._derived or name in self._signal_terms
+
+    def signal(self, stage, name):
+        """A named signal of a `Stage` (see `Stage`)."""
+        derived = self._derived.get(name)
+        if derived is not None:
+            kind, index = derived
+            if kind == "r":
+                return stage.r[index]
+            if kind == "leader":
+                value = stage.leader[index]
+                return np.zeros(stage.x.shape[1:]) if value is None else value
+            return getattr(stage, kind)[index]
+        terms = self._signal_terms.get(name)
+        if terms is None:
+            raise KeyError(f"{name!r} is not a signal of the loop")
+        return _combine(stage._values, terms, stage.x.shape[1:])
+
+    # -- structure -----------------------------------------------------------------
+    def relative_degree(self, source, delay):
+        """How many integrations separate a source from a delay input.
+
+        Parameters
+        ----------
+        source : ('u', i) or ('e', k)
+            The output of saturation i or of delay k.
+        delay : int
+            The delay whose input is looked at.
+
+        Returns
+        -------
+        int
+            0 when the delay input depends on the source statically
+            (through gains and saturations), 1 through one state, 2 through
+            two; `UNTRACKED` (3) for more or for no path. A kink of the
+            source (a saturation switch) is a kink of the delay input at
+            degree 0, a jump of its second derivative (a *bend*) at degree
+            1; a jump of the source (a delay output at the arrival of the
+            jump at t = 0) is a kink at degree 1 and a bend at degree 2. The
+            paths are structural (a saturation counted as passing its input),
+            so a path cancelled numerically still counts.
+        """
+        kind, index = source
+        column = N_LEADER + index + (self.m if kind == "e" else 0)
+        return int(self._degrees[delay, column])
+
+
+def _relative_degrees(view):
+    """Per (delay input, source column) the structural relative degree (see above)."""
+    n, m, q = view.n_states, view.m, view.q
+    n_src = view.n_sources
+    sat0 = N_LEADER
+    # Static dependence of each saturation output on the sources and states,
+    # closed along the evaluation order (a saturation passes its input).
+    on_source = np.zeros((m, n_src), dtype=bool)
+    on_state = np.zeros((m, n), dtype=bool)
+    for i in range(m):
+        on_source[i] = view.D_y[i] != 0
+        on_state[i] = view.C_y[i] != 0
+        for j in range(i):
+            if view.D_y[i, sat0 + j] != 0:
+                on_source[i] |= on_source[j]
+                on_state[i] |= on_state[j]
+        on_source[i, sat0 + i] = True
+
+    def closed(C, D):
+        """Static dependence of rows (C, D) on the sources and on the states."""
+        sources = D != 0
+        states = C != 0
+        for j in range(m):
+            through = D[:, sat0 + j] != 0
+            sources = sources | (through[:, None] & on_source[j][None, :])
+            states = states | (through[:, None] & on_state[j][None, :])
+        return sources, states
+
+    r_source, r_state = closed(view.C_r, view.D_r)          # (q, n_src), (q, n)
+    dx_source, dx_state = closed(view.A, view.B)            # (n, n_src), (n, n)
+    degrees = np.full((q, n_src), UNTRACKED, dtype=np.int64)
+    reach = r_state.astype(np.int64)                        # r <- x, one state back
+    for degree in range(UNTRACKED):
+        if degree == 0:
+            hit = r_source
+        else:
+            hit = (reach @ dx_source.astype(np.int64)) > 0
+            reach = ((reach @ dx_state.astype(np.int64)) > 0).astype(np.int64)
+        degrees = np.where(hit & (degrees == UNTRACKED), degree, degrees)
+    return degrees
