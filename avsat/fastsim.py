@@ -59,7 +59,6 @@ Step size
     eigenvalue of the loop's modes (`default_max_step`).
 """
 
-import functools
 import itertools
 import math
 
@@ -321,6 +320,8 @@ class BatchIntegrator:
         self._uses_accel = self.plan.uses_leader[2]
         self._switches = [(i, bound) for i, sat in enumerate(view.saturation_objects)
                           for bound in (sat.lower, sat.upper) if math.isfinite(bound)]
+        self._switch_inputs = np.array([i for i, _ in self._switches], dtype=np.int64)
+        self._switch_bounds = np.array([bound for _, bound in self._switches])[:, None]
         if accel_history is not None:
             if delay_history is not None:
                 raise ValueError("give delay_history or accel_history, not both")
@@ -401,8 +402,8 @@ class BatchIntegrator:
         raise AttributeError(name)
 
     # -- right-hand side -----------------------------------------------------
-    def _evaluate_grid(self, half_step, x, delayed):
-        """The loop's signals for all cases at a half-step of the phase table."""
+    def _grid_values(self, half_step):
+        """The leader for all cases at a half-step of the phase table."""
         # Two stages share each half step (the midpoint's two, and the end's
         # with the next sample), so the leader is computed once per half step.
         if self._grid_leader[0] != half_step:
@@ -411,7 +412,27 @@ class BatchIntegrator:
             self._grid_leader = (half_step, (
                 self.amplitude * sin, self._speed_amplitude * self._cos[j],
                 self._accel_amplitude * sin if self._uses_accel else None))
-        return self.plan.evaluate(x, self._grid_leader[1], delayed)
+        return self._grid_leader[1]
+
+    def _evaluate_grid(self, half_step, x, delayed):
+        """The loop's signals for all cases at a half-step of the phase table."""
+        return self.plan.evaluate(x, self._grid_values(half_step), delayed)
+
+    def _derivative_grid(self, half_step, x, delayed):
+        """`_evaluate_grid`'s ``dx`` alone."""
+        return self.plan.derivative(x, self._grid_values(half_step), delayed)
+
+    def _rows_leader(self, k, theta, leader):
+        angle = (2 * np.pi / self.n_steps) * ((k % self.n_steps) + theta)
+        sin = np.sin(angle)
+        return (leader[0] * sin, leader[1] * np.cos(angle),
+                leader[2] * sin if self._uses_accel else None)
+
+    def _derivative_rows(self, rows, k, theta, x, references, leader):
+        """`_evaluate_rows`'s ``dx`` alone."""
+        delayed = [line.at(rows, k, theta, reference)
+                   for line, reference in zip(self.lines, references, strict=True)]
+        return self.plan.derivative(x, self._rows_leader(k, theta, leader), delayed)
 
     def _evaluate_rows(self, rows, k, theta, x, references=None, leader=None):
         """The loop's signals for some cases at ``t = (k + theta) step``.
@@ -419,17 +440,13 @@ class BatchIntegrator:
         `leader`, if given, is `_leader` of the rows; `references`, per delay
         line, the side of its kinks (see `DelayLine.at`).
         """
-        angle = (2 * np.pi / self.n_steps) * ((k % self.n_steps) + theta)
         if references is None:
             references = [None] * len(self.lines)
         delayed = [line.at(rows, k, theta, reference)
                    for line, reference in zip(self.lines, references, strict=True)]
         if leader is None:
             leader = self._leader(rows)
-        sin = np.sin(angle)
-        values = (leader[0] * sin, leader[1] * np.cos(angle),
-                  leader[2] * sin if self._uses_accel else None)
-        return self.plan.evaluate(x, values, delayed)
+        return self.plan.evaluate(x, self._rows_leader(k, theta, leader), delayed)
 
     def _leader(self, rows):
         return (self.amplitude[rows], self._speed_amplitude[rows],
@@ -461,8 +478,8 @@ class BatchIntegrator:
         x0 = self.x
         self.x = rk4_states(
             first.dx,
-            lambda x: self._evaluate_grid(2 * k + 1, x, mid_delay).dx,
-            lambda x: self._evaluate_grid(2 * k + 2, x, end_delay).dx,
+            lambda x: self._derivative_grid(2 * k + 1, x, mid_delay),
+            lambda x: self._derivative_grid(2 * k + 2, x, end_delay),
             x0, h)
         self.step_index = k + 1
         self._sample = None
@@ -473,11 +490,14 @@ class BatchIntegrator:
     def _split_at_switches(self, k, first, x0):
         last = self.sample()
         # The sides of `first` were found as `last` of the step before.
-        before = self._sides if self._sides is not None else self._switch_sides(first)
-        self._sides = self._switch_sides(last)
-        crossed = [b != a for b, a in zip(before, self._sides, strict=True)]
-        hit = (functools.reduce(np.logical_or, crossed) if crossed
-               else np.zeros(self.size, dtype=bool))
+        if self._switches:
+            before = (self._sides if self._sides is not None
+                      else self._switch_sides(first))
+            self._sides = self._switch_sides(last)
+            crossed = before != self._sides
+            hit = crossed.any(axis=0)
+        else:
+            crossed, hit = (), np.zeros(self.size, dtype=bool)
         onsets, arrivals = [], []
         for line in self.lines:
             onset = line.onset(k)
@@ -538,7 +558,8 @@ class BatchIntegrator:
             start = None
         self.x[:, rows] = x
         self._resample(rows, leader)
-        self._sides = self._switch_sides(self._sample)
+        if self._switches:
+            self._sides = self._switch_sides(self._sample)
 
     def _remember_switch(self, column, rows, positions):
         """Kinks (and bends) that a switch at `positions` puts into delay inputs."""
@@ -571,8 +592,8 @@ class BatchIntegrator:
         return {i: stage.y[i] for i in needed}
 
     def _switch_sides(self, sample):
-        """Per (saturation, limit) of `_switches`: where its input is above it."""
-        return [sample.y[i] > bound for i, bound in self._switches]
+        """Per (saturation, limit) of `_switches` (rows): where its input is above it."""
+        return np.stack(sample.y)[self._switch_inputs] > self._switch_bounds
 
     def _substep(self, rows, k, start, length, x, dx1, leader, h):
         """RK4 over ``[start, start + length]`` steps of step k, for some cases.
@@ -583,12 +604,12 @@ class BatchIntegrator:
         mid = start + 0.5 * length
         sides = [(k + mid) - line.lag[rows] for line in self.lines]
         if dx1 is None:
-            dx1 = self._evaluate_rows(rows, k, start, x, sides, leader).dx
+            dx1 = self._derivative_rows(rows, k, start, x, sides, leader)
         return rk4_states(
             dx1,
-            lambda xm: self._evaluate_rows(rows, k, mid, xm, sides, leader).dx,
-            lambda xe: self._evaluate_rows(rows, k, start + length, xe, sides,
-                                           leader).dx,
+            lambda xm: self._derivative_rows(rows, k, mid, xm, sides, leader),
+            lambda xe: self._derivative_rows(rows, k, start + length, xe, sides,
+                                             leader),
             x, length * h)
 
     def _resample(self, rows, leader):
@@ -684,6 +705,9 @@ class _EvaluatePlan:
                       list(delayed), self.general.values(x, leader, u, delayed))
         stage._cache.update(signals)
         return stage
+
+    def derivative(self, x, leader, delayed):
+        return self.evaluate(x, leader, delayed).dx
 
 
 def rk4_states(dx1, middle, end, x, h):

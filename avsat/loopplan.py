@@ -20,6 +20,7 @@ smooth a delay input stays where a saturation switches or where a kink
 arrives at a delay output, which the fast simulator's delay lines need.
 """
 
+import math
 import weakref
 
 import numpy as np
@@ -42,9 +43,28 @@ def plan_for(view):
 
 
 def _terms(n, c, d):
-    """Nonzero coefficients of a row on the value slots (states, then sources)."""
-    return tuple([(int(j), float(c[j])) for j in np.flatnonzero(c)]
-                 + [(n + int(j), float(d[j])) for j in np.flatnonzero(d)])
+    """Nonzero coefficients of a row on the value slots (states, then sources).
+
+    A unit coefficient comes first where there is one, so that the sum
+    starts from a value rather than from its negative or multiple.
+    """
+    terms = ([(int(j), float(c[j])) for j in np.flatnonzero(c)]
+             + [(n + int(j), float(d[j])) for j in np.flatnonzero(d)])
+    return tuple(sorted(terms, key=lambda term: term[1] != 1.0))
+
+
+def _clipper(saturation):
+    """``saturation(y)`` for arrays, as `Saturation.__call__` computes it.
+
+    ``minimum(maximum(y, lower), upper)``, without the operation of an
+    infinite limit (which returns y unchanged, NaN included).
+    """
+    lower, upper = float(saturation.lower), float(saturation.upper)
+    if math.isinf(lower):
+        return lambda y: np.minimum(y, upper)
+    if math.isinf(upper):
+        return lambda y: np.maximum(y, lower)
+    return lambda y: np.minimum(np.maximum(y, lower), upper)
 
 
 def _combine(values, terms, shape):
@@ -173,6 +193,7 @@ class LoopPlan:
         n, m, q = view.n_states, view.m, view.q
         self.n_states, self.m, self.q = n, m, q
         self.saturations = tuple(view.saturation_objects)
+        self._clip = [_clipper(sat) for sat in self.saturations]
         self.y_terms = [_terms(n, view.C_y[i], view.D_y[i]) for i in range(m)]
         self.r_terms = [_terms(n, view.C_r[k], view.D_r[k]) for k in range(q)]
         self.dx_terms = [_terms(n, view.A[a], view.B[a]) for a in range(n)]
@@ -234,7 +255,7 @@ class LoopPlan:
         y, u = [], []
         for i, terms in enumerate(self.y_terms):
             value = _combine(values, terms, shape)
-            out = self.saturations[i](value)
+            out = self._clip[i](value)
             y.append(value)
             u.append(out)
             values[n + N_LEADER + i] = out
@@ -242,6 +263,20 @@ class LoopPlan:
         for a, terms in enumerate(self.dx_terms):
             dx[a] = _combine(values, terms, shape)
         return Stage(self, x, dx, y, u, leader, list(delayed), values)
+
+    def derivative(self, x, leader, delayed):
+        """``x'`` alone (the inner Runge-Kutta stages): `evaluate`'s ``dx``."""
+        n = self.n_states
+        shape = x.shape[1:]
+        values = [*x, *leader, *([None] * self.m), *delayed]
+        slot = n + N_LEADER
+        for terms, clip in zip(self.y_terms, self._clip, strict=True):
+            values[slot] = clip(_combine(values, terms, shape))
+            slot += 1
+        dx = np.empty(x.shape)
+        for a, terms in enumerate(self.dx_terms):
+            dx[a] = _combine(values, terms, shape)
+        return dx
 
     def knows(self, name):
         return name in self._derived or name in self._signal_terms

@@ -1,10 +1,15 @@
 """Benchmark: simulated frequency response, fast backend against python-control.
 
-Run with ``python benchmarks/bench_simulate.py [--grid 10] [--control-every 1]
-[--large 100]``.
+Run with ``python benchmarks/bench_simulate.py [--loop seed|lagged] [--grid 10]
+[--control-every 1] [--large 100]``.
 
-1. The simulated frequency response of a grid x grid of (omega, R) with both
-   saturations (the seed's default model, 0.1-0.5 Hz, R/a_bound 0.8-8), by
+``--loop seed`` (default): the seed's default model with both saturations,
+0.1-0.5 Hz x R/a_bound 0.8-8. ``--loop lagged``: the same controller with a
+0.3 s actuator lag, a 3-state loop (``CarFollowingModel(1, 2, 1,
+accel_limits=(-5, 5), velocity_limits=(-10, 10), actuator_lag=0.3)``),
+0.1-0.5 Hz x R in [2.5, 20] m.
+
+1. The simulated frequency response of a grid x grid of (omega, R), by
    ``simulated_frequency_response(backend='fast')``, serially and with a
    2-process pool. The serial run is timed three times: before the
    python-control loop, halfway through it and after it. The loop's time is
@@ -12,7 +17,7 @@ Run with ``python benchmarks/bench_simulate.py [--grid 10] [--control-every 1]
    averages out of it; the median of three fast runs spread over the same
    minutes is the matching figure (all three are printed).
 2. The same points one at a time with ``backend='control'``: a loop of
-   `control.input_output_response` on `CarFollowingModel.nonlinear_system()`
+   `control.input_output_response` on the loop's `nonlinear_system()`
    (LSODA, rtol = atol = 1e-9, the leader on 2048 points per period), with
    the same steady-state test (rtol 1e-5, at most 400 periods). With
    ``--control-every k`` only every k-th point (grid order) is run and the
@@ -32,17 +37,28 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from avsat import simulated_frequency_response
+from avsat import CarFollowingModel, simulated_frequency_response
 from avsat.scenarios import ACCEL_BOUND, default_model
 
 FREQUENCY_HZ = (0.1, 0.5)
 RATIO = (0.8, 8.0)
+LAGGED_AMPLITUDE = (2.5, 20.0)
 CONTROL_SOLVER = {"method": "LSODA", "rtol": 1e-9, "atol": 1e-9,
                   "input_points_per_period": 2048}
+LOOPS = ("seed", "lagged")
 
 
-def grid(n):
+def loop_model(loop):
+    if loop == "lagged":
+        return CarFollowingModel(1, 2, 1, accel_limits=(-5, 5),
+                                 velocity_limits=(-10, 10), actuator_lag=0.3)
+    return default_model(accel=True, velocity=True)
+
+
+def grid(n, loop="seed"):
     omega = 2 * np.pi * np.linspace(*FREQUENCY_HZ, n)
+    if loop == "lagged":
+        return omega, np.linspace(*LAGGED_AMPLITUDE, n)
     amplitude = ACCEL_BOUND * np.linspace(*RATIO, n)
     return omega, amplitude
 
@@ -126,9 +142,9 @@ def control_section(model, omega, amplitude, fast, fast_time, every):
           f"{worst_phase:.1e} rad (target 1e-4)")
 
 
-def large_child(n):
-    model = default_model(accel=True, velocity=True)
-    omega, amplitude = grid(n)
+def large_child(n, loop):
+    model = loop_model(loop)
+    omega, amplitude = grid(n, loop)
     baseline = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     start = time.perf_counter()
     resp = simulated_frequency_response(model, omega, amplitude)
@@ -144,6 +160,7 @@ def large_child(n):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--loop", choices=LOOPS, default="seed")
     parser.add_argument("--grid", type=int, default=10)
     parser.add_argument("--control-every", type=int, default=1)
     parser.add_argument("--large", type=int, default=100)
@@ -151,12 +168,15 @@ def main(argv=None):
                         help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.large_child:
-        large_child(args.large_child)
+        large_child(args.large_child, args.loop)
         return
-    model = default_model(accel=True, velocity=True)
-    omega, amplitude = grid(args.grid)
-    print(f"# bench_simulate: {model!r}")
-    print(f"# grid {args.grid} x {args.grid}: {FREQUENCY_HZ} Hz x R/a_bound {RATIO}; "
+    model = loop_model(args.loop)
+    omega, amplitude = grid(args.grid, args.loop)
+    print(f"# bench_simulate --loop {args.loop}: {model!r} "
+          f"(states {model.view.state_labels})")
+    span = (f"R {LAGGED_AMPLITUDE} m" if args.loop == "lagged"
+            else f"R/a_bound {RATIO}")
+    print(f"# grid {args.grid} x {args.grid}: {FREQUENCY_HZ} Hz x {span}; "
           "simulated_frequency_response defaults (rtol 1e-5, at most 400 periods)\n")
     fast, fast_time = fast_section(model, omega, amplitude)
     control_section(model, omega, amplitude, fast, fast_time, args.control_every)
@@ -164,8 +184,8 @@ def main(argv=None):
         print(f"\n## 3. memory: fast backend on {args.large} x {args.large}, "
               "in a child process")
         sys.stdout.flush()
-        subprocess.run([sys.executable, __file__, "--large-child", str(args.large)],
-                       check=True)
+        subprocess.run([sys.executable, __file__, "--large-child", str(args.large),
+                        "--loop", args.loop], check=True)
 
 
 if __name__ == "__main__":

@@ -1,18 +1,23 @@
 """Tests of avsat.fastsim: the batched RK4 behind the fast backend."""
 
+import control as ct
 import numpy as np
 import pytest
-from numpy.testing import assert_array_equal
+from numpy.testing import assert_allclose, assert_array_equal
 from scipy.integrate import solve_ivp
 
+import avsat
 from avsat import CarFollowingModel
 from avsat.fastsim import (
     DELAY_STEPS,
     BatchIntegrator,
     default_max_step,
+    rk4_states,
     steps_per_period,
 )
+from avsat.loopplan import UNTRACKED, plan_for
 from avsat.scenarios import default_model
+from avsat.simulate import simulate_sinusoid, simulated_frequency_response
 
 
 def _run(model, omega, amplitude, n_steps, steps, **kwargs):
@@ -159,3 +164,313 @@ def test_delay_with_speed_limit_keeps_the_order():
     # off by 3e-5 at 256 steps per period and still by 2e-6 at 2048.)
     assert errors[0] < 1e-6
     assert errors[0] / errors[1] > 1000
+
+
+# -- any loop ----------------------------------------------------------------------
+
+INF = np.inf
+HZ = 2 * np.pi
+LAGGED = CarFollowingModel(1, 2, 1, accel_limits=(-5, 5), velocity_limits=(-10, 10),
+                           actuator_lag=0.3)
+JERK = CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2), velocity_limits=(-6, 4),
+                         actuator_lag=0.5, feedforward_gain=0.3, jerk_limits=(-3, 3))
+
+
+def two_delay_loop(sensor=0.25, speed=0.4, accel_limits=(-2, 2),
+                   velocity_limits=(-5, 5)):
+    """The seed's controller on a position measured `sensor` s late and a
+    speed measured `speed` s late: two delay lines with different lags."""
+    kd, kv, gap = 1.0, 2.0, 1.0
+    return avsat.SaturatedLoop([
+        ct.ss([], [], [], [[kd, kv, -kd, -kv - kd * gap]],
+              inputs=["p_lead", "v_lead", "p_meas", "v_meas"], outputs=["a_cmd"],
+              name="controller"),
+        avsat.SaturationBlock(avsat.Saturation(*accel_limits), "a_cmd", "a",
+                              name="sat_a"),
+        ct.tf([1], [1, 0], inputs="a", outputs="v_tilde", name="speed"),
+        avsat.SaturationBlock(avsat.Saturation(*velocity_limits), "v_tilde", "v",
+                              name="sat_v"),
+        ct.tf([1], [1, 0], inputs="v", outputs="p", name="position"),
+        avsat.DelayBlock(sensor, "p", "p_meas", name="sensor_delay"),
+        avsat.DelayBlock(speed, "v", "v_meas", name="speed_delay"),
+    ])
+
+
+def _reference_run(loop, omega, amplitude, t_eval, x0=None):
+    """DOP853 at rtol 1e-12 on the view's dense `evaluate` (no delays)."""
+    view = loop.view
+
+    def rhs(t, x):
+        leader = [amplitude * np.sin(omega * t), amplitude * omega * np.cos(omega * t),
+                  -amplitude * omega**2 * np.sin(omega * t)]
+        return view.evaluate(x[:, None], np.array(leader)[:, None])["dx"][:, 0]
+
+    x0 = np.zeros(view.n_states) if x0 is None else x0
+    return solve_ivp(rhs, (0, t_eval[-1]), x0, method="DOP853", rtol=1e-12,
+                     atol=1e-12, max_step=0.01, t_eval=t_eval, dense_output=True)
+
+
+@pytest.mark.parametrize("loop", [default_model(accel=True, velocity=True), LAGGED,
+                                  JERK, two_delay_loop()],
+                         ids=["seed", "lagged", "jerk", "two delays"])
+def test_plan_is_the_view_evaluate(loop):
+    """The compiled plan computes the view's right-hand side, signal by signal."""
+    view = loop.view
+    plan = plan_for(view)
+    rng = np.random.default_rng(3)
+    x = 5 * rng.standard_normal((view.n_states, 40))
+    leader = 5 * rng.standard_normal((3, 40))
+    delayed = 5 * rng.standard_normal((view.q, 40))
+    names = [s for s in loop.signals if s not in view.state_labels]
+    reference = view.evaluate(x, leader, delayed if view.q else None, signals=names)
+    stage = plan.evaluate(x, tuple(leader), list(delayed))
+    assert_allclose(stage.dx, reference["dx"], rtol=1e-13, atol=1e-13)
+    assert_allclose(plan.derivative(x, tuple(leader), list(delayed)), stage.dx,
+                    rtol=0, atol=0)
+    assert_allclose(np.array(stage.y).reshape(view.m, -1), reference["y"],
+                    rtol=1e-13, atol=1e-13)
+    assert_allclose(np.array(stage.u).reshape(view.m, -1), reference["u"],
+                    rtol=1e-13, atol=1e-13)
+    if view.q:
+        assert_allclose(np.array(stage.r), reference["r"], rtol=1e-13, atol=1e-13)
+    for name in names:
+        assert_allclose(stage[name], reference[name], rtol=1e-13, atol=1e-13,
+                        err_msg=name)
+
+
+@pytest.mark.parametrize("loop, source, delay, degree", [
+    # seed with a delay: a speed switch kinks a_cmd; an acceleration switch
+    # and the delay's own output reach it through v_tilde
+    (default_model(accel=True, velocity=True, actuation_delay=0.3), ("u", 0), 0, 0),
+    (default_model(accel=True, velocity=True, actuation_delay=0.3), ("u", 1), 0, 1),
+    (default_model(accel=True, velocity=True, actuation_delay=0.3), ("e", 0), 0, 1),
+    # with an actuator lag, one integration more
+    (LAGGED.replace(actuation_delay=0.2), ("u", 1), 0, 2),
+    (LAGGED.replace(actuation_delay=0.2), ("e", 0), 0, 2),
+    # two sensor delays (p's, then v's): a speed switch reaches p through
+    # one state and kinks v; an acceleration switch reaches them through
+    # two and one; the delayed speed reaches v through v_tilde
+    (two_delay_loop(), "sat_v", 0, 1),
+    (two_delay_loop(), "sat_v", 1, 0),
+    (two_delay_loop(), "sat_a", 0, 2),
+    (two_delay_loop(), "sat_a", 1, 1),
+    (two_delay_loop(), ("e", 1), 1, 1),
+    (two_delay_loop(), ("e", 0), 0, 2),
+])
+def test_relative_degrees(loop, source, delay, degree):
+    view = loop.view
+    if isinstance(source, str):
+        source = ("u", view.saturation_names.index(source))
+    assert plan_for(view).relative_degree(source, delay) == degree
+
+
+def test_jump_at_zero_puts_kinks_and_bends_into_every_delay_input():
+    seed = BatchIntegrator(default_model(actuation_delay=0.3), [1.0], [1.0], 512)
+    (line,) = seed.lines
+    # the seed's rule: a kink at the delay (the jump through one state) and
+    # its bend one delay later
+    assert_array_equal(line.kinks[0, :1], line.lag)
+    assert np.isnan(line.kinks[0, 1:]).all()
+    assert_array_equal(line.bends[0, :1], 2 * line.lag)
+    lagged = BatchIntegrator(LAGGED.replace(actuation_delay=0.3), [1.0], [1.0], 512)
+    (line,) = lagged.lines
+    # through two integrations, a bend only
+    assert np.isnan(line.kinks).all()
+    assert_array_equal(line.bends[0, :1], line.lag)
+    two = BatchIntegrator(two_delay_loop(), [1.0], [1.0], 512)
+    sensor, speed = two.lines
+    # p's jump reaches v_meas's input v through one state: a kink in r_v at
+    # d_p, whose arrival bends r_v again; and p itself, a bend at d_p
+    assert sensor.lag[0] != speed.lag[0]
+    assert set(speed.kinks[0][np.isfinite(speed.kinks[0])]) == {sensor.lag[0],
+                                                                speed.lag[0]}
+    assert np.isfinite(sensor.bends[0]).sum() >= 2
+    assert UNTRACKED == 3
+
+
+def test_overridden_evaluate_is_the_plan():
+    """A model whose evaluate is redefined is integrated through it; with the
+    inherited law it gives the plan's trajectory."""
+    class Same(CarFollowingModel):
+        def evaluate(self, *args, **kwargs):
+            return super().evaluate(*args, **kwargs)
+
+    args = dict(accel_limits=(-2, 3), velocity_limits=(-5, 4), actuation_delay=0.2)
+    plain = _run(CarFollowingModel(1, 2, 1, **args), [0.9, 0.5], [12.0, 30.0], 512,
+                 400)
+    spied = _run(Same(1, 2, 1, **args), [0.9, 0.5], [12.0, 30.0], 512, 400)
+    assert spied.splits == plain.splits > 0
+    assert_allclose(spied.x, plain.x, rtol=1e-13, atol=1e-13)
+
+
+def test_states_and_histories_by_view_order():
+    model = LAGGED.replace(actuation_delay=0.2)
+    run = BatchIntegrator(model, [0.5, 0.7], [1.0, 2.0], 512,
+                          initial_state=[0.5, -1.0, 0.25], delay_history=[1 + 2j])
+    assert run.x.shape == (3, 2)
+    assert_array_equal(run.x[:, 1], [0.5, -1.0, 0.25])
+    assert run.v_tilde[0] == 0.5 and run.a[1] == 0.25 and run.p[0] == -1.0
+    legacy = BatchIntegrator(model, [0.5, 0.7], [1.0, 2.0], 512, accel_history=1 + 2j)
+    # the history before t = 0 (slot 0 is the sample at t = 0, not yet taken)
+    assert_array_equal(legacy.lines[0].buffer[:, 1:], run.lines[0].buffer[:, 1:])
+    with pytest.raises(ValueError, match="initial_state must have 3 rows"):
+        BatchIntegrator(model, [0.5], [1.0], 512, initial_state=[1.0, 2.0])
+    with pytest.raises(ValueError, match="accel_history is for a loop with one delay"):
+        BatchIntegrator(two_delay_loop(), [0.5], [1.0], 512, accel_history=1j)
+
+
+def test_max_step_reads_every_mode():
+    """With the lag, a saturated command leaves the lag's own pole 1/tau_a,
+    faster than the linear loop's: the step is set by it."""
+    linear = np.max(np.abs(np.linalg.eigvals(LAGGED.view.linear_matrices()[0])))
+    assert linear < 1 / 0.3
+    assert default_max_step(LAGGED) == pytest.approx(0.2 * 0.3, rel=1e-12)
+
+
+def test_rk4_states_is_the_seed_rk4():
+    """The n-state RK4 takes the seed's two-state arithmetic, bit for bit."""
+    from avsat.fastsim import rk4_step
+
+    model = default_model(accel=True, velocity=True)
+    rng = np.random.default_rng(5)
+    x = rng.standard_normal((2, 6))
+    lead = rng.standard_normal(6), rng.standard_normal(6)
+    h = rng.uniform(0.01, 0.1, 6)
+
+    def signals(v, p):
+        return model.evaluate(*lead, v, p)
+
+    def dx(x):
+        s = signals(x[0], x[1])
+        return np.array([s["d_v_tilde"], s["d_p"]])
+
+    new = rk4_states(dx(x), dx, dx, x, h)
+    old = rk4_step(signals(*x), signals, signals, x[0], x[1], h)
+    assert_array_equal(new, np.array(old))
+
+
+@pytest.mark.parametrize("loop, frequency, amplitude", [
+    (LAGGED, 0.2, 15.0), (JERK, 0.25, 8.0)], ids=["lagged", "jerk"])
+def test_fast_trajectories_match_dop853(loop, frequency, amplitude):
+    """On the time grid the states are RK4's, fourth order (2e-7 at 256 steps
+    per period for the lagged loop, measured). Between grid points they are
+    the cubic Hermite dense output, second order inside a step that holds a
+    switch: where a saturation's output kinks, the lag state's second
+    derivative jumps (2e-4 there at 256 steps, in a)."""
+    omega = HZ * frequency
+    n = int(steps_per_period(loop, [omega])[0])
+    step = 2 * np.pi / (omega * n)
+    t = step * np.arange(0, 2 * n + 1, 4)
+    fast = simulate_sinusoid(loop, omega, amplitude, t)
+    ref = _reference_run(loop, omega, amplitude, t)
+    states = np.asarray(fast.states)
+    scale = np.max(np.abs(ref.y), axis=1, keepdims=True)
+    assert np.max(np.abs(states - ref.y) / scale) < 1e-6
+    between = np.linspace(0, t[-1], 173)
+    fast = np.asarray(simulate_sinusoid(loop, omega, amplitude, between).states)
+    ref = _reference_run(loop, omega, amplitude, between).y
+    assert np.max(np.abs(fast - ref) / scale) < 1e-3
+    # the acceleration limit was reached, and the jerk limit where there is one
+    view = loop.view
+    t = between
+    y = view.evaluate(ref, np.array([amplitude * np.sin(omega * t),
+                                     amplitude * omega * np.cos(omega * t),
+                                     -amplitude * omega**2 * np.sin(omega * t)]))["y"]
+    for role in ("accel", "jerk"):
+        if role in view.roles:
+            i = view.roles[role]
+            sat = view.saturation_objects[i]
+            assert np.any(y[i] > sat.upper) or np.any(y[i] < sat.lower), role
+
+
+@pytest.mark.parametrize("loop, frequency, amplitude", [
+    (LAGGED, 0.2, 15.0), (JERK, 0.25, 8.0)], ids=["lagged", "jerk"])
+def test_fast_steady_state_matches_dop853(loop, frequency, amplitude):
+    """F of the fast backend against DOP853 continued from its final state
+    for three periods (the start's error decays with the orbit's multipliers),
+    F from 4096 samples of the last."""
+    omega = HZ * frequency
+    fast = simulated_frequency_response(loop, omega, amplitude, rtol=1e-9)
+    assert fast.converged.all()
+    period = 2 * np.pi / omega
+    t = np.linspace(0, 3 * period, 3 * 4096 + 1)
+    ref = _reference_run_from(loop, omega, amplitude, t, fast.final_state[0])
+    p = ref[-4097:-1]
+    theta = omega * t[:4096]
+    F = 2j / 4096 * (p @ np.exp(-1j * theta)) / amplitude
+    assert abs(fast.complex[0] / F - 1) < 1e-6
+    assert abs(fast.magnitude[0] - abs(loop.linear_frequency_response(omega))) > 0.01
+
+
+def _reference_run_from(loop, omega, amplitude, t, x0):
+    sol = _reference_run(loop, omega, amplitude, t, x0=np.asarray(x0, dtype=float))
+    c, _ = loop.view.signal_rows["p"]
+    return c @ sol.y
+
+
+def test_lag_with_delay_and_speed_limit_keeps_the_order():
+    """Delay, lag and a speed limit: kinks of a_cmd (speed switches) and the
+    bend of the jump at t = delay are not interpolated across."""
+    model = LAGGED.replace(actuation_delay=0.2, accel_limits=(-INF, INF),
+                           velocity_limits=(-6, 6))
+    omega, amplitude = HZ * 0.2, 20.0
+    finals = {}
+    for n in (512, 1024, 2048):
+        run = _run(model, [omega], [amplitude], n, 2 * n)
+        assert run.splits > 4
+        finals[n] = run.x[:, 0].copy()
+    scale = np.max(np.abs(finals[2048]))
+    errors = [np.max(np.abs(finals[n] - finals[2048])) / scale for n in (512, 1024)]
+    assert errors[0] < 1e-6
+    assert errors[0] / errors[1] > 10
+
+
+def test_two_delays_linear_regime_is_exact():
+    """Two delay lines of different lags: in the linear regime the steady
+    state is the exact linear response, delays included."""
+    loop = two_delay_loop()
+    omega = HZ * np.array([0.1, 0.3])
+    resp = simulated_frequency_response(loop, omega, 0.5, rtol=1e-9)
+    assert resp.converged.all()
+    assert_allclose(resp.complex, loop.linear_frequency_response(omega), rtol=1e-6,
+                    atol=0)
+    assert resp.final_delay_history.shape == (2, 2)
+    assert np.all(np.isnan(resp.final_accel_history) == False)  # noqa: E712
+
+
+def test_two_delays_saturated_keep_the_order():
+    loop = two_delay_loop()
+    omega, amplitude = HZ * 0.15, 20.0
+    finals = {}
+    for n in (512, 1024, 2048, 4096):
+        run = _run(loop, [omega], [amplitude], n, 2 * n)
+        assert run.splits > 4
+        finals[n] = run.x[:, 0].copy()
+    scale = np.max(np.abs(finals[4096]))
+    errors = [np.max(np.abs(finals[n] - finals[4096])) / scale for n in (512, 1024)]
+    assert errors[0] < 1e-6
+    assert errors[0] / errors[1] > 10
+
+
+def test_switch_bends_are_tracked_on_request():
+    """The bend an acceleration switch puts into a_cmd through v_tilde: not
+    tracked by default (the seed's results), more accurate when tracked
+    (measured at 0.1 Hz: 5.1e-8 against 1.2e-8 at 1024 steps per period)."""
+    model = default_model(accel=True, actuation_delay=0.2)
+    omega = HZ * 0.1
+
+    def final(n, switch_bends):
+        run = BatchIntegrator(model, [omega] * 2, [20.0, 60.0], n,
+                              switch_bends=switch_bends)
+        for _ in range(4 * n):
+            run.advance()
+        return run, run.x.copy()
+
+    _, reference = final(4096, True)
+    scale = np.max(np.abs(reference))
+    plain, off = final(1024, False)
+    tracked, on = final(1024, True)
+    # each tracked bend splits the step in which it arrives
+    assert tracked.splits > plain.splits
+    assert (np.max(np.abs(on - reference)) / scale
+            < 0.5 * np.max(np.abs(off - reference)) / scale)

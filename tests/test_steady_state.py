@@ -164,3 +164,60 @@ def test_recent_windows_hold_the_subharmonic_cycle():
     assert monitor.periods <= 4 * monitor.max_order + 1
     padded = monitor.recent("p_harmonic", monitor.periods + 2)
     assert np.isnan(padded[0, :2]).all() and np.isfinite(padded[0, 2:]).all()
+
+
+# -- named signals (any loop) ----------------------------------------------------
+
+def test_named_signals_give_named_harmonics_bit_for_bit():
+    """PeriodSums of any signal list: the default's arithmetic per signal."""
+    rng = np.random.default_rng(7)
+    samples = rng.standard_normal((N, 3, 5))
+    default, named = PeriodSums(5, N), PeriodSums(5, N, signals=("p", "x1", "r0"))
+    for j, (p, v, a) in enumerate(samples):
+        default.add(j, p, v, a)
+        named.add(j, p, v, a)
+    old, new = default.summary(), named.summary()
+    assert new.keys() == {"p_harmonic", "p_mean", "p_power", "x1_harmonic", "x1_mean",
+                          "r0_harmonic", "r0_mean"}
+    for before, after in (("p", "p"), ("v", "x1"), ("a", "r0")):
+        assert np.array_equal(old[before + "_harmonic"], new[after + "_harmonic"])
+        assert np.array_equal(old[before + "_mean"], new[after + "_mean"])
+    assert np.array_equal(old["p_power"], new["p_power"])
+
+
+@pytest.mark.parametrize("signals, values, message", [
+    (("p", "x0"), 3, "add\\(\\) takes 2 signals"),
+    ((), 0, "at least one signal"),
+])
+def test_period_sums_refuse(signals, values, message):
+    with pytest.raises(ValueError, match=message):
+        sums = PeriodSums(1, 4, signals=signals)
+        sums.add(0, *([np.zeros(1)] * values))
+
+
+def test_monitored_signals_replace_the_seed_speed_state():
+    """The default monitor watches ('v', omega); any named signals work alike,
+    and a drifting mean of any of them (windup) keeps the case running."""
+    def summary(k, drift):
+        out = _summary(1.0)
+        out.update(x2_harmonic=np.array([0.5 + 0j]),
+                   x2_mean=np.array([drift * k]))
+        return out
+
+    for drift, status in ((0.0, PERIODIC), (1e-3, NOT_SETTLED)):
+        monitor = SteadyStateMonitor(np.array([2.0]), np.array([1.0]), rtol=1e-5,
+                                     monitored=[("v", 2.0), ("x2", 0.3)])
+        for k in range(60):
+            if monitor.update(summary(k, drift))[0]:
+                break
+        else:
+            monitor.give_up()
+        assert monitor.status[0] == status
+    # The seed's default and its explicit form decide alike, with equal changes.
+    seed = SteadyStateMonitor(np.array([2.0]), np.array([1.0]), rtol=1e-5)
+    explicit = SteadyStateMonitor(np.array([2.0]), np.array([1.0]), rtol=1e-5,
+                                  monitored=[("v", np.array([2.0]))])
+    for k in range(8):
+        window = _summary(1 + 0.3 * 0.5**k, v1=0.2 + 0.1 * 0.6**k)
+        assert seed.update(window)[0] == explicit.update(window)[0]
+        assert seed.change[0] == explicit.change[0]
