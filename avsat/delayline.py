@@ -148,7 +148,7 @@ class DelayLine:
             slots[free[0] if free.size else int(np.argmin(slots))] = position
 
     def remember_all(self, kind, positions):
-        """Store one kink or bend per case (positions per case), in its first free slot."""
+        """Store one kink or bend per case (`positions`) in its first free slot."""
         table = self.kinks if kind == "kink" else self.bends
         free = np.isnan(table)
         if not free.any(axis=1).all():

@@ -592,7 +592,7 @@ class BatchIntegrator:
         return {i: stage.y[i] for i in needed}
 
     def _switch_sides(self, sample):
-        """Per (saturation, limit) of `_switches` (rows): where its input is above it."""
+        """Per (saturation, limit) of `_switches` (rows): its input above the limit."""
         return np.stack(sample.y)[self._switch_inputs] > self._switch_bounds
 
     def _substep(self, rows, k, start, length, x, dx1, leader, h):

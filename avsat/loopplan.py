@@ -229,7 +229,7 @@ class LoopPlan:
 
     # -- evaluation --------------------------------------------------------------
     def values(self, x, leader, u, e):
-        """The value slots: states, leader signals, saturation outputs, delay outputs."""
+        """The value slots: states, leader, saturation outputs, delay outputs."""
         return [*x, *leader, *u, *e]
 
     def evaluate(self, x, leader, delayed):

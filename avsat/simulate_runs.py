@@ -38,7 +38,7 @@ CONTROL_WINDOW_PERIODS = 4
 
 
 def leader_signals(names, omega, amplitude, t):
-    """``p_lead = R sin(w t)``, ``v_lead = R w cos(w t)``, ``a_lead = -R w^2 sin(w t)``."""
+    """The leader: ``R sin(w t)``, ``R w cos(w t)``, ``-R w^2 sin(w t)`` by name."""
     values = {"p_lead": lambda: amplitude * np.sin(omega * t),
               "v_lead": lambda: amplitude * omega * np.cos(omega * t),
               "a_lead": lambda: -(amplitude * omega * omega) * np.sin(omega * t)}
@@ -202,7 +202,8 @@ def fast_trajectories(loop, omega, amplitude, state, history, timepts, options,
     states = np.empty((n, omega.size, timepts.size))
     for count, rows in _batches(loop, omega, options):
         run = BatchIntegrator(loop, omega[rows], amplitude[rows], count,
-                              initial_state=state[rows].T, delay_history=history[rows].T)
+                              initial_state=state[rows].T,
+                              delay_history=history[rows].T)
         last = math.ceil(float(np.max(timepts[-1] / run.step))) + 1
         record_x = np.empty((n, rows.size, last + 1))
         record_dx = np.empty((n, rows.size, last + 1))
@@ -239,7 +240,8 @@ def fast_steady_states(loop, omega, amplitude, state, history, settings, progres
     results = empty_results(omega.size, view.n_states, view.q, settings["max_order"])
     for count, rows in _batches(loop, omega, settings):
         run = BatchIntegrator(loop, omega[rows], amplitude[rows], count,
-                              initial_state=state[rows].T, delay_history=history[rows].T)
+                              initial_state=state[rows].T,
+                              delay_history=history[rows].T)
         monitor = ss.SteadyStateMonitor(omega[rows], amplitude[rows],
                                         rtol=settings["rtol"],
                                         max_order=settings["max_order"],

@@ -14,7 +14,7 @@ k^-3) is exact to O(N^-3).
 `SteadyStateMonitor` compares consecutive windows. The relative change of a
 window against the window m periods earlier is the largest of
 
-    max(|dP1|, |dP0|) / |P1|   and, per monitored signal x,   max(|dX1|, |dX0|) / scale_x
+    max(|dP1|, |dP0|) / |P1|  and, per monitored signal x,  max(|dX1|, |dX0|) / scale_x
 
 with P1, P0 the first harmonic and the mean of ``p``, X1, X0 those of x,
 and ``scale_x = max(|X1|, ratio_x |P1|)``: ``ratio_x`` is what x is per unit

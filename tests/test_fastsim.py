@@ -1,12 +1,11 @@
 """Tests of avsat.fastsim: the batched RK4 behind the fast backend."""
 
-import control as ct
 import numpy as np
 import pytest
+from loop_cases import two_delay_loop
 from numpy.testing import assert_allclose, assert_array_equal
 from scipy.integrate import solve_ivp
 
-import avsat
 from avsat import CarFollowingModel
 from avsat.fastsim import (
     DELAY_STEPS,
@@ -174,26 +173,6 @@ LAGGED = CarFollowingModel(1, 2, 1, accel_limits=(-5, 5), velocity_limits=(-10, 
                            actuator_lag=0.3)
 JERK = CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2), velocity_limits=(-6, 4),
                          actuator_lag=0.5, feedforward_gain=0.3, jerk_limits=(-3, 3))
-
-
-def two_delay_loop(sensor=0.25, speed=0.4, accel_limits=(-2, 2),
-                   velocity_limits=(-5, 5)):
-    """The seed's controller on a position measured `sensor` s late and a
-    speed measured `speed` s late: two delay lines with different lags."""
-    kd, kv, gap = 1.0, 2.0, 1.0
-    return avsat.SaturatedLoop([
-        ct.ss([], [], [], [[kd, kv, -kd, -kv - kd * gap]],
-              inputs=["p_lead", "v_lead", "p_meas", "v_meas"], outputs=["a_cmd"],
-              name="controller"),
-        avsat.SaturationBlock(avsat.Saturation(*accel_limits), "a_cmd", "a",
-                              name="sat_a"),
-        ct.tf([1], [1, 0], inputs="a", outputs="v_tilde", name="speed"),
-        avsat.SaturationBlock(avsat.Saturation(*velocity_limits), "v_tilde", "v",
-                              name="sat_v"),
-        ct.tf([1], [1, 0], inputs="v", outputs="p", name="position"),
-        avsat.DelayBlock(sensor, "p", "p_meas", name="sensor_delay"),
-        avsat.DelayBlock(speed, "v", "v_meas", name="speed_delay"),
-    ])
 
 
 def _reference_run(loop, omega, amplitude, t_eval, x0=None):

@@ -6,6 +6,7 @@ from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 import control as ct
 import numpy as np
 import pytest
+from loop_cases import composed_loop, two_delay_loop
 from numpy.testing import assert_allclose, assert_array_equal
 
 from avsat import CarFollowingModel, oscillation_candidates
@@ -316,7 +317,7 @@ def test_misjudged_example_has_no_periodic_steady_state_quick():
 
 @pytest.mark.slow
 def test_misjudged_example_not_settled_over_the_default_budget():
-    """NOTES.md 6: over hundreds of periods the first harmonic keeps cycling.
+    """Over hundreds of periods the first harmonic keeps cycling.
 
     (The exact orbits there are neutral, avsat.orbits: nearby motions
     neither decay nor grow.)
@@ -533,3 +534,191 @@ def test_subharmonic_steady_states_are_compared_over_their_cycle():
                               _subharmonic_record(far, start=1)], rtol)
     assert [(s.kind, s.order, s.from_rest, s.candidates) for s in found] == [
         ("subharmonic", 3, True, (0,)), ("subharmonic", 3, False, (1,))]
+
+
+# -- any loop ------------------------------------------------------------------------
+
+INF = math.inf
+
+
+COMPOSED_CASES = {
+    "lag": dict(),
+    "lag, speed limits": dict(velocity_limits=(-6, 4)),
+    "feed-forward, lag": dict(kff=0.3),
+    "lag, jerk limit": dict(jerk_limits=(-3, 3)),
+}
+
+
+@pytest.mark.parametrize("name", list(COMPOSED_CASES))
+def test_composed_loop_equals_the_model(name):
+    """The loop composed by hand and CarFollowingModel with the same
+    parameters simulate the same F (their states are in different orders)."""
+    options = dict(COMPOSED_CASES[name])
+    loop = composed_loop(**options)
+    model = CarFollowingModel(0.8, 1.0, 1.2, actuator_lag=0.5,
+                              feedforward_gain=options.get("kff", 0.0),
+                              accel_limits=(-3, 2),
+                              jerk_limits=options.get("jerk_limits", (-INF, INF)),
+                              velocity_limits=options.get("velocity_limits",
+                                                          (-INF, INF)))
+    assert loop.view.state_labels != model.view.state_labels
+    # the speed limit is reached at low frequency (accel-limited speed swings)
+    omega = HZ * (np.array([0.15, 0.35]) if "speed" not in name
+                  else np.array([0.1, 0.15]))
+    amplitude = 8.0 if "speed" not in name else 20.0
+    a = simulated_frequency_response(loop, omega, amplitude)
+    b = simulated_frequency_response(model, omega, amplitude)
+    assert a.converged.all() and b.converged.all()
+    assert_allclose(a.complex, b.complex, rtol=1e-10, atol=0)
+    assert_array_equal(a.periods, b.periods)
+    # the limits mattered
+    assert np.all(a.thd > 1e-3)
+    linear = np.abs(model.linear_frequency_response(omega))
+    assert np.all(np.abs(a.magnitude - linear) > 0.01 * linear)
+    if "speed" in name:
+        # the speed limit itself was reached (else this case is the first)
+        assert not np.allclose(a.complex, simulated_frequency_response(
+            composed_loop(), omega, amplitude).complex, rtol=1e-6, atol=0)
+
+
+def test_general_loop_time_response_layout():
+    loop = composed_loop(kff=0.3, jerk_limits=(-3, 3), velocity_limits=(-6, 4))
+    omega, amplitude = 0.9, 4.0
+    t = np.linspace(0, 12, 61)
+    resp = simulate_sinusoid(loop, omega, amplitude, t,
+                             initial_state=[0.1, 0.2, 0.3])
+    assert resp.output_labels == list(loop.system_outputs)
+    assert resp.input_labels == ["p_lead", "v_lead", "a_lead"]
+    assert_allclose(resp.inputs[2], -amplitude * omega**2 * np.sin(omega * t),
+                    rtol=0, atol=1e-12)
+    assert resp.state_labels == list(loop.view.state_labels)
+    assert_array_equal(np.asarray(resp.states)[:, 0], [0.1, 0.2, 0.3])
+    # the outputs are the loop's signals of the states
+    ref = loop.view.evaluate(np.asarray(resp.states), resp.inputs,
+                             signals=["a_cmd", "a_sat", "j", "v"])
+    for name in ("a_cmd", "a_sat", "j", "v"):
+        assert_allclose(resp.outputs[name], ref[name], rtol=1e-13, atol=1e-12)
+    assert np.all(np.abs(resp.outputs["j"]) <= 3.0)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(initial_state=[1.0, 2.0]), "last axis of length 3: \\(v_tilde, p, a\\)"),
+    (dict(delay_history=[1j, 1j]), "delay_history must have a last axis of length 1"),
+    (dict(accel_history=1j, delay_history=[1j]), "not both"),
+    (dict(delay_history=[np.nan]), "delay_history must be finite"),
+])
+def test_general_initial_conditions_are_checked(kwargs, message):
+    model = CarFollowingModel(1, 2, 1, accel_limits=(-5, 5), actuator_lag=0.3,
+                              actuation_delay=0.2)
+    with pytest.raises(ValueError, match=message):
+        simulate_sinusoid(model, 1.0, 1.0, np.linspace(0, 1, 3), **kwargs)
+
+
+def test_accel_history_is_for_one_delay():
+    with pytest.raises(ValueError, match="accel_history is for a loop with one"):
+        simulate_sinusoid(two_delay_loop(), 1.0, 1.0, np.linspace(0, 1, 3),
+                          accel_history=1j)
+
+
+def test_fast_matches_control_on_the_composed_loop():
+    """The issue's loop (feed-forward: the control backend gets a_lead)."""
+    loop = composed_loop(kff=0.3, jerk_limits=(-3, 3), velocity_limits=(-6, 4))
+    omega = HZ * 0.25
+    fast = simulated_frequency_response(loop, omega, 8.0, rtol=1e-8)
+    slow = simulated_frequency_response(loop, omega, 8.0, backend="control",
+                                        rtol=1e-6, initial_state=fast.final_state)
+    assert fast.converged.all() and slow.converged.all()
+    assert_allclose(fast.magnitude, slow.magnitude, rtol=1e-4, atol=0)
+    assert np.all(np.abs(np.angle(fast.complex / slow.complex)) <= 1e-3)
+    assert np.all(fast.thd > 1e-3)
+    assert fast.final_state.shape == (1, 3)
+    assert_allclose(fast.final_state, slow.final_state, rtol=0,
+                    atol=1e-4 * np.max(np.abs(fast.final_state)))
+
+
+def test_lagged_time_responses_agree_between_backends():
+    model = CarFollowingModel(1, 2, 1, accel_limits=(-5, 5), velocity_limits=(-10, 10),
+                              actuator_lag=0.3)
+    omega, amplitude = HZ * 0.2, 15.0
+    t = np.linspace(0, 2 * 2 * np.pi / omega, 129)
+    fast = simulate_sinusoid(model, omega, amplitude, t)
+    slow = simulate_sinusoid(model, omega, amplitude, t, backend="control")
+    assert slow.state_labels == ["v_tilde", "p", "a"]
+    for name in ("p", "v_tilde", "a", "a_sat", "a_cmd"):
+        scale = np.max(np.abs(slow.outputs[name]))
+        assert_allclose(fast.outputs[name], slow.outputs[name], rtol=0,
+                        atol=2e-5 * scale, err_msg=name)
+    assert np.max(np.abs(fast.outputs["a_sat"])) == 5.0
+
+
+def test_delay_with_lag_matches_pade():
+    """Exact delay on the fast backend, Padé block of order 6 on control."""
+    model = CarFollowingModel(1, 2, 1, accel_limits=(-2, 2), actuator_lag=0.3,
+                              actuation_delay=0.2)
+    fast, slow = _fast_against_control(model, 0.15, 10.0, pade_order=6,
+                                       solver_options=PADE_SOLVER)
+    assert_allclose(fast.magnitude, slow.magnitude, rtol=1e-4, atol=0)
+    assert np.all(np.abs(np.angle(fast.complex / slow.complex)) <= 1e-3)
+    assert np.all(fast.thd > 1e-3)
+    assert_allclose(fast.final_delay_history[..., 0], fast.final_accel_history,
+                    rtol=0, atol=0)
+
+
+def test_two_delays_against_pade():
+    loop = two_delay_loop()
+    omega = HZ * 0.15
+    fast = simulated_frequency_response(loop, omega, 6.0, rtol=1e-8)
+    assert fast.converged.all() and np.all(fast.thd > 1e-3)
+    slow = simulated_frequency_response(
+        loop, omega, 6.0, backend="control", rtol=1e-6,
+        initial_state=fast.final_state, delay_history=fast.final_delay_history,
+        pade_order=6, solver_options=PADE_SOLVER)
+    assert slow.converged.all()
+    assert_allclose(fast.magnitude, slow.magnitude, rtol=1e-4, atol=0)
+    assert np.all(np.abs(np.angle(fast.complex / slow.complex)) <= 1e-3)
+
+
+def test_watched_signals():
+    """Every state but p is watched; the seed's v_tilde per unit of p is omega."""
+    from avsat.simulate_runs import Watch
+
+    seed = Watch(BOTH)
+    assert seed.states == [0] and seed.names == ("p", "x0", "cmd")
+    omega = HZ * np.array([0.1, 0.3])
+    ((name, ratio),) = seed.monitored(omega)
+    assert name == "x0"
+    assert_allclose(ratio, omega, rtol=1e-12, atol=0)
+    delayed = Watch(default_model(accel=True, actuation_delay=0.3))
+    assert delayed.names == ("p", "x0", "r0") and delayed.accel_key == "r0_harmonic"
+    loop = composed_loop()
+    watch = Watch(loop)
+    assert [loop.view.state_labels[i] for i in watch.states] == [
+        "lag_int_x[0]", "speed_int_x[0]"]
+    assert watch.command == "a_cmd"
+
+
+def test_candidate_starts_map_the_seed_record():
+    """The seed's 2-tuple candidate record lands on the states of its labels."""
+    from types import SimpleNamespace
+
+    from avsat.simulate import _candidate_start
+
+    model = CarFollowingModel(1, 2, 1, accel_limits=(-2, 2), actuator_lag=0.3,
+                              actuation_delay=0.2)
+    legacy = SimpleNamespace(initial_state=(0.5, -2.0), accel_phasor=1 + 1j)
+    state, history = _candidate_start(model.view, legacy)
+    assert_array_equal(state, [0.5, -2.0, 0.0])
+    assert_array_equal(history, [1 + 1j])
+    general = SimpleNamespace(initial_state=(0.5, -2.0, 0.7), delay_phasors=(2j,))
+    state, history = _candidate_start(model.view, general)
+    assert_array_equal(state, [0.5, -2.0, 0.7])
+    assert_array_equal(history, [2j])
+
+
+def test_sweep_on_a_lagged_loop_carries_its_three_states():
+    model = CarFollowingModel(1, 2, 1, accel_limits=(-5, 5), actuator_lag=0.3)
+    frequencies = HZ * np.array([0.2, 0.3])
+    up = frequency_sweep(model, frequencies, 1.0, steps_per_period=128)
+    assert up.converged.all()
+    assert_allclose(up.complex, model.linear_frequency_response(frequencies),
+                    rtol=1e-5, atol=0)
