@@ -108,7 +108,7 @@ def _fastest_rate(view):
     faster one. Kept with the view's plan.
     """
     plan = plan_for(view)
-    rate = getattr(plan, "fastest_rate", None)
+    rate = plan.fastest_rate
     if rate is None:
         rate = 0.0
         for mode in itertools.product((0, -1, 1), repeat=view.m):

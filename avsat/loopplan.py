@@ -226,6 +226,9 @@ class LoopPlan:
         for k, name in enumerate(("p_lead", "v_lead", "a_lead")):
             self._derived.setdefault(name, ("leader", k))
         self._degrees = _relative_degrees(view)
+        #: Largest eigenvalue magnitude over the loop's modes [1/s], set by
+        #: `avsat.fastsim.default_max_step` at first use.
+        self.fastest_rate = None
 
     # -- evaluation --------------------------------------------------------------
     def values(self, x, leader, u, e):

@@ -55,6 +55,10 @@ DEFAULT_MAX_BRANCHES = 64
 _IDF_OPTIONS = ("n_scan", "marginal_tolerance")
 #: Methods solved by the vectorised harmonic balance, and their describing rule.
 _BALANCE_RULES = {"idf": "df", "didf": "bias_aware"}
+#: Every vehicle's signals in the platoon's systems (the seed's model's
+#: outputs) and the leader's inputs.
+VEHICLE_OUTPUTS = ("p", "v", "a_cmd", "a", "v_tilde")
+VEHICLE_INPUTS = ("p_lead", "v_lead")
 
 
 @dataclass(frozen=True)
@@ -151,7 +155,7 @@ class Platoon:
     def output_labels(self):
         """``'p[1]', 'v[1]', 'a_cmd[1]', 'a[1]', 'v_tilde[1]', 'p[2]', ...``."""
         return [f"{signal}[{k}]" for k in range(1, self.n_vehicles + 1)
-                for signal in CarFollowingModel.outputs]
+                for signal in VEHICLE_OUTPUTS]
 
     def nonlinear_system(self, *, pade_order=4, name=None):
         """The saturated string as a `control.InterconnectedSystem`.
@@ -191,11 +195,11 @@ class Platoon:
             connections += [[f"{behind}.p_lead", f"{ahead}.p"],
                             [f"{behind}.v_lead", f"{ahead}.v"]]
         outlist = [f"{label}.{signal}" for label in names
-                   for signal in CarFollowingModel.outputs]
+                   for signal in VEHICLE_OUTPUTS]
         return ct.interconnect(
             systems, connections=connections or None,
             inplist=[[f"{names[0]}.p_lead"], [f"{names[0]}.v_lead"]],
-            inputs=list(CarFollowingModel.inputs), outlist=outlist,
+            inputs=list(VEHICLE_INPUTS), outlist=outlist,
             outputs=self.output_labels, name=name or self._name)
 
     def _vehicle_index(self, vehicle):

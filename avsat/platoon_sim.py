@@ -4,9 +4,10 @@ Vehicle 1 follows ``p_lead = R sin(omega t)``; vehicle k follows vehicle
 k-1's position ``p`` and saturated speed ``v``. The state of a case is every
 vehicle's ``(v_tilde, p)``, stacked (n_vehicles, n_cases), and the
 right-hand side at every Runge-Kutta stage walks the string in order,
-calling each vehicle's own `CarFollowingModel.evaluate` (the block table
-behind `CarFollowingModel.nonlinear_system`) with the outputs of the vehicle
-ahead at the same stage. No equation is written twice.
+evaluating each vehicle's own compiled view (`_vehicle_signals`, the plan of
+the single-vehicle backend, behind `CarFollowingModel.nonlinear_system` too)
+with the outputs of the vehicle ahead at the same stage. No equation is
+written twice.
 
 The pieces of the single-vehicle fast backend are reused, not copied: the
 step-count choice (`avsat.fastsim.steps_per_period`, here the largest over
@@ -41,9 +42,10 @@ from .fastsim import (
     rk4_step,
     steps_per_period,
 )
-from .model import CarFollowingModel
+from .loopplan import plan_for
 from .nonlinear import Saturation
 from .parallel import executor_workers, map_chunks
+from .platoon import VEHICLE_INPUTS, VEHICLE_OUTPUTS
 
 __all__ = ["PlatoonIntegrator", "platoon_steps_per_period", "simulate_platoon",
            "simulated_profile"]
@@ -54,6 +56,29 @@ DEFAULT_MAX_PERIODS = 400
 DEFAULT_RTOL = 1e-5
 #: Default output samples per leader period of `simulate_platoon`.
 DEFAULT_OUTPUT_POINTS = 128
+
+
+def _vehicle_signals(model, p_lead, v_lead, v_tilde, p, a_cmd_delayed=None):
+    """`CarFollowingModel.evaluate`'s signals, from the vehicle's compiled plan.
+
+    The arithmetic of the single-vehicle fast backend
+    (`avsat.loopplan.LoopPlan`, as `avsat.fastsim.BatchIntegrator` takes
+    it), so that a one-vehicle platoon is that backend bit for bit, and a
+    saturated signal is the clip of the very value named as its input.
+    """
+    view = model.view
+    states = {"v_tilde": v_tilde, "p": p}
+    x = np.stack(np.broadcast_arrays(*(np.asarray(states[label], dtype=float)
+                                       for label in view.state_labels)))
+    stage = plan_for(view).evaluate(
+        x, (p_lead, v_lead, None), [] if a_cmd_delayed is None else [a_cmd_delayed])
+    out = {"p_lead": p_lead, "v_lead": v_lead, "v_tilde": v_tilde, "p": p}
+    for name in model.signals:
+        if name not in out:
+            out[name] = stage[name]
+    for i, label in enumerate(view.state_labels):
+        out["d_" + label] = stage.dx[i]
+    return out
 
 
 class _Signals:
@@ -227,8 +252,7 @@ class PlatoonIntegrator:
         """Every vehicle's signals, in string order (a `_Signals`)."""
         outs = []
         for k, model in enumerate(self.models):
-            out = model.evaluate(p_lead, v_lead, v_tilde[k], p[k],
-                                 a_cmd_delayed=delayed[k])
+            out = _vehicle_signals(model, p_lead, v_lead, v_tilde[k], p[k], delayed[k])
             outs.append(out)
             p_lead, v_lead = out["p"], out["v"]
         return _Signals(outs)
@@ -690,9 +714,9 @@ def simulate_platoon(platoon, omega, amplitude, timepts=None, *, periods=10,
         delayed = None
         if model.actuation_delay > 0:
             delayed = run.delayed_command(k, t[None, :], record["a_cmd"][k][None, :])[0]
-        signals = model.evaluate(ahead_p, ahead_v, v_now[k], p_now[k],
-                                 a_cmd_delayed=delayed)
-        outputs += [signals[name] for name in CarFollowingModel.outputs]
+        signals = _vehicle_signals(model, ahead_p, ahead_v, v_now[k], p_now[k],
+                                  delayed)
+        outputs += [signals[name] for name in VEHICLE_OUTPUTS]
         ahead_p, ahead_v = signals["p"], signals["v"]
     states = np.stack([x for k in range(len(models)) for x in (v_now[k], p_now[k])])
     return ct.TimeResponseData(
@@ -700,5 +724,5 @@ def simulate_platoon(platoon, omega, amplitude, timepts=None, *, periods=10,
         output_labels=platoon.output_labels,
         state_labels=[f"{name}_{state}" for name in platoon.vehicle_names
                       for state in ("v_tilde", "p")],
-        input_labels=list(CarFollowingModel.inputs), sysname=platoon.name,
+        input_labels=list(VEHICLE_INPUTS), sysname=platoon.name,
         title=f"Sinusoidal-leader response of {platoon.name} (fast platoon backend)")
