@@ -266,7 +266,8 @@ class BatchIntegrator:
         The seed's states by name (states of those labels), instead of
         `initial_state`.
     accel_history : array_like of complex, optional
-        The seed's name for `delay_history` of a loop with one delay.
+        The seed's name for `delay_history` of a loop with one delay
+        (ignored without a delay).
     switch_bends : bool, optional
         Track the bends that a saturation switch puts into a delay input
         through one integration (see the module notes); False by default.
@@ -325,10 +326,11 @@ class BatchIntegrator:
         if accel_history is not None:
             if delay_history is not None:
                 raise ValueError("give delay_history or accel_history, not both")
-            if view.q != 1:
+            if view.q > 1:
                 raise ValueError(f"accel_history is for a loop with one delay; this "
                                  f"one has {view.q} (use delay_history)")
-            delay_history = np.asarray(accel_history, dtype=complex)[None, ...]
+            # Without a delay there is no history to set (as for the seed).
+            delay_history = np.asarray(accel_history, dtype=complex)[None, ...][:view.q]
         history = _per_case(delay_history, size, 0.0, complex, rows=view.q)
         self.lines = [DelayLine(seconds, self.step, self.n_steps, history[j],
                                 (self._sin, self._cos), name)

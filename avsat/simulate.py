@@ -831,7 +831,8 @@ def frequency_sweep(model, omega, amplitude, direction="up", *, backend="fast",
         stepped together.
     direction : {'up', 'down'}
     initial_state : None, 'rest' or array_like
-        State at the first frequency visited (default rest).
+        States at the first frequency visited (``model.view.state_labels``
+        along the last axis; default rest).
     rtol, max_periods, max_order, backend, steps_per_period, max_step, \
 solver_options, pade_order, progress
         As for `simulated_frequency_response`.
