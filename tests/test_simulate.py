@@ -701,7 +701,7 @@ def test_candidate_starts_map_the_seed_record():
     """The seed's 2-tuple candidate record lands on the states of its labels."""
     from types import SimpleNamespace
 
-    from avsat.simulate import _candidate_start
+    from avsat.simulate_states import _candidate_start
 
     model = CarFollowingModel(1, 2, 1, accel_limits=(-2, 2), actuator_lag=0.3,
                               actuation_delay=0.2)
