@@ -108,7 +108,7 @@ def control_section(model, omega, amplitude, fast, fast_time, every):
           f"{CONTROL_SOLVER}, steady-state test as the fast backend")
     elapsed = 0.0
     worst_magnitude = worst_phase = 0.0
-    compared = agree = 0
+    compared = agree = slow_periods = 0
     fast_times = [fast_time]
     for count, (i, j) in enumerate(chosen):
         if count == len(chosen) // 2:
@@ -118,6 +118,7 @@ def control_section(model, omega, amplitude, fast, fast_time, every):
                                             backend="control",
                                             solver_options=CONTROL_SOLVER)
         elapsed += time.perf_counter() - start
+        slow_periods += int(slow.periods[0])
         agree += slow.kind[0] == fast.kind[i, j]
         if slow.converged[0] and fast.converged[i, j]:
             compared += 1
@@ -129,6 +130,14 @@ def control_section(model, omega, amplitude, fast, fast_time, every):
     word = "measured" if every == 1 else "extrapolated"
     print(f"control loop: {elapsed:8.1f} s for {len(chosen)} points "
           f"({elapsed / len(chosen):.2f} s/point); grid {word}: {total:8.1f} s")
+    if every > 1:
+        # The subset's points need other numbers of periods than the grid's
+        # average; python-control's cost goes with the periods it simulates.
+        by_periods = elapsed / slow_periods * int(fast.periods.sum())
+        print(f"  by periods simulated: {slow_periods} periods in the subset "
+              f"({slow_periods / len(chosen):.1f} per point, the fast grid "
+              f"{fast.periods.mean():.1f}): grid extrapolated {by_periods:8.1f} s, "
+              f"ratio {by_periods / float(np.median(fast_times)):.1f} x")
     median = float(np.median(fast_times))
     print("fast backend (serial, whole grid, measured before, halfway through and "
           "after the loop): " + ", ".join(f"{t:.2f}" for t in fast_times)
