@@ -55,6 +55,10 @@ DEFAULT_MAX_BRANCHES = 64
 _IDF_OPTIONS = ("n_scan", "marginal_tolerance")
 #: Methods solved by the vectorised harmonic balance, and their describing rule.
 _BALANCE_RULES = {"idf": "df", "didf": "bias_aware"}
+#: Every vehicle's signals in the platoon's systems (the seed's model's
+#: outputs) and the leader's inputs.
+VEHICLE_OUTPUTS = ("p", "v", "a_cmd", "a", "v_tilde")
+VEHICLE_INPUTS = ("p_lead", "v_lead")
 
 
 @dataclass(frozen=True)
