@@ -130,7 +130,7 @@ def _draw_row(axes, freq, amplitude, maps, marks, norm, label):
                                 markersize=6, markeredgewidth=1.5,
                                 label="two stable orbits coexist"),
         "missing": dict(marker="x", color="black", markersize=4,
-                        label="no stable periodic orbit (grey)"),
+                        label="no stable harmonic orbit (grey): period doubling"),
     }
     marks = dict(marks, idf_multivalued=np.asarray(maps["idf"].multivalued, bool))
     for ax, keys in ((axes[1], ("idf_multivalued",)),
@@ -145,6 +145,44 @@ def _draw_row(axes, freq, amplitude, maps, marks, norm, label):
 
 def _count(mask):
     return int(np.count_nonzero(mask))
+
+
+#: Points without a stable harmonic orbit simulated per row (quick, full).
+SIMULATED_MISSING = (3, 12)
+
+
+def _missing_points(ctx, model, maps, missing):
+    """What the points without a stable harmonic orbit do.
+
+    For each: whether an orbit there loses stability through a real
+    multiplier below -1 (period doubling, invisible to the DF's
+    forcing-frequency test), and, on a sample, the kind of steady state a
+    simulation from rest reaches.
+    """
+    from .simulate import simulated_frequency_response
+
+    exact = maps["exact"]
+    rows, cols = np.nonzero(missing)
+    doubling = 0
+    for i, j in zip(rows, cols, strict=True):
+        orbits = exact.candidates[i][j] or ()
+        doubling += any(any(mu.real < -1 and abs(mu.imag) < 1e-9
+                            for mu in orbit.floquet_multipliers) for orbit in orbits)
+    out = {"points": int(rows.size), "with_period_doubling_orbit": int(doubling)}
+    count = SIMULATED_MISSING[0 if ctx.quick else 1]
+    if rows.size and count:
+        pick = np.linspace(0, rows.size - 1, min(count, rows.size)).astype(int)
+        kinds = {}
+        for k in pick:
+            sim = simulated_frequency_response(
+                model, exact.omega[cols[k]:cols[k] + 1], exact.amplitude[rows[k]],
+                max_periods=80 if ctx.quick else 400)
+            kind = str(sim.kind.ravel()[0])
+            order = int(sim.subharmonic_order.ravel()[0])
+            label = f"subharmonic of order {order}" if kind == "subharmonic" else kind
+            kinds[label] = kinds.get(label, 0) + 1
+        out["simulated_from_rest"] = kinds
+    return out
 
 
 @_figure("actuator_lag_and_jerk", "Beyond the seed: what actuator lag and jerk "
@@ -180,7 +218,8 @@ def _actuator_lag_and_jerk(ctx):
             "amplifying_points": _count(marks["amplifying"]),
             "exact_above_one_where_linear_below": _count(marks["misjudged"]),
             "coexisting_points": _count(marks["coexisting"]),
-            "points_without_stable_orbit": _count(marks["missing"]),
+            "points_without_stable_orbit": _missing_points(ctx, model, maps,
+                                                           marks["missing"]),
             "marginal_points": _count(marks["marginal"]),
             "errors_against_exact_orbits": _errors(maps)}
     handles, names = [], []
@@ -197,7 +236,8 @@ def _actuator_lag_and_jerk(ctx):
         "stable (|T| < 1). Past the onset of the limits the exact orbit reached "
         "from rest has |F| > |T|, and with a lag |F| > 1 (white line: |F| = 1);\n"
         "the lag widens the band of coexisting orbits, which the IDF sees only in "
-        "part, and a jerk limit leaves no stable periodic orbit beyond its onset",
+        "part, and a jerk limit makes the harmonic orbit period-double just past "
+        "its onset",
         fontsize="large")
     entry["other_loops"] = {}
     for label, options in GENERAL_LOOPS:
