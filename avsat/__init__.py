@@ -51,8 +51,8 @@ __version__ = "0.1.0"
 from . import plots as plots  # submodules users reach as avsat.plots, ...
 from . import scenarios as scenarios
 from .balance import OscillationCandidate, oscillation_candidates
-from .linear_stability import LinearStability, linear_stability
 from .loop import DelayBlock, SaturatedLoop, SaturationBlock
+from .lti_stability import LinearStability, linear_stability
 from .model import Block, CarFollowingModel
 from .nonlinear import BiasAwareDF, DualInputDF, Saturation
 from .orbits import (

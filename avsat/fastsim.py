@@ -90,7 +90,7 @@ __all__ += ["DELAY_STEPS", "KINK_SLOTS"]
 
 
 def phase_table(n_steps):
-    """``sin`` and ``cos`` of ``pi j / n_steps`` for ``j = 0 .. 2 n_steps - 1``.
+    """Sines and cosines of pi j / n_steps, for j from 0 to 2 n_steps - 1.
 
     The leader's phase at half steps. Depends on `n_steps` only.
     """

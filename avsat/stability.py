@@ -60,7 +60,7 @@ from scipy.optimize import elementwise
 
 from .didf import PLAIN, describing_rule
 from .limitcycles import LimitCycle, limit_cycles
-from .linear_stability import delay_margin, linear_stability
+from .lti_stability import delay_margin, linear_stability
 
 __all__ = [
     "MARGINAL_TOLERANCE",

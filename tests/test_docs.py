@@ -8,6 +8,7 @@ import importlib.util
 import os
 import pkgutil
 import re
+import types
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -34,6 +35,14 @@ def test_api_reference_lists_every_submodule():
     assert listed == modules | {"avsat"}
 
 
+def test_no_package_name_hides_a_submodule():
+    # ``avsat.x`` must be the submodule x, for autosummary and for users alike
+    hidden = [m.name for m in pkgutil.iter_modules(avsat.__path__)
+              if hasattr(avsat, m.name)
+              and not isinstance(getattr(avsat, m.name), types.ModuleType)]
+    assert hidden == []
+
+
 def test_notebook_pages_list_every_notebook():
     toctree = (ROOT / "docs" / "notebooks.md").read_text()
     for path in (ROOT / "notebooks").glob("*.ipynb"):
@@ -54,16 +63,12 @@ def _project_texts():
 
 # Modules whose owners reword their own references (issue 14): this set may
 # only shrink, to empty.
-_OWNED_ELSEWHERE = {"avsat/balance.py", "avsat/stability.py", "avsat/response.py",
-                    "avsat/orbits.py"}
-
-
 def test_no_file_refers_to_the_outside_notes():
     needles = ("shared" + "/", "NOTES" + ".md")  # split: not to find this file
     offenders = {str(p.relative_to(ROOT)) for p in _project_texts()
                  if any(n in p.read_text(encoding="utf-8", errors="replace")
                         for n in needles)}
-    assert offenders <= _OWNED_ELSEWHERE, sorted(offenders - _OWNED_ELSEWHERE)
+    assert offenders == set(), sorted(offenders)
 
 
 @pytest.fixture

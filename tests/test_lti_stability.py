@@ -1,4 +1,4 @@
-"""Tests of avsat.linear_stability: exact stability with delays, delay margins."""
+"""Tests of avsat.lti_stability: exact stability with delays, delay margins."""
 
 import math
 
