@@ -543,6 +543,12 @@ def build_parser():
     plat.add_argument("--plot", metavar="FILE", help="also save the profile plot")
     plat.add_argument("--quiet", action="store_true", help="no progress on stderr")
     plat.set_defaults(handler=_platoon_command)
+
+    sub.add_parser(
+        "notebooks", add_help=False,
+        help="execute the notebooks and store their outputs, or check them",
+        description="avsat notebooks --execute|--check [--quick] [PATH ...]: "
+                    "python -m avsat.notebooks under the avsat command")
     return parser
 
 
@@ -576,6 +582,13 @@ def main(argv=None, out=None):
         0 on success. Input that cannot be used exits with status 2 and one
         line on stderr (`SystemExit`, as argparse does).
     """
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["notebooks"]:
+        # its options are python -m avsat.notebooks's own (argparse cannot
+        # hand a subcommand's leading options on as a remainder)
+        from .notebooks import main as notebooks_main
+
+        return notebooks_main(argv[1:])
     parser = build_parser()
     args = parser.parse_args(argv)
     subparser = parser._subparsers._group_actions[0].choices[args.command]

@@ -416,3 +416,15 @@ def test_platoon_simulation_shows_progress(capsys):
     assert status == 0
     err = capsys.readouterr().err
     assert "avsat platoon: simulation" in err and "1/1" in err
+
+
+def test_notebooks_subcommand_is_python_m_avsat_notebooks(tmp_path, capsys):
+    from avsat import notebooks
+
+    assert main(["notebooks", "--check"]) == notebooks.main(["--check"])
+    stale = tmp_path / "x.ipynb"
+    shutil.copy(notebooks.default_notebooks()[0], stale)
+    text = stale.read_text().replace("import", "import  ", 1)
+    stale.write_text(text)
+    assert main(["notebooks", "--check", str(stale)]) == 1
+    assert str(stale) in capsys.readouterr().out
