@@ -86,7 +86,6 @@ from .cli_support import (
     _amplitude,
     _bounded,
     _count,
-    _CountingExecutor,
     _flag_changes,
     _flag_names,
     _frequencies,
@@ -100,7 +99,7 @@ from .cli_support import (
     _Parser,
     _plot_path,
     _pool,
-    _ProgressBar,
+    _progress_bar,
     _Refusal,
     _run,
     _save,
@@ -108,6 +107,7 @@ from .cli_support import (
     _with_progress,
     load_model,
 )
+from .progress import CountingExecutor
 
 __all__ = ["FREQUENCY_RANGE_HZ", "MAX_AMPLITUDE", "MAX_FREQUENCIES", "MAX_JOBS",
            "MAX_LOOP_VALUE", "MAX_PERIODS", "MAX_RATIO", "MAX_TABLE_POINTS",
@@ -233,7 +233,7 @@ def _response_command(args, out):
     pool = _pool(args.jobs)
     results = {}
     steps = _response_methods(args) + [f"sweep {d}" for d in args.sweep or ()]
-    bar = _ProgressBar(quiet or len(steps) < 2, len(steps), "avsat response")
+    bar = _progress_bar(quiet or len(steps) < 2, len(steps), "avsat response")
     try:
         for step in steps:
             bar.set_description(f"avsat response: {step}")
@@ -296,9 +296,9 @@ def _run_orbits(function, model, omega, amplitude, pool, quiet):
     if "progress" in options or quiet:
         return _run("orbit", function, model, omega, amplitude, model=model,
                     executor=pool, **options)
-    bar = _ProgressBar(quiet, omega.size, "avsat response: orbit", unit="freq")
+    bar = _progress_bar(quiet, omega.size, "avsat response: orbit", unit="freq")
     try:
-        executor = _CountingExecutor(pool, bar)
+        executor = CountingExecutor(pool, bar)
         return _run("orbit", function, model, omega, amplitude, model=model,
                     executor=executor, chunk_size=1 if pool is None else None)
     finally:
@@ -362,7 +362,7 @@ def _platoon_command(args, out):
     methods = sorted(dict.fromkeys(args.methods), key=lambda m: m == "simulation")
     # One bar over the methods that redraws every second (the cascade of a
     # long string and a serial simulation report nothing until they end).
-    bar = _ProgressBar(quiet, len(methods), "avsat platoon", unit="method",
+    bar = _progress_bar(quiet, len(methods), "avsat platoon", unit="method",
                        ticking=True)
     try:
         for method in methods:
@@ -406,10 +406,10 @@ def _platoon_simulation(platoon, omega, amplitude, options, pool):
     """The platoon's simulation on a pool, its chunks (one per worker)
     advancing a bar as they finish (serially the string is one batch over
     all frequencies: cutting it would cost more steps' overhead)."""
-    bar = _ProgressBar(False, omega.size, "avsat platoon: simulation", unit="freq")
+    bar = _progress_bar(False, omega.size, "avsat platoon: simulation", unit="freq")
     try:
         return _run("simulation", platoon.amplitude_profile, omega, amplitude,
-                    method="simulation", executor=_CountingExecutor(pool, bar),
+                    method="simulation", executor=CountingExecutor(pool, bar),
                     model=platoon.models[0], **options)
     finally:
         bar.close()

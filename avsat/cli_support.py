@@ -13,12 +13,12 @@ import os
 import re
 import sys
 from collections import Counter
-from concurrent.futures import Future
 from pathlib import Path
 
 import numpy as np
 
 from . import scenarios
+from .progress import ProgressBar
 
 __all__ = ["FREQUENCY_RANGE_HZ", "MAX_AMPLITUDE", "MAX_FREQUENCIES", "MAX_JOBS",
            "MAX_LOOP_VALUE", "MAX_PERIODS", "MAX_RATIO", "MAX_TABLE_POINTS",
@@ -449,72 +449,9 @@ def _run(label, function, *args, model=None, **kwargs):
         raise _Refusal(f"{label}: {message}") from None
 
 
-class _ProgressBar:
-    """A tqdm bar on stderr, or nothing with --quiet.
-
-    With ``ticking=True`` a thread redraws it every second, so that a step
-    that reports nothing until it ends (a serial platoon simulation, one
-    batch of every frequency) still shows its elapsed time.
-    """
-
-    def __init__(self, quiet, total, desc, unit="step", *, ticking=False):
-        self._bar = self._stop = None
-        if quiet:
-            return
-        from tqdm import tqdm
-
-        self._bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr,
-                         leave=True, dynamic_ncols=True)
-        if ticking:
-            import threading
-
-            self._stop = threading.Event()
-            threading.Thread(target=self._tick, daemon=True).start()
-
-    def _tick(self):
-        while not self._stop.wait(1.0):
-            self._bar.refresh()
-
-    def update(self, count=1):
-        if self._bar is not None:
-            self._bar.update(count)
-
-    def set_description(self, text):
-        if self._bar is not None:
-            self._bar.set_description(text)
-
-    def close(self):
-        if self._stop is not None:
-            self._stop.set()
-        if self._bar is not None:
-            self._bar.close()
-
-
-class _CountingExecutor:
-    """An executor (a pool, or inline) whose finished chunks advance a bar.
-
-    The library's grid functions fan out through ``executor.submit``;
-    without a pool each chunk runs at once, in this process, so the result
-    is the serial one (`avsat.parallel.map_chunks` gives identical results
-    with any executor).
-    """
-
-    def __init__(self, pool, bar, workers=1):
-        self._pool, self._bar = pool, bar
-        self._max_workers = getattr(pool, "_max_workers", None) or workers
-
-    def submit(self, function, *args, **kwargs):
-        if self._pool is not None:
-            future = self._pool.submit(function, *args, **kwargs)
-        else:
-            future = Future()
-            try:
-                future.set_result(function(*args, **kwargs))
-            except BaseException as error:
-                future.set_exception(error)
-        size = len(args[0]) if args and hasattr(args[0], "__len__") else 1
-        future.add_done_callback(lambda _future: self._bar.update(size))
-        return future
+def _progress_bar(quiet, total, desc, unit="step", *, ticking=False):
+    """`avsat.progress.ProgressBar` on stderr, or nothing with --quiet."""
+    return ProgressBar(total, desc, unit, enabled=not quiet, ticking=ticking)
 
 
 def _pool(jobs):

@@ -164,6 +164,7 @@ from .orbit_search import (
     monodromy,
 )
 from .parallel import map_chunks
+from .progress import CountingExecutor, ProgressBar
 from .response import NonlinearFrequencyResponse
 
 __all__ = [
@@ -606,7 +607,8 @@ def _orbit_chunk(omegas, amplitudes, model, options):
 
 
 def periodic_orbit_response(model, omega, amplitude, *, primary="rest",
-                            executor=None, chunk_size=None, **options):
+                            executor=None, chunk_size=None, progress=False,
+                            **options):
     """Exact-orbit frequency response on a grid, as a `NonlinearFrequencyResponse`.
 
     Runs `periodic_orbits` at every point of ``amplitude x omega``.
@@ -626,7 +628,11 @@ def periodic_orbit_response(model, omega, amplitude, *, primary="rest",
         Fan the points out with `avsat.parallel.map_chunks`; results are
         identical to the serial run.
     chunk_size : int, optional
-        Points per chunk.
+        Points per chunk (default: one chunk per worker, or with `progress`
+        and no executor, one chunk per frequency).
+    progress : bool, optional
+        A tqdm bar of the points done, on stderr (`avsat.progress`); off by
+        default.
     **options
         Passed to `periodic_orbits` (``seeds``, ``periods``, ``tol``, ...).
 
@@ -686,9 +692,15 @@ def periodic_orbit_response(model, omega, amplitude, *, primary="rest",
     amplitudes = np.atleast_1d(r)
     # Omega-major order, so that consecutive points share a loop's tables.
     grid_w, grid_r = np.meshgrid(w, amplitudes, indexing="ij")
-    results = map_chunks(_orbit_chunk, [grid_w.ravel(), grid_r.ravel()],
-                         executor=executor, chunk_size=chunk_size,
-                         args=(model, options))
+    with ProgressBar(grid_w.size, "avsat: exact orbits", "point",
+                     enabled=progress) as bar:
+        if progress:
+            if executor is None and chunk_size is None:
+                chunk_size = amplitudes.size
+            executor = CountingExecutor(executor, bar)
+        results = map_chunks(_orbit_chunk, [grid_w.ravel(), grid_r.ravel()],
+                             executor=executor, chunk_size=chunk_size,
+                             args=(model, options))
     shape = (amplitudes.size, w.size)
     orbits = np.empty(shape, dtype=object)
     for index, value in enumerate(results):

@@ -42,8 +42,6 @@ subharmonic, unsettled and diverging responses are told apart, and
 """
 
 import math
-import sys
-import time
 
 import control as ct
 import numpy as np
@@ -51,6 +49,7 @@ import numpy as np
 from . import simulate_runs as runs
 from . import steady_state as ss
 from .parallel import executor_workers, map_chunks
+from .progress import CountingExecutor, ProgressBar
 from .response import NonlinearFrequencyResponse
 from .simulate_runs import (
     CONTROL_MAX_STEP_PER_PERIOD,
@@ -407,54 +406,23 @@ def _unpack(points, n_states, n_delays):
             for key, column in zip(keys, columns, strict=True)}
 
 
-class _Progress:
-    """Count of cases done, printed to stderr (at most every half second)."""
-
-    def __init__(self, total, label="simulated"):
-        self.total, self.done, self.label = int(total), 0, label
-        self._last = -math.inf
-
-    def __call__(self, count):
-        self.done += int(count)
-        now = time.monotonic()
-        if self.done >= self.total or now - self._last >= 0.5:
-            self._last = now
-            print(f"avsat: {self.label} {self.done}/{self.total} cases",
-                  file=sys.stderr, flush=True)
-
-
-class _CountingExecutor:
-    """Wraps an executor so that each finished chunk reports its size."""
-
-    def __init__(self, executor, progress, cases_per_point=1):
-        self._executor, self._progress = executor, progress
-        self._cases_per_point = int(cases_per_point)
-        self._max_workers = executor_workers(executor)
-
-    def submit(self, function, *args, **kwargs):
-        future = self._executor.submit(function, *args, **kwargs)
-        size = len(args[0]) * self._cases_per_point
-        future.add_done_callback(lambda _future, size=size: self._progress(size))
-        return future
-
-
 def _run_cases(model, omega, amplitude, state, history, settings, *, executor,
                chunk_size, progress):
     """Steady states of flat arrays of cases (fanned out when asked)."""
     n = omega.size
-    reporter = _Progress(n) if progress else None
     arrays = [omega, amplitude, state, history]
-    if executor is None:
-        points = map_chunks(_steady_state_chunk, arrays, chunk_size=chunk_size,
-                            args=(model, settings, reporter))
-    else:
-        if chunk_size is None and settings["backend"] == "fast":
-            # One batch per worker: a batch costs about the same per step
-            # whatever its size, until it is large.
-            chunk_size = max(1, -(-n // executor_workers(executor)))
-        pool = _CountingExecutor(executor, reporter) if reporter else executor
-        points = map_chunks(_steady_state_chunk, arrays, executor=pool,
-                            chunk_size=chunk_size, args=(model, settings))
+    with ProgressBar(n, "avsat: simulated", enabled=progress) as bar:
+        if executor is None:
+            points = map_chunks(_steady_state_chunk, arrays, chunk_size=chunk_size,
+                                args=(model, settings, bar if progress else None))
+        else:
+            if chunk_size is None and settings["backend"] == "fast":
+                # One batch per worker: a batch costs about the same per step
+                # whatever its size, until it is large.
+                chunk_size = max(1, -(-n // executor_workers(executor)))
+            pool = CountingExecutor(executor, bar) if progress else executor
+            points = map_chunks(_steady_state_chunk, arrays, executor=pool,
+                                chunk_size=chunk_size, args=(model, settings))
     return _unpack(points, model.view.n_states, model.view.q)
 
 
@@ -549,7 +517,8 @@ def simulated_frequency_response(
         size, until it is large), about four per worker for the control
         backend.
     progress : bool, optional
-        Print the count of cases done to stderr.
+        A tqdm bar of the cases done, on stderr (`avsat.progress`); off by
+        default.
 
     Returns
     -------
@@ -753,18 +722,21 @@ solver_options, pade_order, progress
                          pade_order=pade_order)
     amplitudes = np.atleast_1d(r)
     state0, history = _initial_arrays(model, initial_state, None, (amplitudes.size,))
-    reporter = _Progress(w.size * amplitudes.size, "swept") if progress else None
     arrays = [amplitudes, state0, history]
-    if executor is None:
-        rows = map_chunks(_sweep_chunk, arrays, chunk_size=chunk_size,
-                          args=(model, w, direction, settings, reporter))
-    else:
-        if chunk_size is None:
-            chunk_size = max(1, -(-amplitudes.size // executor_workers(executor)))
-        pool = (_CountingExecutor(executor, reporter, cases_per_point=w.size)
-                if reporter else executor)
-        rows = map_chunks(_sweep_chunk, arrays, executor=pool, chunk_size=chunk_size,
-                          args=(model, w, direction, settings))
+    with ProgressBar(w.size * amplitudes.size, "avsat: swept",
+                     enabled=progress) as bar:
+        if executor is None:
+            rows = map_chunks(_sweep_chunk, arrays, chunk_size=chunk_size,
+                              args=(model, w, direction, settings,
+                                    bar if progress else None))
+        else:
+            if chunk_size is None:
+                chunk_size = max(1, -(-amplitudes.size // executor_workers(executor)))
+            pool = (CountingExecutor(executor, bar, cases_per_point=w.size)
+                    if progress else executor)
+            rows = map_chunks(_sweep_chunk, arrays, executor=pool,
+                              chunk_size=chunk_size,
+                              args=(model, w, direction, settings))
     stack = {key: np.stack([row[key] for row in rows]) for key in rows[0]}
     status = stack["status"]
     converged = status == ss.PERIODIC
