@@ -83,14 +83,26 @@ def _classify(maps):
 
 
 def _errors(maps):
-    """IDF (and bias-aware DF) errors against the exact orbits, non-marginal points."""
+    """Linear, IDF and bias-aware DF errors against the exact orbits.
+
+    Like for like: each method's primary value (the stable candidate of
+    least amplitude) against the Floquet-stable orbit of least ``|F|``
+    (`avsat.primary_orbit` with ``'smallest'``), at points where that orbit
+    is not marginal.
+    """
+    from .orbits import primary_orbit
     from .response import NonlinearFrequencyResponse
 
     exact = maps["exact"]
-    keep = np.isfinite(exact.complex) & ~np.asarray(exact.marginal, dtype=bool)
-    reference = NonlinearFrequencyResponse(
-        exact.omega, exact.amplitude, np.where(keep, exact.complex, np.nan),
-        method="orbit", converged=keep)
+    smallest = np.full(exact.shape, np.nan, dtype=complex)
+    for i, row in enumerate(exact.candidates):
+        for j, orbits in enumerate(row):
+            orbit = primary_orbit(orbits or [], "smallest")
+            if orbit is not None and not orbit.marginal:
+                smallest[i, j] = orbit.response
+    keep = np.isfinite(smallest)
+    reference = NonlinearFrequencyResponse(exact.omega, exact.amplitude, smallest,
+                                           method="orbit", converged=keep)
     methods = {name: maps[name] for name in ("linear", "idf", "didf") if name in maps}
     out = errors_against(reference, methods)
     if "didf_undefined" in maps:
@@ -145,6 +157,14 @@ def _draw_row(axes, freq, amplitude, maps, marks, norm, label):
 
 def _count(mask):
     return int(np.count_nonzero(mask))
+
+
+def _coexistence_seen_by_idf(maps, marks):
+    """Where the IDF has two stable candidates, against the exact coexistence."""
+    idf = np.asarray(maps["idf"].multivalued, dtype=bool)
+    exact = marks["coexisting"]
+    return {"idf_coexisting_points": _count(idf),
+            "coexisting_points_seen_by_idf": _count(idf & exact)}
 
 
 #: Points without a stable harmonic orbit simulated per row (quick, full).
@@ -203,7 +223,10 @@ def _actuator_lag_and_jerk(ctx):
         "frequency_hz": [float(freq[0]), float(freq[-1]), len(freq)],
         "R_m": [float(amplitude[0]), float(amplitude[-1]), len(amplitude)],
         "exact": "the orbit reached from rest (periodic_orbit_response, "
-                 "primary='rest')"}, "rows": {}}
+                 "primary='rest')",
+        "errors": "each method's stable candidate of least amplitude against the "
+                  "Floquet-stable exact orbit of least |F|, at points where that "
+                  "orbit is not marginal"}, "rows": {}}
     for row_axes, (label, model) in zip(axes, rows, strict=True):
         ctx.log(f"  {label}")
         maps = _maps(ctx, model, omega, amplitude)
@@ -218,6 +241,7 @@ def _actuator_lag_and_jerk(ctx):
             "amplifying_points": _count(marks["amplifying"]),
             "exact_above_one_where_linear_below": _count(marks["misjudged"]),
             "coexisting_points": _count(marks["coexisting"]),
+            **_coexistence_seen_by_idf(maps, marks),
             "points_without_stable_orbit": _missing_points(ctx, model, maps,
                                                            marks["missing"]),
             "marginal_points": _count(marks["marginal"]),
@@ -235,8 +259,8 @@ def _actuator_lag_and_jerk(ctx):
         "kd = 0.8, kv = 1.0, time gap 1.2 s, a in [-3, 2] m/s^2, linearly string "
         "stable (|T| < 1). Past the onset of the limits the exact orbit reached "
         "from rest has |F| > |T|, and with a lag |F| > 1 (white line: |F| = 1);\n"
-        "the lag widens the band of coexisting orbits, which the IDF sees only in "
-        "part, and a jerk limit makes the harmonic orbit period-double just past "
+        "the lag widens the band of coexisting orbits (the IDF predicts them, and "
+        "more), and a jerk limit makes the harmonic orbit period-double just past "
         "its onset",
         fontsize="large")
     entry["other_loops"] = {}
@@ -249,6 +273,9 @@ def _actuator_lag_and_jerk(ctx):
             "model": repr(model),
             "amplifying_points": _count(marks["amplifying"]),
             "coexisting_points": _count(marks["coexisting"]),
-            "points_without_stable_orbit": _count(marks["missing"]),
+            **_coexistence_seen_by_idf(maps, marks),
+            "points_without_stable_orbit": _missing_points(ctx, model, maps,
+                                                           marks["missing"]),
+            "marginal_points": _count(marks["marginal"]),
             "errors_against_exact_orbits": _errors(maps)}
     return fig, entry
