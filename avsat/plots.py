@@ -123,7 +123,7 @@ def saturation_onset(model, omega):
     view = model.view
     if view.m == 0:
         return np.full(w.shape, np.inf)
-    y, _ = _linear_phasors(model, w.ravel())
+    _, y, _ = _linear_phasors(model, w.ravel())
     edges = np.array([sat.linear_amplitude for sat in view.saturation_objects])
     with np.errstate(divide="ignore"):
         onset = (edges[None, :] / np.abs(y)).min(axis=1)

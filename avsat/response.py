@@ -374,7 +374,8 @@ def _linear_phasors(model, omega):
     """Per unit R in the linear loop: T, the saturation inputs Y, role signals.
 
     Computed at the distinct frequencies only (a grid repeats each one per
-    amplitude).
+    amplitude). T is the output ``p``'s phasor, delays closed exactly, as
+    `SaturatedLoop.linear_frequency_response` gives it.
     """
     view = model.view
     roles = role_table(model, view)
@@ -392,7 +393,7 @@ def _linear_phasors(model, omega):
         signal = roles[name][0]
         role[name] = (z[inverse, signals.index(signal)] if signal is not None
                       else np.full(omega.size, np.nan))
-    return y[inverse], role
+    return z[inverse, 0], y[inverse], role
 
 
 def _explicit_points(omega, amplitude, model, method):
@@ -403,8 +404,7 @@ def _explicit_points(omega, amplitude, model, method):
     loop; saturated when any bounded saturation's input exceeds its linear
     range there.
     """
-    t = model.linear_frequency_response(omega)
-    y, role = _linear_phasors(model, omega)
+    t, y, role = _linear_phasors(model, omega)
     view = model.view
     reach = amplitude[:, None] * np.abs(y)
     if method == "df_approx" and view.m == 1:
