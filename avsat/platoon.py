@@ -1,14 +1,21 @@
 """Platoons: strings of (heterogeneous) automated vehicles.
 
-Vehicle 1 follows the leader ``p_lead = R sin(omega t)``; vehicle k follows
-vehicle k-1, whose saturated oscillatory position and speed are its
-``p_lead`` and ``v_lead``. Every vehicle is a `CarFollowingModel` with its
-own gains, limits and actuation delay.
+Vehicle 1 follows the leader ``p_lead = R sin(omega t)`` (``v_lead``,
+``a_lead`` its derivatives); vehicle k follows vehicle k-1: vehicle k's
+``(p_lead, v_lead, a_lead)`` are vehicle k-1's ``(p, v, a)``, its position,
+its (saturated) speed and its realised acceleration. Every vehicle is any
+`avsat.SaturatedLoop` (a `CarFollowingModel` is one) with its own blocks:
+gains, limits, delays, actuator lags, feed-forward of ``a_lead``, jerk
+limits may differ from vehicle to vehicle. A vehicle reads only the leader
+signals its loop takes (`SaturatedLoop.exogenous_inputs`); a vehicle whose
+loop has no ``v`` (or no ``a``) output cannot lead a follower that reads
+``v_lead`` (or ``a_lead``), and `Platoon` refuses such a string at
+construction, naming both vehicles and the signal.
 
 Three views of the same string, from the vehicles' own definitions:
 
 * `Platoon.nonlinear_system`: a `control.InterconnectedSystem` chaining the
-  vehicles' `CarFollowingModel.nonlinear_system`, for
+  vehicles' `SaturatedLoop.nonlinear_system`, for
   `control.input_output_response`;
 * the describing-function cascade (`Platoon.amplitude_profile` with a method
   of `avsat.frequency_response`): vehicle k sees a sinusoidal leader whose
@@ -23,6 +30,19 @@ The cascade's assumption
     single-vehicle DF makes about the loop's own signals (the low-pass
     integrators filter the harmonics). The tests and notebook 06 measure
     what it costs against simulation of the whole platoon.
+
+    Vehicle k's leader in the cascade is the sinusoid ``p_lead = R_k sin``
+    with ``v_lead = R_k omega cos`` and ``a_lead = -R_k omega^2 sin``: its
+    first-harmonic phasors are ``(P, j omega P, -omega^2 P)``, exactly those
+    of the predecessor's ``(p, v, a)`` only where the predecessor's ``v``
+    is ``p'`` and its ``a`` is ``p''`` (the seed's loop: ``p' = v`` and
+    ``v_tilde' = a``). Where the predecessor's speed limit clips between
+    ``a`` and ``p`` (``v = sat(v_tilde)``, ``p' = v``, ``v_tilde' = a``),
+    the realised ``a`` is not ``p''`` while the limit holds, and the
+    cascade's ``a_lead`` (and ``v_lead`` where v is not p') is exact in
+    neither amplitude nor phase of the first harmonic; only the simulation
+    (which feeds the realised signals) is. For a follower without
+    feed-forward (no ``a_lead``) this does not arise for ``a``.
 
 Branches
     Where a vehicle has several stable candidates (a jump resonance), each
@@ -42,10 +62,10 @@ import control as ct
 import numpy as np
 
 from .balance import _check_amplitude, _check_omega, candidate_lists
-from .model import CarFollowingModel
+from .loop import SaturatedLoop
 from .parallel import map_chunks
 from .platoon_response import PlatoonBranch, PlatoonResponse
-from .response import METHODS, _explicit_chunk, frequency_response
+from .response import METHODS, _explicit_points, _saturated, frequency_response
 
 __all__ = ["DEFAULT_MAX_BRANCHES", "Platoon"]
 
@@ -55,10 +75,12 @@ DEFAULT_MAX_BRANCHES = 64
 _IDF_OPTIONS = ("n_scan", "marginal_tolerance")
 #: Methods solved by the vectorised harmonic balance, and their describing rule.
 _BALANCE_RULES = {"idf": "df", "didf": "bias_aware"}
-#: Every vehicle's signals in the platoon's systems (the seed's model's
-#: outputs) and the leader's inputs.
+#: The seed's vehicle's signals in the platoon's systems (a vehicle has its
+#: own, `SaturatedLoop.system_outputs`) and the leader's inputs.
 VEHICLE_OUTPUTS = ("p", "v", "a_cmd", "a", "v_tilde")
 VEHICLE_INPUTS = ("p_lead", "v_lead")
+#: What a follower's leader input is of its predecessor.
+LEAD_SOURCES = {"p_lead": "p", "v_lead": "v", "a_lead": "a"}
 
 
 @dataclass(frozen=True)
@@ -76,13 +98,22 @@ def _check_vehicles(models):
     try:
         models = tuple(models)
     except TypeError:
-        raise ValueError("models must be a sequence of CarFollowingModel") from None
+        raise ValueError("models must be a sequence of CarFollowingModel or any "
+                         "other SaturatedLoop") from None
     if not models:
         raise ValueError("a platoon needs at least one vehicle (models is empty)")
     for index, model in enumerate(models, start=1):
-        if not isinstance(model, CarFollowingModel):
+        if not isinstance(model, SaturatedLoop):
             raise ValueError(f"models[{index - 1}] (vehicle {index}) must be a "
-                             f"CarFollowingModel, got {type(model).__name__}")
+                             f"SaturatedLoop (e.g. CarFollowingModel), got "
+                             f"{type(model).__name__}")
+    for index, (ahead, behind) in enumerate(itertools.pairwise(models), start=1):
+        produced = ahead.signals
+        for lead in behind.exogenous_inputs:
+            if LEAD_SOURCES[lead] not in produced:
+                raise ValueError(
+                    f"vehicle {index + 1} reads {lead!r}, but vehicle {index} "
+                    f"(its leader) has no output {LEAD_SOURCES[lead]!r} to feed it")
     return models
 
 
@@ -91,15 +122,26 @@ class Platoon:
 
     Parameters
     ----------
-    models : sequence of CarFollowingModel
-        Vehicle 1 (the first follower) first. Gains, limits and actuation
-        delays may differ from vehicle to vehicle.
+    models : sequence of SaturatedLoop
+        Vehicle 1 (the first follower) first: any `avsat.SaturatedLoop`
+        (`CarFollowingModel` included); loops may differ from vehicle to
+        vehicle (gains, limits, delays, lags, feed-forward, jerk limits).
+        Vehicle k's ``(p_lead, v_lead, a_lead)`` are vehicle k-1's
+        ``(p, v, a)``.
     name : str, optional
         Name of the python-control system (default ``'platoon'``).
 
+    Raises
+    ------
+    ValueError
+        For an empty sequence, a vehicle that is not a `SaturatedLoop`, or a
+        follower that reads ``v_lead`` (``a_lead``) behind a vehicle whose
+        loop has no output ``v`` (``a``); the message names both vehicles
+        and the signal.
+
     Attributes
     ----------
-    models : tuple of CarFollowingModel
+    models : tuple of SaturatedLoop
     n_vehicles : int
     vehicle_names : list of str
         ``'vehicle1'``, ``'vehicle2'``, ...: the subsystem names in
@@ -119,6 +161,17 @@ class Platoon:
     >>> T = abs(default_model().linear_frequency_response(w))
     >>> bool(np.allclose(profile.amplitude[2], 2.0 * T**3, rtol=1e-12, atol=0))
     True
+
+    Loops mix: an actuator-lagged car ahead of one that feeds its
+    predecessor's realised acceleration forward.
+
+    >>> from avsat import CarFollowingModel
+    >>> from avsat.scenarios import lagged_model
+    >>> mixed = Platoon([lagged_model(0.5),
+    ...                  CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2),
+    ...                                    feedforward_gain=0.3)])
+    >>> mixed.nonlinear_system().input_labels
+    ['p_lead', 'v_lead']
     """
 
     def __init__(self, models, *, name=None):
@@ -153,21 +206,51 @@ class Platoon:
     # -- python-control systems ---------------------------------------------
     @property
     def output_labels(self):
-        """``'p[1]', 'v[1]', 'a_cmd[1]', 'a[1]', 'v_tilde[1]', 'p[2]', ...``."""
+        """``'p[1]', 'v[1]', 'a_cmd[1]', 'a[1]', 'v_tilde[1]', 'p[2]', ...``.
+
+        Every vehicle's `SaturatedLoop.system_outputs`, suffixed ``[k]``.
+        """
         return [f"{signal}[{k}]" for k, model in enumerate(self._models, start=1)
-                for signal in model.outputs]
+                for signal in model.system_outputs]
+
+    @property
+    def state_labels(self):
+        """``'vehicle1_v_tilde', 'vehicle1_p', ...``: each vehicle's own states.
+
+        In each vehicle's ``view.state_labels`` order (the states of the fast
+        simulation; `nonlinear_system` adds the Padé states of delays).
+        """
+        return [f"{name}_{label}" for name, model in zip(self.vehicle_names,
+                                                         self._models, strict=True)
+                for label in model.view.state_labels]
+
+    @property
+    def string_loop(self):
+        """The whole string as one loop (`avsat.platoon_string.StringLoop`).
+
+        Built at first use and kept; what the simulation integrates.
+        """
+        cached = self.__dict__.get("_string_loop")
+        if cached is None:
+            from .platoon_string import StringLoop
+
+            cached = self._string_loop = StringLoop(self._models, name=self._name)
+        return cached
 
     def nonlinear_system(self, *, pade_order=4, name=None):
         """The saturated string as a `control.InterconnectedSystem`.
 
-        Each vehicle is its own `CarFollowingModel.nonlinear_system` (named
+        Each vehicle is its own `SaturatedLoop.nonlinear_system` (named
         ``vehicle1``, ``vehicle2``, ...), and `control.interconnect` wires
-        ``vehicle{k}.p`` to ``vehicle{k+1}.p_lead`` and ``vehicle{k}.v`` (the
-        saturated speed) to ``vehicle{k+1}.v_lead``. Inputs ``p_lead`` [m] and
-        ``v_lead`` [m/s] of the leader; outputs ``p[k]``, ``v[k]``,
-        ``a_cmd[k]``, ``a[k]``, ``v_tilde[k]`` for every vehicle k (see
-        `output_labels`); states ``vehicle{k}_v_tilde``, ``vehicle{k}_p`` (and
-        each delayed vehicle's Padé states).
+        each leader input that vehicle k+1 reads to vehicle k's signal:
+        ``vehicle{k}.p`` to ``vehicle{k+1}.p_lead``, ``vehicle{k}.v`` (the
+        saturated speed) to ``vehicle{k+1}.v_lead`` and ``vehicle{k}.a`` (the
+        realised acceleration) to ``vehicle{k+1}.a_lead``. Inputs: the leader
+        signals that vehicle 1 reads (``p_lead`` [m], ``v_lead`` [m/s],
+        ``a_lead`` [m/s^2]); outputs every vehicle's `system_outputs`
+        suffixed ``[k]`` (``p[k]``, ``v[k]``, ``a_cmd[k]``, ``a[k]``,
+        ``v_tilde[k]`` for the seed's model, see `output_labels`); states
+        ``vehicle{k}_<state>`` (and each delay's Padé states).
 
         Parameters
         ----------
@@ -193,12 +276,12 @@ class Platoon:
         connections = []
         pairs = zip(itertools.pairwise(names), self._models[1:], strict=True)
         for (ahead, behind), follower in pairs:
-            connections += [[f"{behind}.{lead}", f"{ahead}.{lead[0]}"]
-                            for lead in follower.inputs]
+            connections += [[f"{behind}.{lead}", f"{ahead}.{LEAD_SOURCES[lead]}"]
+                            for lead in follower.exogenous_inputs]
         outlist = [f"{label}.{signal}" for label, model in zip(names, self._models,
                                                                 strict=True)
-                   for signal in model.outputs]
-        first = self._models[0].inputs
+                   for signal in model.system_outputs]
+        first = self._models[0].exogenous_inputs
         return ct.interconnect(
             systems, connections=connections or None,
             inplist=[[f"{names[0]}.{lead}"] for lead in first],
@@ -222,7 +305,7 @@ class Platoon:
         vehicle : int, optional
             k, from 1 (the first follower) to `n_vehicles` (the default).
         pade_order : int, optional
-            Padé order of the delays (see `CarFollowingModel.transfer_function`).
+            Padé order of the delays (see `SaturatedLoop.transfer_function`).
 
         Returns
         -------
@@ -377,21 +460,19 @@ class Platoon:
                 raise TypeError(f"amplitude_profile(method={method!r}) got unexpected "
                                 f"keyword(s) {sorted(unknown)}")
         if method == "df_approx":
+            # frequency_response's own rule: defined for at most one bounded
+            # saturation (the seed's loop with both limits finite has two)
             for k, model in enumerate(self._models, start=1):
-                if (model.accel_saturation.is_bounded
-                        and model.velocity_saturation.is_bounded):
+                if model.view.m > 1:
                     raise ValueError(
-                        f"method='df_approx' is undefined for vehicle {k}: both of its "
-                        "saturations are finite (the seed excludes this case); use "
-                        "method='idf'")
+                        f"method='df_approx' is undefined for vehicle {k}: it bounds "
+                        f"{model.view.m} saturations "
+                        f"({', '.join(model.view.saturation_names)}; the seed "
+                        "excludes both of its saturations finite); use method='idf'")
 
 
 # --------------------------------------------------------------------------
 # the cascade
-
-
-def _saturated(candidate):
-    return (candidate.accel_regime, candidate.velocity_regime) != ("linear", "linear")
 
 
 def _idf_solutions(model, omega, amplitude, options, describing):
@@ -407,12 +488,15 @@ def _idf_solutions(model, omega, amplitude, options, describing):
 
 
 def _explicit_solutions(model, omega, amplitude, method):
-    out = []
-    for value, accel, velocity in _explicit_chunk(omega, amplitude, model, method):
-        saturated = (accel > model.accel_saturation.linear_amplitude
-                     or velocity > model.velocity_saturation.linear_amplitude)
-        out.append(([_Solution(value, accel, velocity, saturated)], None))
-    return out
+    """'linear' and 'df_approx': one solution per point, as `frequency_response`.
+
+    The role amplitudes (NaN where the loop has no such role) and the
+    saturation flag (any bounded saturation's linear input amplitude beyond
+    its linear range) are those `avsat.frequency_response` reports.
+    """
+    return [([_Solution(value, accel, velocity, saturated)], None)
+            for value, accel, velocity, saturated
+            in _explicit_points(omega, amplitude, model, method)]
 
 
 def _generic_solutions(model, omega, amplitude, method, options):

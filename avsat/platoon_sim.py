@@ -1,29 +1,47 @@
-"""Simulation of a whole platoon: one stacked, batched RK4 over all vehicles.
+"""Simulation of a whole platoon: the string as one loop, one batched RK4.
 
-Vehicle 1 follows ``p_lead = R sin(omega t)``; vehicle k follows vehicle
-k-1's position ``p`` and saturated speed ``v``. The state of a case is every
-vehicle's ``(v_tilde, p)``, stacked (n_vehicles, n_cases), and the
-right-hand side at every Runge-Kutta stage walks the string in order,
-evaluating each vehicle's own compiled view (`_vehicle_signals`, the plan of
-the single-vehicle backend, behind `CarFollowingModel.nonlinear_system` too)
-with the outputs of the vehicle ahead at the same stage. No equation is
-written twice.
+Vehicle 1 follows ``p_lead = R sin(omega t)`` (``v_lead``, ``a_lead`` its
+derivatives); vehicle k follows vehicle k-1: its ``(p_lead, v_lead,
+a_lead)`` are vehicle k-1's ``(p, v, a)``. Every vehicle is any
+`avsat.SaturatedLoop` (a `CarFollowingModel` included), with any number of
+states, saturations and delays.
 
-The pieces of the single-vehicle fast backend are reused, not copied: the
-step-count choice (`avsat.fastsim.steps_per_period`, here the largest over
-the vehicles, so every vehicle's delay and time constants are resolved), the
-phase table of the leader, the cubic Hermite dense output and the
-switching-time root finder, the delay interpolation weights, and the
-per-period harmonics and steady-state detection of `avsat.steady_state`.
-As there, a step in which any vehicle's saturation switches is taken again
-in pieces split at the switching times, so RK4 keeps its order; and every
-operation is elementwise over cases, so a case's trajectory does not depend
-on the other cases of its batch (hence executor runs equal serial runs bit
-for bit).
+The string is integrated as one saturated loop (`avsat.platoon_string.
+StringLoop`: every vehicle's own blocks, chained by signal name) by the
+single-vehicle fast backend, `avsat.fastsim.BatchIntegrator`, unchanged:
+the compiled plan of the string's view (`avsat.loopplan.plan_for`), RK4 on
+the stacked states of all vehicles, a step in which any bounded saturation
+of any vehicle switches taken again in pieces split at the switching times,
+one exact delay line (`avsat.delayline.DelayLine`) per positive delay of
+each vehicle, and every operation elementwise over cases, so that a case's
+trajectory does not depend on the other cases of its batch (executor runs
+equal serial runs bit for bit). A follower's leader signals are its
+predecessor's outputs within the same algebraic evaluation, hence at the
+same Runge-Kutta stage. No equation is written twice, and a one-vehicle
+platoon *is* the single-vehicle fast backend (its own loop).
 
-Each vehicle with an actuation delay keeps its own history of ``a_cmd`` on
-the time grid (rest before ``t = 0``), interpolated by cubic Lagrange
-polynomials; the step obeys ``h <= delay / 3`` for every delayed vehicle.
+Step count
+    `platoon_steps_per_period`: `avsat.fastsim.steps_per_period` of each
+    vehicle (its fastest mode and its shortest delay), maximised over the
+    vehicles. The string's view is block-triangular, so its modes'
+    eigenvalues are the vehicles' own.
+
+Delays
+    Each positive delay is a `DelayLine` with the backend's treatment of
+    the start-up jump (rest before ``t = 0``), of the kinks that saturation
+    switches put into delay inputs and of the arrival of both at the delay
+    output (`avsat.fastsim`, module notes). The seed's platoon integrator
+    kept a plain cubic history instead; on a platoon of seed vehicles with
+    delays the two agree to the integration error (measured in
+    ``tests/test_platoon_loops.py``), and without delays they are the same
+    arithmetic up to the order of the sums (within 1e-12).
+
+Steady state
+    Every vehicle is judged by its own `avsat.steady_state.SteadyStateMonitor`
+    on the signals the single-vehicle backend watches (`avsat.simulate_runs.
+    Watch`: p, every other state of the vehicle, its delay inputs and its
+    acceleration command), and a frequency ends when all of them are decided
+    (or one has diverged).
 """
 
 import math
@@ -32,19 +50,10 @@ import control as ct
 import numpy as np
 
 from . import steady_state as ss
-from .fastsim import (
-    _MIN_PIECE,
-    DELAY_STEPS,
-    _cubic_root,
-    _lagrange_weights,
-    hermite,
-    phase_table,
-    rk4_step,
-    steps_per_period,
-)
-from .loopplan import plan_for
-from .nonlinear import Saturation
+from .fastsim import BatchIntegrator, hermite, steps_per_period
 from .parallel import executor_workers, map_chunks
+from .platoon_string import StringLoop
+from .simulate_runs import Watch, leader_signals
 
 __all__ = ["PlatoonIntegrator", "platoon_steps_per_period", "simulate_platoon",
            "simulated_profile"]
@@ -57,58 +66,11 @@ DEFAULT_RTOL = 1e-5
 DEFAULT_OUTPUT_POINTS = 128
 
 
-def _vehicle_signals(model, p_lead, v_lead, v_tilde, p, a_cmd_delayed=None):
-    """`CarFollowingModel.evaluate`'s signals, from the vehicle's compiled plan.
-
-    The arithmetic of the single-vehicle fast backend
-    (`avsat.loopplan.LoopPlan`, as `avsat.fastsim.BatchIntegrator` takes
-    it), so that a one-vehicle platoon is that backend bit for bit, and a
-    saturated signal is the clip of the very value named as its input.
-    """
-    view = model.view
-    states = {"v_tilde": v_tilde, "p": p}
-    x = np.stack(np.broadcast_arrays(*(np.asarray(states[label], dtype=float)
-                                       for label in view.state_labels)))
-    stage = plan_for(view).evaluate(
-        x, (p_lead, v_lead, None), [] if a_cmd_delayed is None else [a_cmd_delayed])
-    out = {"p_lead": p_lead, "v_lead": v_lead, "v_tilde": v_tilde, "p": p}
-    for name in model.signals:
-        if name not in out:
-            out[name] = stage[name]
-    for i, label in enumerate(view.state_labels):
-        out["d_" + label] = stage.dx[i]
-    return out
-
-
-class _Signals:
-    """Per-vehicle `CarFollowingModel.evaluate` dicts of one stage.
-
-    ``signals[name]`` stacks a signal over the vehicles, shape (n_vehicles,
-    n_cases), on first use; ``signals.vehicle(k)[name]`` is one vehicle's.
-    """
-
-    __slots__ = ("_stacked", "outs")
-
-    def __init__(self, outs):
-        self.outs = outs
-        self._stacked = {}
-
-    def __getitem__(self, name):
-        value = self._stacked.get(name)
-        if value is None:
-            value = self._stacked[name] = np.array([out[name] for out in self.outs],
-                                                   dtype=float)
-        return value
-
-    def vehicle(self, k):
-        return self.outs[k]
-
-
 def platoon_steps_per_period(models, omega, *, minimum=None, max_step=None):
     """Steps per leader period for a string: the largest any vehicle needs.
 
     `avsat.fastsim.steps_per_period` of each vehicle (its time constants and
-    its delay), maximised over the vehicles. The values lie on the same
+    its delays), maximised over the vehicles. The values lie on the same
     ladder, so the result does too.
 
     Examples
@@ -126,64 +88,19 @@ def platoon_steps_per_period(models, omega, *, minimum=None, max_step=None):
     return np.max(counts, axis=0)
 
 
-class _DelayLine:
-    """History of one vehicle's ``a_cmd`` on the grid, and its interpolation."""
-
-    def __init__(self, delay, step):
-        self.delay = delay
-        self.lag = delay / step                      # in steps, >= DELAY_STEPS
-        self.base, self.weights = [], []
-        for stage in (0.0, 0.5, 1.0):
-            shift = stage - self.lag
-            base = np.floor(shift)
-            self.base.append(base.astype(np.int64))
-            self.weights.append(_lagrange_weights(shift - base))
-        self.ring = int(np.max(np.ceil(self.lag))) + DELAY_STEPS + 1
-        self.rows = np.arange(self.lag.size)
-        self.buffer = np.zeros((self.lag.size, self.ring))   # rest before t = 0
-
-    def _interpolate(self, rows, base, weights):
-        total = 0.0
-        for node in range(4):
-            total = total + weights[..., node] * self.buffer[
-                rows, (base + node - 1) % self.ring]
-        return total
-
-    def stage(self, index, k, rows=None):
-        """``a_cmd(t - delay)`` at stage `index` (0, 1/2, 1) of step k."""
-        if rows is None:
-            return self._interpolate(self.rows, k + self.base[index],
-                                     self.weights[index])
-        return self._interpolate(rows, k + self.base[index][rows],
-                                 self.weights[index][rows])
-
-    def at(self, rows, k, theta):
-        """``a_cmd(t - delay)`` at ``t = (k + theta) step`` for some cases."""
-        position = (k + theta) - self.lag[rows]
-        base = np.floor(position)
-        return self._interpolate(rows, base.astype(np.int64),
-                                 _lagrange_weights(position - base))
-
-    def write(self, k, values, rows=None):
-        if rows is None:
-            self.buffer[:, k % self.ring] = values
-        else:
-            self.buffer[rows, k % self.ring] = values
-
-    def select(self, keep):
-        self.lag = self.lag[keep]
-        self.base = [base[keep] for base in self.base]
-        self.weights = [weights[keep] for weights in self.weights]
-        self.buffer = self.buffer[keep]
-        self.rows = np.arange(self.lag.size)
+def _string(models):
+    return models if isinstance(models, StringLoop) else StringLoop(models)
 
 
 class PlatoonIntegrator:
     """RK4 on a batch of platoon cases that share the steps per leader period.
 
+    The `avsat.fastsim.BatchIntegrator` of the string's loop
+    (`avsat.platoon_string.StringLoop`), with each vehicle's signals by name.
+
     Parameters
     ----------
-    models : sequence of CarFollowingModel
+    models : sequence of SaturatedLoop, or StringLoop
         The vehicles, first follower first.
     omega, amplitude : array_like
         Leader frequency [rad/s] and amplitude R [m] per case (1-D).
@@ -192,14 +109,15 @@ class PlatoonIntegrator:
 
     Attributes
     ----------
-    v_tilde, p : ndarray, shape (n_vehicles, n_cases)
-        Every vehicle's state (rest at t = 0).
+    string : StringLoop
+    run : BatchIntegrator
+        The integrator of the string's loop (states ``run.x`` in the order
+        of ``string.view.state_labels``, rest at t = 0).
     step : ndarray
         Step per case [s].
-    step_index : int
-        Steps taken.
-    splits : int
-        Case-steps redone in pieces at a switching time.
+
+    Any signal that every vehicle has (``p``, ``v``, ``v_tilde``, ...) is an
+    attribute too: the current grid values, shaped (n_vehicles, n_cases).
 
     Examples
     --------
@@ -214,216 +132,69 @@ class PlatoonIntegrator:
     """
 
     def __init__(self, models, omega, amplitude, n_steps):
-        self.models = tuple(models)
-        self.omega = np.asarray(omega, dtype=float).ravel()
-        self.amplitude = np.broadcast_to(np.asarray(amplitude, dtype=float),
-                                         self.omega.shape).copy()
-        self.n_steps = int(n_steps)
-        self.step = 2 * np.pi / (self.omega * self.n_steps)
-        self._sin, self._cos = phase_table(self.n_steps)
-        shape = (len(self.models), self.omega.size)
-        self.v_tilde, self.p = np.zeros(shape), np.zeros(shape)
-        self.step_index = 0
-        self.splits = 0
-        self._sample = None
-        self._switches = [
-            (k, block.inputs[0], bound)
-            for k, model in enumerate(self.models) for block in model.blocks
-            if isinstance(block.function, Saturation)
-            for bound in (block.function.lower, block.function.upper)
-            if math.isfinite(bound)]
-        self._delays = [_DelayLine(model.actuation_delay, self.step)
-                        if model.actuation_delay > 0 else None
-                        for model in self.models]
+        self.string = _string(models)
+        self.models = self.string.models
+        self.run = BatchIntegrator(self.string.loop, omega, amplitude, n_steps)
 
-    @property
-    def size(self):
-        """Number of cases."""
-        return self.omega.size
-
-    @property
-    def time(self):
-        """Current time of each case [s]."""
-        return self.step_index * self.step
-
-    # -- right-hand side -----------------------------------------------------
-    def _chain(self, p_lead, v_lead, v_tilde, p, delayed):
-        """Every vehicle's signals, in string order (a `_Signals`)."""
-        outs = []
-        for k, model in enumerate(self.models):
-            out = _vehicle_signals(model, p_lead, v_lead, v_tilde[k], p[k], delayed[k])
-            outs.append(out)
-            p_lead, v_lead = out["p"], out["v"]
-        return _Signals(outs)
-
-    def _grid(self, half_step, v_tilde, p, delayed):
-        j = half_step % (2 * self.n_steps)
-        return self._chain(self.amplitude * self._sin[j],
-                           self.amplitude * self.omega * self._cos[j],
-                           v_tilde, p, delayed)
-
-    def _rows(self, rows, k, theta, v_tilde, p):
-        angle = (2 * np.pi / self.n_steps) * ((k % self.n_steps) + theta)
-        amplitude = self.amplitude[rows]
-        delayed = [None if line is None else line.at(rows, k, theta)
-                   for line in self._delays]
-        return self._chain(amplitude * np.sin(angle),
-                           amplitude * self.omega[rows] * np.cos(angle),
-                           v_tilde, p, delayed)
-
-    def _stage_delays(self, index, k):
-        return [None if line is None else line.stage(index, k) for line in self._delays]
+    step = property(lambda self: self.run.step, doc="Step per case [s].")
+    time = property(lambda self: self.run.time, doc="Current time per case [s].")
+    size = property(lambda self: self.run.size, doc="Number of cases.")
+    step_index = property(lambda self: self.run.step_index, doc="Steps taken.")
+    splits = property(lambda self: self.run.splits,
+                      doc="Case-steps redone in pieces at a switching time.")
 
     def sample(self):
-        """Every vehicle's signals at the current grid point (stacked arrays).
-
-        Also the first Runge-Kutta stage of the next step.
-        """
-        if self._sample is None:
-            k = self.step_index
-            self._sample = self._grid(2 * k, self.v_tilde, self.p,
-                                      self._stage_delays(0, k))
-            for vehicle, line in enumerate(self._delays):
-                if line is not None:
-                    line.write(k, self._sample.vehicle(vehicle)["a_cmd"])
-        return self._sample
+        """The string's signals at the current grid point (a `loopplan.Stage`)."""
+        return self.run.sample()
 
     def advance(self):
         """Take one step for every case, split at switching times where needed."""
-        first = self.sample()
-        k = self.step_index
-        mid, end = self._stage_delays(1, k), self._stage_delays(2, k)
-        v0, p0 = self.v_tilde, self.p
-        self.v_tilde, self.p = rk4_step(
-            first,
-            lambda v, p: self._grid(2 * k + 1, v, p, mid),
-            lambda v, p: self._grid(2 * k + 2, v, p, end),
-            v0, p0, self.step)
-        self.step_index = k + 1
-        self._sample = None
-        if self._switches:
-            self._split_at_switches(k, first, v0, p0)
-
-    # -- switching -------------------------------------------------------------
-    def _split_at_switches(self, k, first, v0, p0):
-        last = self.sample()
-        crossed = [(first.vehicle(vehicle)[name] > bound)
-                   != (last.vehicle(vehicle)[name] > bound)
-                   for vehicle, name, bound in self._switches]
-        rows = np.flatnonzero(np.logical_or.reduce(crossed))
-        if rows.size == 0:
-            return
-        self.splits += rows.size
-        h = self.step[rows]
-        ends = [(v0[:, rows], last["v_tilde"][:, rows], first["d_v_tilde"][:, rows],
-                 last["d_v_tilde"][:, rows]),
-                (p0[:, rows], last["p"][:, rows], first["d_p"][:, rows],
-                 last["d_p"][:, rows])]
-        inner = [self._rows(rows, k, theta,
-                            *(hermite(theta, h, *end) for end in ends))
-                 for theta in (1 / 3, 2 / 3)]
-        # One root-finding call for every (case, switch) pair that crossed.
-        cuts = np.ones((rows.size, len(self._switches)))
-        where, columns, values = [], [], []
-        for column, ((vehicle, name, bound), mask) in enumerate(
-                zip(self._switches, crossed, strict=True)):
-            hit = np.flatnonzero(mask[rows])
-            if hit.size == 0:
-                continue
-            signals = (first.vehicle(vehicle)[name][rows[hit]],
-                       inner[0].vehicle(vehicle)[name][hit],
-                       inner[1].vehicle(vehicle)[name][hit],
-                       last.vehicle(vehicle)[name][rows[hit]])
-            values.append(np.stack(signals, axis=1) - bound)
-            where.append(hit)
-            columns.append(np.full(hit.size, column))
-        where, columns = np.concatenate(where), np.concatenate(columns)
-        theta = _cubic_root(np.concatenate(values))
-        usable = (theta > _MIN_PIECE) & (theta < 1 - _MIN_PIECE)
-        cuts[where, columns] = np.where(usable, theta, 1.0)
-        cuts = np.sort(cuts, axis=1)
-        edge = np.ones((rows.size, 1))
-        pieces = np.concatenate([0 * edge, cuts, edge], axis=1)
-        used = int(np.max(np.sum(cuts < 1.0, axis=1))) + 1
-        v, p = v0[:, rows], p0[:, rows]
-        for i in range(used):
-            v, p = self._substep(rows, k, pieces[:, i], pieces[:, i + 1] - pieces[:, i],
-                                 v, p)
-        self.v_tilde[:, rows], self.p[:, rows] = v, p
-        self._resample(rows)
-
-    def _substep(self, rows, k, start, length, v, p):
-        """RK4 over ``[start, start + length]`` steps of step k, for some cases."""
-        mid = start + 0.5 * length
-        return rk4_step(
-            self._rows(rows, k, start, v, p),
-            lambda vm, pm: self._rows(rows, k, mid, vm, pm),
-            lambda ve, pe: self._rows(rows, k, start + length, ve, pe),
-            v, p, length * self.step[rows])
-
-    def _resample(self, rows):
-        """Recompute the grid sample of some cases after their step was redone."""
-        k = self.step_index
-        j = (2 * k) % (2 * self.n_steps)
-        amplitude = self.amplitude[rows]
-        delayed = [None if line is None else line.stage(0, k, rows)
-                   for line in self._delays]
-        fresh = self._chain(amplitude * self._sin[j],
-                            amplitude * self.omega[rows] * self._cos[j],
-                            self.v_tilde[:, rows], self.p[:, rows], delayed)
-        outs = []
-        for old, new in zip(self._sample.outs, fresh.outs, strict=True):
-            merged = {}
-            for key, value in old.items():
-                updated = np.array(value, dtype=float)    # never alias the state
-                updated[rows] = new[key]
-                merged[key] = updated
-            outs.append(merged)
-        self._sample = _Signals(outs)
-        for vehicle, line in enumerate(self._delays):
-            if line is not None:
-                line.write(k, fresh.vehicle(vehicle)["a_cmd"], rows)
+        self.run.advance()
 
     def select(self, keep):
         """Drop every case not in `keep` (an index array or boolean mask)."""
-        keep = np.arange(self.size)[keep]
-        self.omega, self.amplitude = self.omega[keep], self.amplitude[keep]
-        self.step = self.step[keep]
-        self.v_tilde, self.p = self.v_tilde[:, keep], self.p[:, keep]
-        if self._sample is not None:
-            self._sample = _Signals([{key: np.asarray(value)[keep]
-                                      for key, value in out.items()}
-                                     for out in self._sample.outs])
-        for line in self._delays:
-            if line is not None:
-                line.select(keep)
+        self.run.select(keep)
 
-    def delayed_command(self, vehicle, times, a_cmd_grid):
-        """Vehicle's ``a_cmd(t - delay)`` at `times`, from its grid record.
+    def signal(self, name, stage=None):
+        """Every vehicle's signal `name` at `stage` (default: now), (n_vehicles, n)."""
+        stage = self.sample() if stage is None else stage
+        return np.stack([stage[self.string.signal(k, name)]
+                         for k in range(1, len(self.models) + 1)])
 
-        Parameters
-        ----------
-        vehicle : int
-            0-based index of a delayed vehicle.
-        times : ndarray, shape (n, m)
-            Output times per case [s].
-        a_cmd_grid : ndarray, shape (n, K + 1)
-            That vehicle's ``a_cmd`` at grid points 0..K (rest before 0).
-        """
-        line = self._delays[vehicle]
-        prefix = line.ring
-        grid = np.concatenate([np.zeros((self.size, prefix)), a_cmd_grid], axis=1)
-        position = (times - line.delay) / self.step[:, None]
-        base = np.floor(position)
-        weights = _lagrange_weights(position - base)
-        base = base.astype(np.int64) + prefix
-        last = grid.shape[1] - 1
-        rows = np.arange(self.size)[:, None]
-        total = 0.0
-        for node in range(4):
-            column = np.clip(base + node - 1, 0, last)
-            total = total + weights[..., node] * grid[rows, column]
-        return total
+    def __getattr__(self, name):
+        string = self.__dict__.get("string")
+        if string is not None and all(name in model.view.signal_rows
+                                      for model in string.models):
+            return self.signal(name)
+        raise AttributeError(name)
+
+
+class _VehicleWatch:
+    """`avsat.simulate_runs.Watch` of one vehicle, read from the string's stages."""
+
+    def __init__(self, string, k):
+        model = string.models[k - 1]
+        self.own = Watch(model)
+        self.names = self.own.names
+        self.accel_key = self.own.accel_key
+        states = string.states(k)
+        self.p = string.signal(k, "p")
+        self.states = [states[i] for i in self.own.states]
+        self.delays = list(string.delays(k))
+        self.command = (string.signal(k, self.own.command)
+                        if "cmd" in self.names else None)
+
+    def monitored(self, omega):
+        return self.own.monitored(omega)
+
+    def values(self, stage):
+        values = [stage[self.p], *(stage.x[i] for i in self.states)]
+        if self.delays:
+            r = stage.r
+            values += [r[j] for j in self.delays]
+        if self.command is not None:
+            values.append(stage[self.command])
+        return values
 
 
 # --------------------------------------------------------------------------
@@ -462,8 +233,9 @@ _RESULT_KEYS = ("harmonic", "accel_harmonic", "p_mean", "thd", "status", "order"
                 "peak", "periods", "change")
 
 
-def _steady_states(models, omega, amplitude, settings):
+def _steady_states(string, omega, amplitude, settings):
     """Per case, each vehicle's settled harmonics (dict of (V, n) arrays)."""
+    models = string.models
     n_vehicles, n = len(models), omega.size
     out = {"harmonic": np.full((n_vehicles, n), np.nan, dtype=complex),
            "accel_harmonic": np.full((n_vehicles, n), np.nan, dtype=complex),
@@ -474,68 +246,77 @@ def _steady_states(models, omega, amplitude, settings):
            "peak": np.full((n_vehicles, n), np.nan),
            "periods": np.zeros((n_vehicles, n), dtype=np.int64),
            "change": np.full((n_vehicles, n), np.inf)}
+    watches = [_VehicleWatch(string, k) for k in range(1, n_vehicles + 1)]
+    positions = [watch.p for watch in watches]
     counts = platoon_steps_per_period(models, omega,
                                       minimum=settings["steps_per_period"],
                                       max_step=settings["max_step"])
     for count in np.unique(counts):
         rows = np.flatnonzero(counts == count)
-        run = PlatoonIntegrator(models, omega[rows], amplitude[rows], count)
-        monitor = ss.SteadyStateMonitor(np.tile(omega[rows], n_vehicles),
-                                        np.tile(amplitude[rows], n_vehicles),
-                                        rtol=settings["rtol"],
-                                        max_order=settings["max_order"])
-        sums = ss.PeriodSums(n_vehicles * rows.size, count)
+        run = BatchIntegrator(string.loop, omega[rows], amplitude[rows], count)
+        monitors = [ss.SteadyStateMonitor(omega[rows], amplitude[rows],
+                                          rtol=settings["rtol"],
+                                          max_order=settings["max_order"],
+                                          monitored=watch.monitored(omega[rows]))
+                    for watch in watches]
+        sums = [ss.PeriodSums(rows.size, count, watch.names) for watch in watches]
         for period in range(settings["max_periods"]):
             size = rows.size
-            sums.reset(n_vehicles * size)
+            for vehicle_sums in sums:
+                vehicle_sums.reset(size)
             high = np.full((n_vehicles, size), -np.inf)
             low = np.full((n_vehicles, size), np.inf)
             for j in range(count):
                 sample = run.sample()
-                sums.add(j, sample["p"].ravel(), sample["v_tilde"].ravel(),
-                         sample["a_cmd"].ravel())
-                np.maximum(high, sample["p"], out=high)
-                np.minimum(low, sample["p"], out=low)
+                for watch, vehicle_sums in zip(watches, sums, strict=True):
+                    vehicle_sums.add(j, *watch.values(sample))
+                p = np.stack([sample[name] for name in positions])
+                np.maximum(high, p, out=high)
+                np.minimum(low, p, out=low)
                 run.advance()
-            summary = sums.summary()
-            monitor.update(summary)
-            status = monitor.status.reshape(n_vehicles, size)
+            summaries = [vehicle_sums.summary() for vehicle_sums in sums]
+            for monitor, summary in zip(monitors, summaries, strict=True):
+                monitor.update(summary)
+            status = np.stack([monitor.status for monitor in monitors])
             decided = (np.all(status != ss.RUNNING, axis=0)
                        | np.any(status == ss.DIVERGED, axis=0))
             if period == settings["max_periods"] - 1:
-                monitor.give_up()
-                status = monitor.status.reshape(n_vehicles, size)
+                for monitor in monitors:
+                    monitor.give_up()
+                status = np.stack([monitor.status for monitor in monitors])
                 decided[:] = True
             if not decided.any():
                 continue
             picked = np.flatnonzero(decided)
             index = rows[picked]
-            shaped = {key: value.reshape(n_vehicles, size)[:, picked]
-                      for key, value in summary.items()}
-            response, thd = ss.response_from_sums(shaped, 1.0)
-            out["harmonic"][:, index] = response
-            out["accel_harmonic"][:, index] = shaped["a_harmonic"]
-            out["p_mean"][:, index] = shaped["p_mean"]
-            out["thd"][:, index] = thd
+            for k, (watch, monitor, summary) in enumerate(
+                    zip(watches, monitors, summaries, strict=True)):
+                shaped = {key: value[picked] for key, value in summary.items()}
+                response, thd = ss.response_from_sums(shaped, 1.0)
+                out["harmonic"][k, index] = response
+                if watch.accel_key is not None:
+                    out["accel_harmonic"][k, index] = shaped[watch.accel_key]
+                out["p_mean"][k, index] = shaped["p_mean"]
+                out["thd"][k, index] = thd
+                out["order"][k, index] = monitor.order[picked]
+                out["periods"][k, index] = monitor.periods
+                out["change"][k, index] = monitor.change[picked]
             out["status"][:, index] = status[:, picked]
-            out["order"][:, index] = monitor.order.reshape(n_vehicles, size)[:, picked]
             out["peak"][:, index] = 0.5 * (high - low)[:, picked]
-            out["periods"][:, index] = monitor.periods
-            out["change"][:, index] = monitor.change.reshape(n_vehicles,
-                                                             size)[:, picked]
             keep = ~decided
             rows = rows[keep]
             if rows.size == 0:
                 break
             run.select(keep)
-            monitor.select(np.tile(keep, n_vehicles))
+            for monitor in monitors:
+                monitor.select(keep)
     return out
 
 
-def _steady_state_chunk(omega, amplitude, models, settings):
+def _steady_state_chunk(omega, amplitude, string, settings):
     """Top-level chunk function for `avsat.parallel.map_chunks`: per case a tuple."""
     with np.errstate(over="ignore", invalid="ignore"):   # diverging cases are flagged
-        out = _steady_states(models, np.asarray(omega, dtype=float),
+        out = _steady_states(string, np.asarray(omega, dtype=float),
                              np.asarray(amplitude, dtype=float), settings)
     return [tuple(out[key][:, i] for key in _RESULT_KEYS) for i in range(len(omega))]
 
@@ -596,7 +377,7 @@ def simulated_profile(platoon, omega, leader, *, executor=None, chunk_size=None,
         # case (per-step overhead), so more chunks would repeat that cost.
         chunk_size = max(1, -(-omega.size // executor_workers(executor)))
     points = map_chunks(_steady_state_chunk, [omega, leader], executor=executor,
-                        chunk_size=chunk_size, args=(platoon.models, settings))
+                        chunk_size=chunk_size, args=(platoon.string_loop, settings))
     columns = {key: np.stack([point[i] for point in points], axis=1)
                for i, key in enumerate(_RESULT_KEYS)}
     status = columns["status"]
@@ -646,14 +427,17 @@ def simulate_platoon(platoon, omega, amplitude, timepts=None, *, periods=10,
     -------
     control.TimeResponseData
         Outputs labelled as `Platoon.nonlinear_system` (``p[1]``, ``v[1]``,
-        ``a_cmd[1]``, ``a[1]``, ``v_tilde[1]``, ``p[2]``, ...), inputs
-        ``p_lead``, ``v_lead``, states ``vehicle{k}_v_tilde``, ``vehicle{k}_p``.
+        ... every vehicle's `SaturatedLoop.system_outputs`), inputs the
+        first vehicle's leader signals (``p_lead``, ``v_lead``, and
+        ``a_lead`` where it reads it), states `Platoon.state_labels`
+        (``vehicle{k}_<state>`` in each vehicle's own state order).
 
     Notes
     -----
     Between grid points the states are the cubic Hermite dense output of
-    RK4, and the outputs are evaluated from them by the vehicles' own
-    `CarFollowingModel.evaluate`, so saturated signals stay in their limits.
+    RK4, each delay's output is interpolated from its input on the grid as
+    the integrator does, and the outputs are evaluated from them by the
+    string's compiled plan, so saturated signals stay in their limits.
 
     Examples
     --------
@@ -684,44 +468,40 @@ def simulate_platoon(platoon, omega, amplitude, timepts=None, *, periods=10,
             or np.any(np.diff(t) <= 0):
         raise ValueError("timepts must be a non-empty, strictly increasing 1-D array "
                          "of times >= 0 [s]")
-    models = platoon.models
+    string = platoon.string_loop
+    models = string.models
     count = int(platoon_steps_per_period(models, [w],
                                          minimum=settings["steps_per_period"],
                                          max_step=settings["max_step"])[0])
-    run = PlatoonIntegrator(models, [w], [r], count)
+    run = BatchIntegrator(string.loop, [w], [r], count)
+    view = string.view
     last = math.ceil(t[-1] / run.step[0]) + 1
-    record = {key: np.empty((len(models), last + 1))
-              for key in ("v_tilde", "p", "d_v_tilde", "d_p", "a_cmd")}
+    record_x = np.empty((view.n_states, last + 1))
+    record_dx = np.empty((view.n_states, last + 1))
+    record_r = np.empty((view.q, 1, last + 1))
     for k in range(last + 1):
         sample = run.sample()
-        for key, value in record.items():
-            value[:, k] = sample[key][:, 0]
+        record_x[:, k], record_dx[:, k] = sample.x[:, 0], sample.dx[:, 0]
+        for j, value in enumerate(sample.r):
+            record_r[j, :, k] = value
         if k < last:
             run.advance()
     position = t / run.step[0]
     base = np.clip(np.floor(position).astype(np.int64), 0, last - 1)
     theta = position - base
-    v_now = hermite(theta, run.step[0], record["v_tilde"][:, base],
-                    record["v_tilde"][:, base + 1], record["d_v_tilde"][:, base],
-                    record["d_v_tilde"][:, base + 1])
-    p_now = hermite(theta, run.step[0], record["p"][:, base], record["p"][:, base + 1],
-                    record["d_p"][:, base], record["d_p"][:, base + 1])
-    p_lead, v_lead = r * np.sin(w * t), r * w * np.cos(w * t)
-    outputs = []
-    ahead_p, ahead_v = p_lead, v_lead
-    for k, model in enumerate(models):
-        delayed = None
-        if model.actuation_delay > 0:
-            delayed = run.delayed_command(k, t[None, :], record["a_cmd"][k][None, :])[0]
-        signals = _vehicle_signals(model, ahead_p, ahead_v, v_now[k], p_now[k],
-                                  delayed)
-        outputs += [signals[name] for name in model.outputs]
-        ahead_p, ahead_v = signals["p"], signals["v"]
-    states = np.stack([x for k in range(len(models)) for x in (v_now[k], p_now[k])])
+    x_now = hermite(theta, run.step[0], record_x[:, base], record_x[:, base + 1],
+                    record_dx[:, base], record_dx[:, base + 1])
+    delayed = [value[0] for value in run.delayed_outputs(t[None, :], list(record_r))]
+    leader = leader_signals(("p_lead", "v_lead", "a_lead"), w, r, t)
+    stage = run.plan.evaluate(x_now, tuple(leader), delayed)
+    outputs = [stage[string.signal(k, name)]
+               for k, model in enumerate(models, start=1)
+               for name in model.system_outputs]
+    inputs = models[0].exogenous_inputs
     return ct.TimeResponseData(
-        t, np.array(outputs), states, np.stack([p_lead, v_lead]), issiso=False,
+        t, np.array(outputs), x_now,
+        np.stack(leader_signals(inputs, w, r, t)), issiso=False,
         output_labels=platoon.output_labels,
-        state_labels=[f"{name}_{state}" for name in platoon.vehicle_names
-                      for state in ("v_tilde", "p")],
-        input_labels=list(models[0].inputs), sysname=platoon.name,
+        state_labels=platoon.state_labels, input_labels=list(inputs),
+        sysname=platoon.name,
         title=f"Sinusoidal-leader response of {platoon.name} (fast platoon backend)")
