@@ -30,11 +30,17 @@ Delays
     Each positive delay is a `DelayLine` with the backend's treatment of
     the start-up jump (rest before ``t = 0``), of the kinks that saturation
     switches put into delay inputs and of the arrival of both at the delay
-    output (`avsat.fastsim`, module notes). The seed's platoon integrator
-    kept a plain cubic history instead; on a platoon of seed vehicles with
-    delays the two agree to the integration error (measured in
-    ``tests/test_platoon_loops.py``), and without delays they are the same
-    arithmetic up to the order of the sums (within 1e-12).
+    output (`avsat.fastsim`, module notes). This changes the results of
+    delayed vehicles against the seed's platoon integrator, which kept a
+    plain cubic history that reached across the jump at ``t = 0``: its start-up
+    transient was O(h) off (3.4e-2 m of a 6 m leader at 0.6 rad/s, 0.3 s
+    delay, 616 steps per period; now 1e-6 m, ``tests/test_platoon_loops.py``),
+    and its settled first harmonics by up to 4e-8 (relative, measured on
+    three seed vehicles with 0.1-0.3 s delays); a one-vehicle platoon with
+    a delay is now the single-vehicle backend bit for bit. Without delays
+    the arithmetic is the seed platoon's: scenarios (a) and (b) of
+    `avsat.scenarios` reproduce it bit for bit, and (c), whose third car has
+    a 0.2 s delay, to 6e-14.
 
 Steady state
     Every vehicle is judged by its own `avsat.steady_state.SteadyStateMonitor`

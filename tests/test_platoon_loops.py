@@ -11,7 +11,7 @@ import avsat
 from avsat import CarFollowingModel, Platoon, SaturatedLoop, SaturationBlock
 from avsat.platoon_sim import platoon_steps_per_period
 from avsat.platoon_string import StringLoop
-from avsat.scenarios import default_model, lagged_model
+from avsat.scenarios import default_model, lagged_model, misjudged_model
 from avsat.simulate import simulated_frequency_response
 
 HZ = 2 * np.pi
@@ -237,3 +237,26 @@ def test_a_leader_without_a_may_lead_a_follower_without_feedforward():
     w = HZ * np.array([0.1])
     sim = platoon.amplitude_profile(w, 2.0, method="simulation", steps_per_period=64)
     assert sim.converged.all()
+
+
+def test_delayed_platoon_start_up_converges():
+    """Each delay is the single-vehicle backend's DelayLine: the jump of
+    a_cmd at t = 0 arrives exactly one delay later. The seed's platoon
+    integrator interpolated across it: its vehicle 1 was 3.4e-2 m off a
+    converged run here (measured against 8192 steps per period, at the 616
+    of the default); now every position is within 2e-6 m of a run at 2048
+    steps, every state within 5e-5 (measured 2.7e-5, next to a switch of
+    vehicle 2's speed limit: the dense output between grid points)."""
+    platoon = Platoon([default_model(accel=True, actuation_delay=0.3),
+                       misjudged_model(actuation_delay=0.1),
+                       default_model(accel=True, velocity=True, actuation_delay=0.2)])
+    omega = 0.6
+    t = np.linspace(0, 3 * 2 * np.pi / omega, 3 * 128 + 1)
+    fine = platoon.simulate(omega, 6.0, t, steps_per_period=2048)
+    coarse = platoon.simulate(omega, 6.0, t)
+    assert int(platoon_steps_per_period(platoon.models, [omega])[0]) < 1024
+    assert_allclose(np.asarray(coarse.states), np.asarray(fine.states), rtol=0,
+                    atol=5e-5)
+    positions = [coarse.state_labels.index(f"vehicle{k}_p") for k in (1, 2, 3)]
+    assert_allclose(np.asarray(coarse.states)[positions],
+                    np.asarray(fine.states)[positions], rtol=0, atol=2e-6)
