@@ -34,7 +34,9 @@ class PlatoonBranch:
     vehicle_response : ndarray of complex, shape (n_vehicles,)
         ``F_k = p_k / p_{k-1}``, each vehicle against its own leader.
     accel_amplitude, velocity_amplitude : ndarray, shape (n_vehicles,)
-        B_a [m/s^2] and B_v [m/s] at each vehicle's saturation inputs.
+        B_a [m/s^2] and B_v [m/s] at the inputs of each vehicle's saturations
+        of role 'accel' and 'velocity' (`avsat.loopview.LoopView.roles`);
+        NaN where a vehicle's loop has no such role.
     saturated : ndarray of bool, shape (n_vehicles,)
         Where a limit is reached.
     candidates : tuple
@@ -153,7 +155,9 @@ class PlatoonResponse:
         ``F_k = p_k / p_{k-1}``.
     accel_amplitude : ndarray
         First-harmonic amplitude of each vehicle's commanded acceleration
-        ``a_cmd`` [m/s^2].
+        [m/s^2]: the input of its saturation of role 'accel' (``a_cmd`` for
+        `CarFollowingModel`; in simulation before any delay, else the signal
+        ``a_cmd``); NaN where a vehicle has neither.
     branches : list or None
         Cascade: per frequency, the list of its `PlatoonBranch` (primary
         first).
