@@ -32,17 +32,16 @@ The cascade's assumption
     what it costs against simulation of the whole platoon.
 
     Vehicle k's leader in the cascade is the sinusoid ``p_lead = R_k sin``
-    with ``v_lead = R_k omega cos`` and ``a_lead = -R_k omega^2 sin``: its
-    first-harmonic phasors are ``(P, j omega P, -omega^2 P)``, exactly those
-    of the predecessor's ``(p, v, a)`` only where the predecessor's ``v``
-    is ``p'`` and its ``a`` is ``p''`` (the seed's loop: ``p' = v`` and
-    ``v_tilde' = a``). Where the predecessor's speed limit clips between
-    ``a`` and ``p`` (``v = sat(v_tilde)``, ``p' = v``, ``v_tilde' = a``),
-    the realised ``a`` is not ``p''`` while the limit holds, and the
-    cascade's ``a_lead`` (and ``v_lead`` where v is not p') is exact in
-    neither amplitude nor phase of the first harmonic; only the simulation
-    (which feeds the realised signals) is. For a follower without
-    feed-forward (no ``a_lead``) this does not arise for ``a``.
+    with ``v_lead = R_k omega cos`` and ``a_lead = -R_k omega^2 sin``: the
+    first-harmonic phasors ``(P, j omega P, -omega^2 P)`` of a P that is
+    vehicle k-1's first harmonic of p. They are the first harmonics of
+    vehicle k-1's realised ``(v, a)`` only where its ``v`` is ``p'`` and
+    its ``a`` is ``p''``. In the seed's loop ``p' = v = sat(v_tilde)`` and
+    ``v_tilde' = a``, so ``v_lead`` is exact, but while the speed limit
+    clips, ``p'' = 0`` while ``a`` is not: there the cascade's ``a_lead``
+    is exact in neither amplitude nor phase, and only the simulation of the
+    whole string (which feeds the realised signals) is. A follower without
+    feed-forward does not read ``a_lead``, and the question does not arise.
 
 Branches
     Where a vehicle has several stable candidates (a jump resonance), each
