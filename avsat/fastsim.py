@@ -69,8 +69,6 @@ from .delayline import (
     KINK_SLOTS,
     MIN_PIECE,
     DelayLine,
-    lagrange_weights,
-    one_sided,
 )
 from .loopplan import Stage, plan_for
 
@@ -82,10 +80,6 @@ DEFAULT_STEPS_PER_PERIOD = 256
 #: Default largest step, as a fraction of the fastest linear time constant.
 DEFAULT_STEP_FRACTION = 0.2
 
-# The pieces that avsat.platoon_sim shares, under their old names.
-_MIN_PIECE = MIN_PIECE
-_lagrange_weights = lagrange_weights
-_one_sided = one_sided
 __all__ += ["DELAY_STEPS", "KINK_SLOTS"]
 
 
@@ -738,9 +732,9 @@ def rk4_states(dx1, middle, end, x, h):
 def rk4_step(first, middle, end, v_tilde, p, h):
     """One classical Runge-Kutta step of the seed's state ``(v_tilde, p)``.
 
-    The arithmetic of `rk4_states` on two named states, for
-    `avsat.platoon_sim.PlatoonIntegrator`, which integrates a string of
-    seed models by their `evaluate` dicts.
+    The arithmetic of `rk4_states` on two named states, kept for callers of
+    the seed's two-state API (`CarFollowingModel.evaluate` dicts); avsat's
+    own integrators, the platoon's included, use `rk4_states`.
 
     Parameters
     ----------
