@@ -95,8 +95,11 @@ tau = 0.4 at 0.1-0.2 Hz for R of a few metres), which a test at the forcing
 frequency cannot detect.
 """
 
+from __future__ import annotations
+
 import functools
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.optimize import brentq
@@ -110,6 +113,9 @@ from .nonlinear import (
     _kernel_difference,
     _mean_and_fraction,
 )
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
 
 __all__ = ["BIAS_AWARE", "DESCRIBING", "PLAIN", "describing_rule", "zero_mean_bias"]
 
@@ -161,7 +167,7 @@ def _bias_table(lower, upper):
     return np.log(amplitude), bias / amplitude
 
 
-def zero_mean_bias(sat, A):
+def zero_mean_bias(sat: Saturation, A: npt.ArrayLike) -> npt.NDArray[np.float64]:
     """Input bias b for which ``sat(b + A sin(wt))`` has zero mean, vectorised.
 
     The same value as `Saturation.zero_mean_bias` (to rounding), at a cost
@@ -228,22 +234,28 @@ def _gain_at(sat, bias, A):
 class _PlainRule:
     """The seed's describing function (zero-mean input, no bias)."""
 
-    name = "df"
+    name: str = "df"
 
-    def gain(self, sat, A):
+    def gain(
+        self, sat: Saturation, A: npt.ArrayLike
+    ) -> float | npt.NDArray[np.float64]:
         """N(A) [-] (`Saturation.describing_function`)."""
         return sat.describing_function(A)
 
-    def gain_and_bias(self, sat, A):
+    def gain_and_bias(
+        self, sat: Saturation, A: npt.ArrayLike
+    ) -> tuple[float | npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """(N(A), 0)."""
         gain = sat.describing_function(A)
         return gain, np.zeros_like(np.asarray(gain, dtype=float))
 
-    def gain_derivative(self, sat, A):
+    def gain_derivative(
+        self, sat: Saturation, A: npt.ArrayLike
+    ) -> float | npt.NDArray[np.float64]:
         """dN/dA [1/unit of A] (`Saturation.describing_function_derivative`)."""
         return sat.describing_function_derivative(A)
 
-    def bounds(self, sat):
+    def bounds(self, sat: Saturation) -> tuple[float, float]:
         """(N_inf, Y): the large-amplitude limit of N and sup of A (N - N_inf).
 
         Each finite limit L adds at most ``2 |L| / pi`` to the clipped
@@ -252,11 +264,13 @@ class _PlainRule:
         finite = [abs(x) for x in (sat.lower, sat.upper) if math.isfinite(x)]
         return (2 - len(finite)) / 2, 2 * sum(finite) / np.pi
 
-    def breakpoints(self, sat):
+    def breakpoints(self, sat: Saturation) -> list[float]:
         """Amplitudes at which a limit starts to be reached (regime changes)."""
         return [abs(x) for x in (sat.lower, sat.upper) if math.isfinite(x)]
 
-    def regime(self, sat, A, bias):
+    def regime(
+        self, sat: Saturation, A: npt.ArrayLike, bias: npt.ArrayLike
+    ) -> str | npt.NDArray[np.str_]:
         """'linear', 'lower', 'upper' or 'both' (`Saturation.regime`)."""
         return sat.regime(A)
 
@@ -268,9 +282,11 @@ class _BiasAwareRule(_PlainRule):
     0, so the two coincide).
     """
 
-    name = "bias_aware"
+    name: str = "bias_aware"
 
-    def gain_and_bias(self, sat, A):
+    def gain_and_bias(
+        self, sat: Saturation, A: npt.ArrayLike
+    ) -> tuple[float | npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """(N^b(A), b(A)): gain at the zero-mean bias, and that bias."""
         if sat.is_symmetric:
             return super().gain_and_bias(sat, A)
@@ -281,11 +297,15 @@ class _BiasAwareRule(_PlainRule):
         gain[clipped] = _gain_at(sat, bias[clipped], A[clipped])
         return gain, bias
 
-    def gain(self, sat, A):
+    def gain(
+        self, sat: Saturation, A: npt.ArrayLike
+    ) -> float | npt.NDArray[np.float64]:
         """N^b(A) [-]."""
         return self.gain_and_bias(sat, A)[0]
 
-    def gain_derivative(self, sat, A):
+    def gain_derivative(
+        self, sat: Saturation, A: npt.ArrayLike
+    ) -> float | npt.NDArray[np.float64]:
         """Total derivative dN^b/dA along the zero-mean bias [1/unit of A].
 
         ``dN/dA|_b + dN/db|_A db/dA`` with ``db/dA = -(dm/dA) / (dm/db)``,
@@ -331,7 +351,7 @@ class _BiasAwareRule(_PlainRule):
             out[clipped] = partial_amplitude - drift
         return out
 
-    def bounds(self, sat):
+    def bounds(self, sat: Saturation) -> tuple[float, float]:
         """(N_inf, Y) for the bias-aware gain.
 
         N^b lies in (0, 1] and tends to 0 when any limit is finite. Its
@@ -350,13 +370,15 @@ class _BiasAwareRule(_PlainRule):
             bound = min(bound, 2 * sum(finite) / np.pi)
         return 0.0, bound
 
-    def breakpoints(self, sat):
+    def breakpoints(self, sat: Saturation) -> list[float]:
         """Where the biased sinusoid starts to reach the near, then the far limit."""
         if sat.is_symmetric:
             return super().breakpoints(sat)
         return list(_bias_aware_breakpoints(sat.lower, sat.upper))
 
-    def regime(self, sat, A, bias):
+    def regime(
+        self, sat: Saturation, A: npt.ArrayLike, bias: npt.ArrayLike
+    ) -> str | npt.NDArray[np.str_]:
         """Which limits ``bias + A sin(wt)`` reaches (strictly)."""
         if sat.is_symmetric:
             return super().regime(sat, A, bias)
@@ -400,7 +422,7 @@ BIAS_AWARE = _BiasAwareRule()
 _RULES = {rule.name: rule for rule in (PLAIN, BIAS_AWARE)}
 
 
-def describing_rule(describing):
+def describing_rule(describing: str | _PlainRule) -> _PlainRule:
     """The rule object for ``describing='df'|'bias_aware'`` (or a rule itself).
 
     Raises

@@ -29,8 +29,11 @@ produce, no ``p``, or an algebraic loop (a signal that depends on itself
 through blocks with direct feedthrough).
 """
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import control as ct
 import numpy as np
@@ -38,6 +41,13 @@ from scipy import linalg
 from scipy import signal as sps
 
 from .nonlinear import Saturation
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable
+
+    import numpy.typing as npt
+
+    from .loopview import LoopView
 
 __all__ = ["LEADER_SIGNALS", "DelayBlock", "SaturatedLoop", "SaturationBlock"]
 
@@ -82,7 +92,7 @@ class SaturationBlock:
     output: str
     name: str | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         owner = f"SaturationBlock {self.name!r}" if self.name else "SaturationBlock"
         if not isinstance(self.saturation, Saturation):
             raise ValueError(f"{owner}: saturation must be an avsat.Saturation, "
@@ -125,7 +135,7 @@ class DelayBlock:
     output: str
     name: str | None = None
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         owner = f"DelayBlock {self.name!r}" if self.name else "DelayBlock"
         try:
             seconds = float(self.seconds)
@@ -143,6 +153,11 @@ class DelayBlock:
         elif not isinstance(self.name, str) or not self.name:
             raise ValueError(f"DelayBlock: name must be a non-empty string, "
                              f"got {self.name!r}")
+
+
+if TYPE_CHECKING:
+    #: What a `SaturatedLoop` is built from.
+    LoopBlock = ct.LTI | SaturationBlock | DelayBlock
 
 
 def _check_lti(block, index):
@@ -229,7 +244,7 @@ class SaturatedLoop:
     0.8819
     """
 
-    def __init__(self, blocks, name=None):
+    def __init__(self, blocks: Iterable[LoopBlock], name: str | None = None) -> None:
         if name is not None and not isinstance(name, str):
             raise ValueError(f"name must be a string or None, got {name!r}")
         self._name = name or "loop"
@@ -263,12 +278,12 @@ class SaturatedLoop:
 
     # -- the blocks ----------------------------------------------------------
     @property
-    def name(self):
+    def name(self) -> str:
         """System name."""
         return self._name
 
     @property
-    def loop_blocks(self):
+    def loop_blocks(self) -> tuple[LoopBlock, ...]:
         """The blocks of the loop (tuple), as given or as built."""
         cached = self.__dict__.get("_loop_blocks")
         if cached is None:
@@ -344,7 +359,7 @@ class SaturatedLoop:
 
     # -- descriptions ----------------------------------------------------------
     @property
-    def view(self):
+    def view(self) -> LoopView:
         """The compiled view (`avsat.loopview.LoopView`), built once."""
         if self._compiled is None:
             from .loopview import LoopView
@@ -353,27 +368,27 @@ class SaturatedLoop:
         return self._compiled
 
     @property
-    def exogenous_inputs(self):
+    def exogenous_inputs(self) -> tuple[str, ...]:
         """The leader signals the loop uses, in the order p_lead, v_lead, a_lead."""
         return self._structure()[4]
 
     @property
-    def signals(self):
+    def signals(self) -> tuple[str, ...]:
         """Every signal the blocks produce, in block order (tuple of str)."""
         return tuple(self._structure()[3])
 
     @property
-    def saturation_blocks(self):
+    def saturation_blocks(self) -> tuple[SaturationBlock, ...]:
         """The `SaturationBlock` objects, in block order."""
         return self._structure()[1]
 
     @property
-    def delay_blocks(self):
+    def delay_blocks(self) -> tuple[DelayBlock, ...]:
         """The `DelayBlock` objects, in block order."""
         return self._structure()[2]
 
     @property
-    def delay(self):
+    def delay(self) -> float:
         """Total of the delays on the loop's blocks [s] (0 without delay).
 
         With one `DelayBlock` this is its delay; ``actuation_delay`` is an
@@ -384,25 +399,27 @@ class SaturatedLoop:
     actuation_delay = delay
 
     @property
-    def saturations(self):
+    def saturations(self) -> dict[str, Saturation]:
         """``{name: Saturation}`` of every `SaturationBlock`, in block order."""
         return {block.name: block.saturation for block in self.saturation_blocks}
 
     @property
-    def system_outputs(self):
+    def system_outputs(self) -> tuple[str, ...]:
         """Outputs of the python-control systems: p, v, a first, then the rest."""
         signals = self.signals
         first = [s for s in FOLLOWER_SIGNALS if s in signals]
         return tuple(first + [s for s in signals if s not in first])
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         kinds = []
         for block in self.loop_blocks:
             kinds.append(block.name)
         return f"SaturatedLoop([{', '.join(kinds)}], name={self._name!r})"
 
     # -- linear views ----------------------------------------------------------
-    def linear_frequency_response(self, omega):
+    def linear_frequency_response(
+        self, omega: npt.ArrayLike
+    ) -> complex | npt.NDArray[np.complex128]:
         """Exact linear frequency response T(j omega) = P / P_lead, delays included.
 
         The saturations are replaced by unit gains, the delays by
@@ -454,7 +471,9 @@ class SaturatedLoop:
             systems, inputs=list(self.exogenous_inputs),
             outputs=list(self.system_outputs), states=states, name=name)
 
-    def nonlinear_system(self, *, pade_order=4, name=None):
+    def nonlinear_system(
+        self, *, pade_order: int = 4, name: str | None = None
+    ) -> ct.InterconnectedSystem:
         """The saturated loop as a `control.InterconnectedSystem`.
 
         Built with `control.interconnect` from the loop's own blocks: the LTI
@@ -474,7 +493,9 @@ class SaturatedLoop:
         return self._interconnect(saturated=True, pade_order=pade_order,
                                   name=name or self._name)
 
-    def linear_system(self, *, pade_order=4, name=None):
+    def linear_system(
+        self, *, pade_order: int = 4, name: str | None = None
+    ) -> ct.StateSpace:
         """The same interconnection with unit gains for the saturations.
 
         Returns
@@ -484,7 +505,7 @@ class SaturatedLoop:
         return self._interconnect(saturated=False, pade_order=pade_order,
                                   name=name or self._name + "_linear")
 
-    def transfer_function(self, *, pade_order=4):
+    def transfer_function(self, *, pade_order: int = 4) -> ct.TransferFunction:
         """Linear transfer function T(s) from ``p_lead`` to ``p``.
 
         ``v_lead`` and ``a_lead`` are the derivatives of ``p_lead``, so

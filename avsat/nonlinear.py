@@ -17,12 +17,17 @@ the DC term that an asymmetric saturation produces (see
 `Saturation.dual_input_describing_function` for the bias-aware version).
 """
 
+from __future__ import annotations
+
 import math
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 from control import DescribingFunctionNonlinearity
 from scipy.optimize import elementwise
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
 
 __all__ = ["BiasAwareDF", "DualInputDF", "Saturation"]
 
@@ -40,8 +45,8 @@ class DualInputDF(NamedTuple):
         First-harmonic gain N1: amplitude of the output's fundamental over A.
     """
 
-    dc_output: object
-    gain: object
+    dc_output: float | npt.NDArray[np.float64]
+    gain: float | npt.NDArray[np.float64]
 
 
 class BiasAwareDF(NamedTuple):
@@ -55,8 +60,8 @@ class BiasAwareDF(NamedTuple):
         Input bias that makes the output's mean zero.
     """
 
-    gain: object
-    bias: object
+    gain: float | npt.NDArray[np.float64]
+    bias: float | npt.NDArray[np.float64]
 
 _REGIMES = ("linear", "lower", "upper", "both")
 
@@ -326,7 +331,7 @@ class Saturation(DescribingFunctionNonlinearity):
     'upper'
     """
 
-    def __init__(self, lower, upper):
+    def __init__(self, lower: float, upper: float) -> None:
         """Saturation with limits ``lower < 0 < upper`` (see the class docstring).
 
         Raises
@@ -340,46 +345,46 @@ class Saturation(DescribingFunctionNonlinearity):
         self._upper = _check_bound("upper", upper, +1)
 
     @property
-    def lower(self):
+    def lower(self) -> float:
         """Lower limit (negative, possibly ``-inf``)."""
         return self._lower
 
     @property
-    def upper(self):
+    def upper(self) -> float:
         """Upper limit (positive, possibly ``inf``)."""
         return self._upper
 
     @property
-    def linear_amplitude(self):
+    def linear_amplitude(self) -> float:
         """Largest sinusoid amplitude that passes unclipped: ``min(-lower, upper)``."""
         return min(-self._lower, self._upper)
 
     @property
-    def is_bounded(self):
+    def is_bounded(self) -> bool:
         """True if at least one limit is finite."""
         return math.isfinite(self.linear_amplitude)
 
     @property
-    def is_symmetric(self):
+    def is_symmetric(self) -> bool:
         """True if ``lower == -upper``."""
         return self._lower == -self._upper
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         """``Saturation(lower=..., upper=...)``, which evaluates to an equal object."""
         return f"Saturation(lower={self._lower!r}, upper={self._upper!r})"
 
-    def __eq__(self, other):
+    def __eq__(self, other: object) -> bool:
         if not isinstance(other, Saturation):
             return NotImplemented
         return (self._lower, self._upper) == (other._lower, other._upper)
 
-    def __hash__(self):
+    def __hash__(self) -> int:
         return hash((Saturation, self._lower, self._upper))
 
     def _isstatic(self):
         return True
 
-    def __call__(self, x):
+    def __call__(self, x: npt.ArrayLike) -> float | npt.NDArray[np.float64]:
         """Clip ``x`` to ``[lower, upper]``; scalars give floats, arrays arrays."""
         # The two ufuncs directly: np.clip's Python wrappers cost more than
         # the clipping for the batch sizes of the fast simulators, which call
@@ -400,7 +405,9 @@ class Saturation(DescribingFunctionNonlinearity):
             return tuple(np.where(math.isinf(limit), np.inf, limit / arr)
                          for limit in (self._upper, -self._lower))
 
-    def describing_function(self, A):
+    def describing_function(
+        self, A: npt.ArrayLike
+    ) -> float | npt.NDArray[np.float64]:
         """Describing function N(A) for the input ``A sin(wt)``.
 
         Real, equal to 1 for ``A <= min(-lower, upper)``, non-increasing in A,
@@ -438,7 +445,9 @@ class Saturation(DescribingFunctionNonlinearity):
         upper_ratio, lower_ratio = self._ratios(arr)
         return _out((_half_gain(upper_ratio) + _half_gain(lower_ratio)) / 2, scalar)
 
-    def describing_function_derivative(self, A):
+    def describing_function_derivative(
+        self, A: npt.ArrayLike
+    ) -> float | npt.NDArray[np.float64]:
         """Derivative dN/dA of the describing function [1/unit of A].
 
         Zero in the linear regime. At ``A = 0`` it is 0.
@@ -458,7 +467,9 @@ class Saturation(DescribingFunctionNonlinearity):
             deriv = np.where(arr > 0, -(slope / 2) / np.where(arr > 0, arr, 1.0), 0.0)
         return _out(deriv + 0.0, scalar)  # + 0.0 turns -0.0 into 0.0
 
-    def incremental_describing_function(self, A, theta):
+    def incremental_describing_function(
+        self, A: npt.ArrayLike, theta: npt.ArrayLike
+    ) -> complex | npt.NDArray[np.complex128]:
         """Incremental-input describing function N_inc(A, theta).
 
         Gain seen by a small perturbation ``eps sin(wt + theta)`` riding on
@@ -516,7 +527,7 @@ class Saturation(DescribingFunctionNonlinearity):
         value = gain + half_swing * (1 + np.exp(-2j * theta))
         return _out(value, scalar and theta.ndim == 0)
 
-    def regime(self, A):
+    def regime(self, A: npt.ArrayLike) -> str | npt.NDArray[np.str_]:
         """Which limits a sinusoid of amplitude A reaches.
 
         Returns ``'linear'``, ``'lower'`` (only the lower limit), ``'upper'``
@@ -536,7 +547,9 @@ class Saturation(DescribingFunctionNonlinearity):
         return str(names) if scalar else names
 
     # -- bias + sinusoid (dual-input describing function) -------------------
-    def dual_input_describing_function(self, bias, A):
+    def dual_input_describing_function(
+        self, bias: npt.ArrayLike, A: npt.ArrayLike
+    ) -> DualInputDF:
         """DC output and first-harmonic gain for the input ``bias + A sin(wt)``.
 
         With ``f`` the odd extension of the DF kernel (``f = sign`` beyond
@@ -607,7 +620,7 @@ class Saturation(DescribingFunctionNonlinearity):
             return bias
         return np.full_like(bias, np.inf if lower_finite else -np.inf)
 
-    def zero_mean_bias(self, A):
+    def zero_mean_bias(self, A: npt.ArrayLike) -> float | npt.NDArray[np.float64]:
         """Input bias b for which ``clip(b + A sin(wt))`` has zero mean.
 
         In a periodic steady state of the car-following loop the integrators
@@ -673,7 +686,7 @@ class Saturation(DescribingFunctionNonlinearity):
             bias[todo] = result.x
         return _out(bias + 0.0, scalar)
 
-    def bias_aware_describing_function(self, A):
+    def bias_aware_describing_function(self, A: npt.ArrayLike) -> BiasAwareDF:
         """First-harmonic gain at the zero-mean bias, and that bias.
 
         The describing function that the seed's Remark on asymmetric limits

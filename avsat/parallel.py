@@ -11,14 +11,25 @@ a cluster, pass ``dask.distributed.Client(...).get_executor()`` (install the
 ``avsat[distributed]`` extra); dask is never required.
 """
 
+from __future__ import annotations
+
 import os
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from collections.abc import Callable, Sequence
+    from concurrent.futures import Executor
+
+    import numpy.typing as npt
+
+    from .progress import CountingExecutor
 
 __all__ = ["executor_workers", "map_chunks", "split_chunks"]
 
 
-def executor_workers(executor):
+def executor_workers(executor: Executor | CountingExecutor | object) -> int:
     """How many chunks `executor` can run at once.
 
     Parameters
@@ -60,7 +71,12 @@ def executor_workers(executor):
     return os.cpu_count() or 1
 
 
-def split_chunks(n_items, *, executor=None, chunk_size=None):
+def split_chunks(
+    n_items: int,
+    *,
+    executor: Executor | CountingExecutor | None = None,
+    chunk_size: int | None = None,
+) -> list[slice]:
     """Slices that cut ``range(n_items)`` into contiguous chunks.
 
     Parameters
@@ -96,7 +112,14 @@ def split_chunks(n_items, *, executor=None, chunk_size=None):
             for start in range(0, n_items, chunk_size)]
 
 
-def map_chunks(function, arrays, *, executor=None, chunk_size=None, args=()):
+def map_chunks(
+    function: Callable[..., Sequence[Any]],
+    arrays: Sequence[npt.ArrayLike],
+    *,
+    executor: Executor | CountingExecutor | None = None,
+    chunk_size: int | None = None,
+    args: tuple[Any, ...] = (),
+) -> list[Any]:
     """Apply ``function(*chunk_arrays, *args)`` to chunks of aligned 1-D arrays.
 
     Parameters

@@ -14,11 +14,21 @@ by its number of cases. `avsat.parallel.map_chunks` gives identical results
 with any executor, so a run with a bar equals the run without.
 """
 
+from __future__ import annotations
+
 import sys
 import threading
 from concurrent.futures import Future
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from .parallel import executor_workers
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+    from concurrent.futures import Executor
+    from types import TracebackType
+
+    _Result = TypeVar("_Result")
 
 __all__ = ["CountingExecutor", "ProgressBar"]
 
@@ -49,7 +59,15 @@ class ProgressBar:
     3
     """
 
-    def __init__(self, total, desc, unit="case", *, enabled=True, ticking=False):
+    def __init__(
+        self,
+        total: int,
+        desc: str,
+        unit: str = "case",
+        *,
+        enabled: bool = True,
+        ticking: bool = False,
+    ) -> None:
         self.total, self.done = int(total), 0
         self._bar = self._stop = None
         if not enabled:
@@ -64,11 +82,11 @@ class ProgressBar:
             self._stop = threading.Event()
             threading.Thread(target=self._tick, daemon=True).start()
 
-    def _tick(self):
+    def _tick(self) -> None:
         while not self._stop.wait(1.0):
             self._bar.refresh()
 
-    def update(self, count=1):
+    def update(self, count: int = 1) -> None:
         """Advance by `count` units."""
         self.done += int(count)
         if self._bar is None:
@@ -81,22 +99,25 @@ class ProgressBar:
 
     __call__ = update
 
-    def set_description(self, text):
+    def set_description(self, text: str) -> None:
         """Replace the text before the count."""
         if self._bar is not None:
             self._bar.set_description_str(text)
 
-    def close(self):
+    def close(self) -> None:
         """Stop the ticking thread and leave the bar's last state on stderr."""
         if self._stop is not None:
             self._stop.set()
         if self._bar is not None:
             self._bar.close()
 
-    def __enter__(self):
+    def __enter__(self) -> ProgressBar:
         return self
 
-    def __exit__(self, *exc_info):
+    def __exit__(
+        self,
+        *exc_info: type[BaseException] | BaseException | TracebackType | None,
+    ) -> None:
         self.close()
 
 
@@ -130,12 +151,21 @@ class CountingExecutor:
     [2, 1]
     """
 
-    def __init__(self, pool, bar, *, cases_per_point=1, workers=1):
+    def __init__(
+        self,
+        pool: Executor | None,
+        bar: Callable[[int], object],
+        *,
+        cases_per_point: int = 1,
+        workers: int = 1,
+    ) -> None:
         self._pool, self._bar = pool, bar
         self._cases_per_point = int(cases_per_point)
         self._max_workers = executor_workers(pool) if pool is not None else workers
 
-    def submit(self, function, *args, **kwargs):
+    def submit(
+        self, function: Callable[..., _Result], *args: Any, **kwargs: Any
+    ) -> Future[_Result]:
         if self._pool is not None:
             future = self._pool.submit(function, *args, **kwargs)
         else:
