@@ -31,9 +31,20 @@ What the methods take from it:
   with or without actuator lag, feed-forward and delay).
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from .loop import LEADER_SIGNALS
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    import numpy.typing as npt
+
+    from .loop import SaturatedLoop
 
 __all__ = ["LoopView"]
 
@@ -83,7 +94,7 @@ class LoopView:
     ((1, 2, 2), (1, 2, 3))
     """
 
-    def __init__(self, loop):
+    def __init__(self, loop: SaturatedLoop) -> None:
         from .loop import _Lti, _static_gain
 
         lti, saturations, delays, _, _ = loop._structure()
@@ -187,29 +198,38 @@ class LoopView:
             C[i], D[i] = self.signal_rows[name]
         return C, D
 
-    def rows(self, names):
+    def rows(
+        self, names: Sequence[str]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """``(C, D)`` of some signals, stacked in the order of `names`."""
         return self._rows(tuple(names))
 
     @property
-    def n_sources(self):
+    def n_sources(self) -> int:
         """Columns of ``B``: 3 leader signals, m saturations, q delays."""
         return len(self.source_labels)
 
     @property
-    def leader_slice(self):
+    def leader_slice(self) -> slice:
         return slice(0, N_LEADER)
 
     @property
-    def saturation_slice(self):
+    def saturation_slice(self) -> slice:
         return slice(N_LEADER, N_LEADER + self.m)
 
     @property
-    def delay_slice(self):
+    def delay_slice(self) -> slice:
         return slice(N_LEADER + self.m, N_LEADER + self.m + self.q)
 
     # -- time domain -----------------------------------------------------------
-    def evaluate(self, x, leader, delayed=None, *, signals=()):
+    def evaluate(
+        self,
+        x: npt.ArrayLike,
+        leader: npt.ArrayLike,
+        delayed: npt.ArrayLike | None = None,
+        *,
+        signals: Sequence[str] = (),
+    ) -> dict[str, npt.NDArray[np.float64]]:
         """Right-hand side and signals for states `x` (batched over trailing axes).
 
         Parameters
@@ -283,7 +303,13 @@ class LoopView:
         return out
 
     # -- frequency domain ------------------------------------------------------
-    def frequency_matrices(self, omega=None, *, s=None, outputs=("p",)):
+    def frequency_matrices(
+        self,
+        omega: npt.ArrayLike | None = None,
+        *,
+        s: npt.ArrayLike | None = None,
+        outputs: Sequence[str] = ("p",),
+    ) -> FrequencyMatrices:
         """The LTI part at ``s = j omega`` with the delays closed exactly.
 
         Parameters
@@ -344,12 +370,12 @@ class LoopView:
             rw=Hr_wu[:, :, lead], ru=Hr_wu[:, :, sat])
 
     @staticmethod
-    def leader_vector(s):
+    def leader_vector(s: npt.ArrayLike) -> npt.NDArray[np.complex128]:
         """``(1, s, s^2)``: the leader's (P, V, A) per unit P_lead at s (k, 3)."""
         s = np.asarray(s, dtype=complex).ravel()
         return np.stack([np.ones_like(s), s, s * s], axis=1)
 
-    def linear_response(self, omega):
+    def linear_response(self, omega: npt.ArrayLike) -> npt.NDArray[np.complex128]:
         """T(j omega) with the saturations as unit gains (omega >= 0, 1-D).
 
         At ``omega = 0`` the delays are identities and T(0) is the DC gain
@@ -369,7 +395,7 @@ class LoopView:
             out[~positive] = self.dc_gain()
         return out
 
-    def dc_gain(self):
+    def dc_gain(self) -> complex:
         """T(0): the closed linear loop's DC gain from p_lead to p (delays as 1)."""
         A, Bw = self.linear_matrices()
         c, d = self.linear_rows(("p",))
@@ -380,7 +406,9 @@ class LoopView:
         return complex((c @ x0 + d @ w0)[0])
 
     # -- modes ------------------------------------------------------------------
-    def mode_system(self, mode, *, delays_as_identity=True):
+    def mode_system(
+        self, mode: Sequence[int], *, delays_as_identity: bool = True
+    ) -> dict[str, Any]:
         """Affine flow of one mode of the piecewise-linear loop.
 
         Parameters
@@ -453,7 +481,11 @@ class LoopView:
             const = const + D[:, dly] @ system["ke"]
         return Cm, Dm, const
 
-    def mode_rows(self, system, names):
+    def mode_rows(
+        self, system: dict[str, Any], names: Sequence[str]
+    ) -> tuple[
+        npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]
+    ]:
         """``(C, D, const)`` of named signals in a mode of `mode_system`.
 
         The signal is ``C x + D w + const`` (plus its delay-output columns
@@ -462,18 +494,22 @@ class LoopView:
         C, D = self._rows(tuple(names))
         return self._rows_in_mode(system, C, D)
 
-    def linear_matrices(self):
+    def linear_matrices(
+        self,
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """``(A, Bw)`` of the loop with unit saturations and delays as identities."""
         system = self.mode_system((0,) * self.m)
         return system["A"], system["Bw"]
 
-    def linear_rows(self, names):
+    def linear_rows(
+        self, names: Sequence[str]
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
         """Rows ``(C, D)`` (on x and w) of named signals in the linear mode."""
         C, D, _ = self.mode_rows(self.mode_system((0,) * self.m), names)
         return C, D
 
     # -- structure -------------------------------------------------------------
-    def chain(self):
+    def chain(self) -> tuple[int, ...] | None:
         """The saturations as one driven cycle, or None.
 
         Returns ``order``, a tuple of saturation indices starting at the
@@ -538,7 +574,18 @@ class FrequencyMatrices:
 
     __slots__ = ("outputs", "ru", "rw", "s", "xu", "xw", "yu", "yw", "zu", "zw")
 
-    def __init__(self, **fields):
+    s: npt.NDArray[np.complex128]
+    outputs: tuple[str, ...]
+    yw: npt.NDArray[np.complex128]
+    yu: npt.NDArray[np.complex128]
+    zw: npt.NDArray[np.complex128]
+    zu: npt.NDArray[np.complex128]
+    xw: npt.NDArray[np.complex128]
+    xu: npt.NDArray[np.complex128]
+    rw: npt.NDArray[np.complex128]
+    ru: npt.NDArray[np.complex128]
+
+    def __init__(self, **fields: Any) -> None:
         for key, value in fields.items():
             setattr(self, key, value)
 

@@ -14,16 +14,24 @@ controller block) are read off it at unit inputs. ``k1, k2, k3`` remain as
 the seed's parameters; no method reads them.
 """
 
+from __future__ import annotations
+
 import math
 import types
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import control as ct
 import numpy as np
 
 from .loop import DelayBlock, SaturatedLoop, SaturationBlock
 from .nonlinear import Saturation
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
+
+    from .loop import LoopBlock
 
 __all__ = ["Block", "CarFollowingModel"]
 
@@ -49,10 +57,10 @@ class Block:
     """
 
     name: str
-    inputs: tuple
+    inputs: tuple[str, ...]
     output: str
-    function: Callable
-    linear_gain: tuple
+    function: Callable[..., Any]
+    linear_gain: tuple[float, ...]
 
 
 def _positive(name, value, *, strict=True):
@@ -236,9 +244,20 @@ class CarFollowingModel(SaturatedLoop):
                                                "velocity": "velocity_saturation",
                                                "jerk": "jerk_saturation"})
 
-    def __init__(self, kd, kv, time_gap, *, accel_limits=(-INF, INF),
-                 velocity_limits=(-INF, INF), actuation_delay=0.0, actuator_lag=0.0,
-                 feedforward_gain=0.0, jerk_limits=(-INF, INF), name=None):
+    def __init__(
+        self,
+        kd: float,
+        kv: float,
+        time_gap: float,
+        *,
+        accel_limits: tuple[float, float] = (-INF, INF),
+        velocity_limits: tuple[float, float] = (-INF, INF),
+        actuation_delay: float = 0.0,
+        actuator_lag: float = 0.0,
+        feedforward_gain: float = 0.0,
+        jerk_limits: tuple[float, float] = (-INF, INF),
+        name: str | None = None,
+    ) -> None:
         self._kd = _positive("kd", kd)
         self._kv = _positive("kv", kv)
         self._time_gap = _positive("time_gap", time_gap, strict=False)
@@ -259,8 +278,16 @@ class CarFollowingModel(SaturatedLoop):
         self._compiled = None
 
     @classmethod
-    def from_speed_limits(cls, kd, kv, time_gap, *, speed_limits,
-                          equilibrium_speed, **options):
+    def from_speed_limits(
+        cls,
+        kd: float,
+        kv: float,
+        time_gap: float,
+        *,
+        speed_limits: tuple[float, float],
+        equilibrium_speed: float,
+        **options: Any,
+    ) -> CarFollowingModel:
         """Build a model from absolute speed limits and an equilibrium speed.
 
         The oscillatory speed limits are ``(v_min - v_e, v_max - v_e)``.
@@ -322,7 +349,7 @@ class CarFollowingModel(SaturatedLoop):
             feedforward_gain=self._feedforward,
             jerk_limits=pair(self._jerk_saturation), name=self._name)
 
-    def replace(self, **changes):
+    def replace(self, **changes: Any) -> CarFollowingModel:
         """Return a copy with some constructor arguments changed.
 
         Examples
@@ -341,27 +368,56 @@ class CarFollowingModel(SaturatedLoop):
         return type(self)(kd, kv, gap, **args)
 
     # -- parameters -------------------------------------------------------
-    kd = property(lambda self: self._kd, doc="Spacing gain kd [1/s^2].")
-    kv = property(lambda self: self._kv, doc="Speed-difference gain kv [1/s].")
-    time_gap = property(lambda self: self._time_gap, doc="Time gap tau [s].")
-    actuation_delay = property(lambda self: self._delay, doc="Delay [s].")
-    delay = actuation_delay
-    actuator_lag = property(lambda self: self._lag,
-                            doc="Actuator lag tau_a [s] (0: none).")
-    feedforward_gain = property(lambda self: self._feedforward,
-                                doc="Feed-forward gain kff on a_lead [-].")
-    accel_saturation = property(
-        lambda self: self._accel_saturation,
-        doc="`Saturation` on the commanded acceleration [m/s^2].")
-    velocity_saturation = property(
-        lambda self: self._velocity_saturation,
-        doc="`Saturation` on the oscillatory speed [m/s].")
-    jerk_saturation = property(
-        lambda self: self._jerk_saturation,
-        doc="`Saturation` on the lag's rate, the jerk [m/s^3].")
+    # (def properties rather than property(lambda ...), so they carry hints)
+    @property
+    def kd(self) -> float:
+        """Spacing gain kd [1/s^2]."""
+        return self._kd
 
     @property
-    def controller_gains(self):
+    def kv(self) -> float:
+        """Speed-difference gain kv [1/s]."""
+        return self._kv
+
+    @property
+    def time_gap(self) -> float:
+        """Time gap tau [s]."""
+        return self._time_gap
+
+    @property
+    def actuation_delay(self) -> float:
+        """Delay [s]."""
+        return self._delay
+
+    delay = actuation_delay
+
+    @property
+    def actuator_lag(self) -> float:
+        """Actuator lag tau_a [s] (0: none)."""
+        return self._lag
+
+    @property
+    def feedforward_gain(self) -> float:
+        """Feed-forward gain kff on a_lead [-]."""
+        return self._feedforward
+
+    @property
+    def accel_saturation(self) -> Saturation:
+        """`Saturation` on the commanded acceleration [m/s^2]."""
+        return self._accel_saturation
+
+    @property
+    def velocity_saturation(self) -> Saturation:
+        """`Saturation` on the oscillatory speed [m/s]."""
+        return self._velocity_saturation
+
+    @property
+    def jerk_saturation(self) -> Saturation:
+        """`Saturation` on the lag's rate, the jerk [m/s^3]."""
+        return self._jerk_saturation
+
+    @property
+    def controller_gains(self) -> tuple[float, ...]:
         """Gains of `controller` on ``(p_lead, v_lead, p, v)``, read off it.
 
         The controller is linear, so its values at the unit input vectors
@@ -396,21 +452,21 @@ class CarFollowingModel(SaturatedLoop):
         return gains
 
     @property
-    def k1(self):
+    def k1(self) -> float:
         """Gain on ``p_lead - p`` [1/s^2]: ``kd`` (read off `controller`)."""
         return self.controller_gains[0]
 
     @property
-    def k2(self):
+    def k2(self) -> float:
         """Gain on ``v_lead`` [1/s]: ``kv`` (read off `controller`)."""
         return self.controller_gains[1]
 
     @property
-    def k3(self):
+    def k3(self) -> float:
         """Gain on the follower's speed [1/s]: ``-kv - kd * time_gap``."""
         return self.controller_gains[3]
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         parts = [f"kd={self._kd!r}", f"kv={self._kv!r}",
                  f"time_gap={self._time_gap!r}"]
         for label, sat in (("accel_limits", self._accel_saturation),
@@ -426,7 +482,13 @@ class CarFollowingModel(SaturatedLoop):
         return f"CarFollowingModel({', '.join(parts)})"
 
     # -- the one definition -----------------------------------------------
-    def controller(self, p_lead, v_lead, p, v):
+    def controller(
+        self,
+        p_lead: float | npt.NDArray[np.float64],
+        v_lead: float | npt.NDArray[np.float64],
+        p: float | npt.NDArray[np.float64],
+        v: float | npt.NDArray[np.float64],
+    ) -> float | npt.NDArray[np.float64]:
         """Commanded acceleration [m/s^2] (seed eq. (AV model3)); broadcasts.
 
         ``kd (p_lead - p) + kv v_lead + (-kv - kd time_gap) v``, without the
@@ -444,21 +506,21 @@ class CarFollowingModel(SaturatedLoop):
         return kd * (p_lead - p) + kv * v_lead + (-kv - kd * gap) * v
 
     @property
-    def accel_input(self):
+    def accel_input(self) -> str:
         """Signal feeding the acceleration saturation: delayed or not."""
         return "a_cmd_delayed" if self._delay > 0 else "a_cmd"
 
     @property
-    def accel_output(self):
+    def accel_output(self) -> str:
         """Output of the acceleration saturation: ``'a'``, or ``'a_sat'`` with a lag."""
         return "a_sat" if self._lag > 0 else "a"
 
     @property
-    def controller_inputs(self):
+    def controller_inputs(self) -> tuple[str, ...]:
         """Inputs of the controller block (``a_lead`` with feed-forward)."""
         return CONTROLLER_INPUTS + (("a_lead",) if self._feedforward else ())
 
-    def _build_loop_blocks(self):
+    def _build_loop_blocks(self) -> list[LoopBlock]:
         gains = self.controller_gains
         if self._feedforward:
             gains = (*gains, self._feedforward)
@@ -485,7 +547,7 @@ class CarFollowingModel(SaturatedLoop):
         return blocks
 
     @property
-    def blocks(self):
+    def blocks(self) -> tuple[Block, ...]:  # type: ignore[override]
         """The memoryless blocks of the seed's loop, in evaluation order.
 
         A description of the loop's static part as `Block` records (name,
@@ -523,7 +585,7 @@ class CarFollowingModel(SaturatedLoop):
         return self._blocks
 
     @property
-    def integrators(self):
+    def integrators(self) -> tuple[tuple[str, str, str], ...]:
         """Integrators as ``(name, input signal, state/output signal)``."""
         out = (("speed_integrator", "a", "v_tilde"),
                ("position_integrator", "v", "p"))
@@ -532,24 +594,33 @@ class CarFollowingModel(SaturatedLoop):
         return out
 
     @property
-    def inputs(self):
+    def inputs(self) -> tuple[str, ...]:
         """External inputs of the python-control systems."""
         return ("p_lead", "v_lead") + (("a_lead",) if self._feedforward else ())
 
     @property
-    def exogenous_inputs(self):
+    def exogenous_inputs(self) -> tuple[str, ...]:
         return self.inputs
 
     @property
-    def outputs(self):
+    def outputs(self) -> tuple[str, ...]:
         """Outputs of the python-control systems."""
         extra = ("a_sat", "j_cmd", "j") if self._lag > 0 else ()
         return ("p", "v", "a_cmd", "a", "v_tilde", *extra)
 
     system_outputs = outputs
 
-    def evaluate(self, p_lead, v_lead, v_tilde, p, a_cmd_delayed=None, *, a=None,
-                 a_lead=None):
+    def evaluate(
+        self,
+        p_lead: npt.ArrayLike,
+        v_lead: npt.ArrayLike,
+        v_tilde: npt.ArrayLike,
+        p: npt.ArrayLike,
+        a_cmd_delayed: npt.ArrayLike | None = None,
+        *,
+        a: npt.ArrayLike | None = None,
+        a_lead: npt.ArrayLike | None = None,
+    ) -> dict[str, Any]:
         """All loop signals and state derivatives (numpy, broadcasting).
 
         The numpy counterpart of `nonlinear_system`, from the same compiled
