@@ -10,13 +10,20 @@ the amplitudes that close the balance, and their stability by Loeb's
 criterion.
 """
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.optimize import brentq
 
 from .didf import PLAIN
+
+if TYPE_CHECKING:
+    from .loop import SaturatedLoop
+    from .nonlinear import Saturation
 
 __all__ = ["LimitCycle", "limit_cycles"]
 
@@ -104,7 +111,9 @@ def _cycle_gain_derivative(view, s):
     return np.mean(c / turn) / radius
 
 
-def limit_cycles(model, *, omega_max=None):
+def limit_cycles(
+    model: SaturatedLoop, *, omega_max: float | None = None
+) -> list[LimitCycle]:
     """Self-sustained oscillations of the loop without a leader (p_lead = 0).
 
     First-harmonic balance over frequency and amplitude (seed Section 4.1)
@@ -273,6 +282,6 @@ def _limit_cycle_at(view, omega, target, c):
                       growth_rate=rate)
 
 
-def sat_derivative(sat, amplitude):
+def sat_derivative(sat: Saturation, amplitude: float) -> float:
     """dN/dB of the seed's describing function (a float)."""
     return float(sat.describing_function_derivative(amplitude))

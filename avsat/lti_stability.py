@@ -37,11 +37,17 @@ i.e. ``d = (angle G(jw) mod 2 pi) / w``: the smallest such d over the
 crossing frequencies is the delay margin of a loop stable without delay.
 """
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.optimize import brentq
+
+if TYPE_CHECKING:
+    from .loop import SaturatedLoop
 
 __all__ = ["LinearStability", "delay_margin", "linear_stability"]
 
@@ -88,7 +94,7 @@ class LinearStability:
     abscissa: float
     reason: str
 
-    def __bool__(self):
+    def __bool__(self) -> bool:
         return self.stable
 
 
@@ -109,7 +115,7 @@ def _chi(A0, Be, Cr, delays, s):
     return np.linalg.det(matrix)
 
 
-def linear_stability(loop):
+def linear_stability(loop: SaturatedLoop) -> LinearStability:
     """Exact stability of the loop's linear mode, delays included.
 
     Parameters
@@ -199,7 +205,7 @@ def _one_delay_loop(loop):
         f"{len(blocks)}")
 
 
-def delay_margin(model):
+def delay_margin(model: SaturatedLoop) -> float:
     """Smallest delay [s] at which the linear loop loses stability.
 
     For a loop with exactly one `DelayBlock` (its length is varied), or a

@@ -31,8 +31,6 @@ from .nonlinear import Saturation
 if TYPE_CHECKING:
     import numpy.typing as npt
 
-    from .loop import LoopBlock
-
 __all__ = ["Block", "CarFollowingModel"]
 
 INF = math.inf
@@ -520,7 +518,7 @@ class CarFollowingModel(SaturatedLoop):
         """Inputs of the controller block (``a_lead`` with feed-forward)."""
         return CONTROLLER_INPUTS + (("a_lead",) if self._feedforward else ())
 
-    def _build_loop_blocks(self) -> list[LoopBlock]:
+    def _build_loop_blocks(self) -> list[ct.LTI | SaturationBlock | DelayBlock]:
         gains = self.controller_gains
         if self._feedforward:
             gains = (*gains, self._feedforward)

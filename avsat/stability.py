@@ -55,10 +55,26 @@ frequencies where ``Im c = 0`` and ``Re c >= 1``, and the amplitudes that
 close the balance, with Loeb's criterion for their stability.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 from scipy.optimize import elementwise
 
 from .didf import PLAIN, describing_rule
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
+    from control import ControlPlot
+    from matplotlib.axes import Axes
+
+    from .balance import OscillationCandidate
+    from .chainbalance import ChainLoop
+    from .didf import _PlainRule
+    from .loop import SaturatedLoop
+    from .loopview import LoopView
+    from .model import CarFollowingModel
 from .limitcycles import LimitCycle, limit_cycles
 from .lti_stability import delay_margin, linear_stability
 
@@ -161,7 +177,9 @@ def _chain_z_abs(theta, *arrays):
     return np.abs(_chain_z(theta, *arrays))
 
 
-def open_loop(model, omega, gain):
+def open_loop(
+    model: CarFollowingModel, omega: npt.ArrayLike, gain: npt.ArrayLike
+) -> complex | npt.NDArray[np.complex128]:
     """The seed's closed form ``T_o(jw) = (k1 + k2 jw) H / (jw)``, kept as a reference.
 
     ``H = Ninc / (jw - (k3 + k2) Ninc)``; `gain` is ``Ninc``, the delay
@@ -204,7 +222,11 @@ def _root_amplitude(view, chain, candidate):
     return candidate.accel_amplitude
 
 
-def incremental_locus(model, candidate, theta=None):
+def incremental_locus(
+    model: SaturatedLoop,
+    candidate: OscillationCandidate,
+    theta: npt.ArrayLike | None = None,
+) -> npt.NDArray[np.complex128]:
     """Open-loop incremental frequency response ``T_o(jw; theta)`` of a candidate.
 
     The locus of seed Section 5.3 with the corrections of the theory page
@@ -252,7 +274,9 @@ def incremental_locus(model, candidate, theta=None):
     return _chain_z(np.asarray(theta, dtype=float), *parts.sub(0)) - 1
 
 
-def winding_number(curve, point=0.0):
+def winding_number(
+    curve: npt.ArrayLike, point: complex = 0.0
+) -> int | npt.NDArray[np.int_]:
     """Winding number of a closed sampled curve around `point`.
 
     The sum of the angles subtended by its chords, ``angle((z[i+1] - p)
@@ -353,7 +377,13 @@ def _locus_verdicts(parts, marginal_tolerance):
     return winding, distance, marginal, broken
 
 
-def chain_verdicts(chain, fields, rule, *, marginal_tolerance=MARGINAL_TOLERANCE):
+def chain_verdicts(
+    chain: ChainLoop,
+    fields: Any,
+    rule: _PlainRule,
+    *,
+    marginal_tolerance: float = MARGINAL_TOLERANCE,
+) -> dict[str, npt.NDArray[Any]]:
     """Verdicts of chain-loop candidates by the seed's theta-locus.
 
     Parameters
@@ -396,8 +426,14 @@ class _SubFields:
         self.gains = fields.gains[rows]
 
 
-def candidate_verdicts(model, omega, accel_amplitude, *,
-                       marginal_tolerance=MARGINAL_TOLERANCE, describing="df"):
+def candidate_verdicts(
+    model: SaturatedLoop,
+    omega: npt.ArrayLike,
+    accel_amplitude: npt.ArrayLike,
+    *,
+    marginal_tolerance: float = MARGINAL_TOLERANCE,
+    describing: str | _PlainRule = "df",
+) -> dict[str, npt.NDArray[Any]]:
     """Stability verdicts of chain-loop candidates given their root amplitudes.
 
     Parameters
@@ -443,7 +479,14 @@ def candidate_verdicts(model, omega, accel_amplitude, *,
 # the general verdict: det_R(I - K)
 
 
-def incremental_matrix(view, omega, amplitudes, phases, gains, rule=PLAIN):
+def incremental_matrix(
+    view: LoopView,
+    omega: npt.ArrayLike,
+    amplitudes: npt.NDArray[np.float64],
+    phases: npt.NDArray[np.float64],
+    gains: npt.NDArray[np.float64],
+    rule: _PlainRule = PLAIN,
+) -> npt.NDArray[np.float64]:
     """The real ``2m x 2m`` matrix ``I - K`` of the perturbation loop.
 
     ``K = G_yu(jw) N_inc`` acting on ``(Re dY, Im dY)``, where each
@@ -484,8 +527,14 @@ def incremental_matrix(view, omega, amplitudes, phases, gains, rule=PLAIN):
     return np.eye(2 * m) - real @ local
 
 
-def determinant_verdicts(view, omega, fields, rule, *,
-                         marginal_tolerance=MARGINAL_TOLERANCE):
+def determinant_verdicts(
+    view: LoopView,
+    omega: npt.ArrayLike,
+    fields: Any,
+    rule: _PlainRule,
+    *,
+    marginal_tolerance: float = MARGINAL_TOLERANCE,
+) -> dict[str, npt.NDArray[Any]]:
     """Verdicts of any loop's candidates: stable iff ``det_R(I - K) > 0``.
 
     Returns
@@ -528,7 +577,14 @@ def determinant_verdicts(view, omega, fields, rule, *,
 # plot
 
 
-def locus_plot(model, candidate, *, ax=None, theta=None, title=None):
+def locus_plot(
+    model: SaturatedLoop,
+    candidate: OscillationCandidate,
+    *,
+    ax: Axes | None = None,
+    theta: npt.ArrayLike | None = None,
+    title: str | None = None,
+) -> ControlPlot:
     """Plot the incremental locus of a candidate with the point -1 marked.
 
     Parameters

@@ -55,14 +55,11 @@ NOT_YET_ANNOTATED = frozenset(
         "avsat.platoon.Platoon",
         "avsat.platoon_response.PlatoonBranch",
         "avsat.platoon_response.PlatoonResponse",
-        "avsat.platoon_response.PlatoonStringStability",
         # avsat.response
         "avsat.response.NonlinearFrequencyResponse",
-        "avsat.response.StringStability",
         "avsat.response.frequency_response",
         "avsat.response.string_stability",
-        # avsat.simulate, avsat.simulate_states
-        "avsat.simulate_states.SimulatedSteadyState",
+        # avsat.simulate
         "avsat.simulate.frequency_sweep",
         "avsat.simulate.simulate_sinusoid",
         "avsat.simulate.simulated_frequency_response",
