@@ -7,14 +7,22 @@ multipliers, on any `avsat.SaturatedLoop`), and keeps the
 mode tables are the costly part.
 """
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .balance import FirstHarmonic
 from .orbit_search import _multipliers, _verdict, monodromy
 from .piecewise import MODE_NAMES, PiecewiseLinearLoop, block_roles
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
+
+    from .loop import SaturatedLoop
 
 __all__ = ["PeriodicOrbit"]
 
@@ -109,13 +117,13 @@ class PeriodicOrbit(FirstHarmonic):
     omega: float
     amplitude: float
     periods: int
-    initial_state: tuple
+    initial_state: tuple[float, ...]
     response: complex
-    floquet_multipliers: tuple
+    floquet_multipliers: tuple[complex, ...]
     stable: bool
     marginal: bool
-    switch_times: tuple
-    modes: tuple
+    switch_times: tuple[float, ...]
+    modes: tuple[tuple[str, ...], ...]
     accel_amplitude: float
     accel_phase: float
     velocity_amplitude: float
@@ -125,52 +133,53 @@ class PeriodicOrbit(FirstHarmonic):
     thd: float
     newton_iterations: int
     residual: float
-    residual_history: tuple = field(repr=False)
-    seeds: tuple = ()
-    monodromy: np.ndarray = field(default=None, repr=False, compare=False)
-    model: object = field(default=None, repr=False, compare=False)
-    state_labels: tuple = field(default=(), repr=False)
-    mean_state: tuple = field(default=(), repr=False)
-    state_phasors: tuple = field(default=(), repr=False)
-    saturation_names: tuple = field(default=(), repr=False)
-    input_amplitudes: tuple = field(default=(), repr=False)
-    input_phases: tuple = field(default=(), repr=False)
-    input_biases: tuple = field(default=(), repr=False)
-    mode_saturations: tuple = field(default=(), repr=False)
+    residual_history: tuple[float, ...] = field(repr=False)
+    seeds: tuple[str, ...] = ()
+    monodromy: npt.NDArray[np.float64] | None = field(
+        default=None, repr=False, compare=False)
+    model: SaturatedLoop | None = field(default=None, repr=False, compare=False)
+    state_labels: tuple[str, ...] = field(default=(), repr=False)
+    mean_state: tuple[float, ...] = field(default=(), repr=False)
+    state_phasors: tuple[complex, ...] = field(default=(), repr=False)
+    saturation_names: tuple[str, ...] = field(default=(), repr=False)
+    input_amplitudes: tuple[float, ...] = field(default=(), repr=False)
+    input_phases: tuple[float, ...] = field(default=(), repr=False)
+    input_biases: tuple[float, ...] = field(default=(), repr=False)
+    mode_saturations: tuple[str, ...] = field(default=(), repr=False)
 
     @property
-    def max_multiplier(self):
+    def max_multiplier(self) -> float:
         """Largest Floquet multiplier modulus ``max |mu|`` [-]."""
         return max(abs(mu) for mu in self.floquet_multipliers)
 
-    def regime_of(self, name):
+    def regime_of(self, name: str) -> str:
         """Limits of one saturation reached: ``'linear'``, ``'lower'``,
         ``'upper'`` or ``'both'`` (as `Saturation.regime`)."""
         position = self.mode_saturations.index(name)
         return _regime({mode[position] for mode in self.modes})
 
     @property
-    def regimes(self):
+    def regimes(self) -> dict[str, str]:
         """``{name: regime}`` of every bounded saturation (`saturation_names`)."""
         return {name: self.regime_of(name) for name in self.saturation_names}
 
-    def _role_regime(self, role):
+    def _role_regime(self, role: str) -> str:
         name = _role_names(self.model).get(role)
         return "linear" if name is None else self.regime_of(name)
 
     @property
-    def accel_regime(self):
+    def accel_regime(self) -> str:
         """Limits of the acceleration saturation reached: ``'linear'``, ``'lower'``,
         ``'upper'`` or ``'both'`` (as `Saturation.regime`)."""
         return self._role_regime("accel")
 
     @property
-    def velocity_regime(self):
+    def velocity_regime(self) -> str:
         """Limits of the speed saturation reached (as `accel_regime`)."""
         return self._role_regime("velocity")
 
     @property
-    def switch_events(self):
+    def switch_events(self) -> tuple[tuple[float, str, str, str], ...]:
         """Each switch as ``(t [s], saturation, mode before, mode after)``.
 
         The switching structure by saturation name; with simultaneous
@@ -197,7 +206,9 @@ class PeriodicOrbit(FirstHarmonic):
                     out.append((t, name, old, new))
         return tuple(out)
 
-    def trajectory(self, times=None):
+    def trajectory(
+        self, times: npt.ArrayLike | None = None
+    ) -> dict[str, npt.NDArray[np.float64]]:
         """Loop signals along the orbit, from the loop's compiled view.
 
         Parameters

@@ -147,8 +147,11 @@ period map acts on a function space. `periodic_orbits` raises
 `avsat.simulate` for delayed models.
 """
 
+from __future__ import annotations
+
 import itertools
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -166,6 +169,15 @@ from .orbit_search import (
 from .parallel import map_chunks
 from .progress import CountingExecutor, ProgressBar
 from .response import NonlinearFrequencyResponse
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+    from concurrent.futures import Executor
+
+    import numpy.typing as npt
+
+    from .balance import OscillationCandidate
+    from .loop import SaturatedLoop
 
 __all__ = [
     "MARGINAL_TOLERANCE",
@@ -327,10 +339,21 @@ def _check_scalars(omega, amplitude):
     return w, r
 
 
-def periodic_orbits(model, omega, amplitude, *, seeds="candidates", candidates=None,
-                    periods=1, saddles=True, tol=1e-11, max_iterations=40,
-                    transient_periods=8, max_transient_periods=200,
-                    marginal_tolerance=MARGINAL_TOLERANCE):
+def periodic_orbits(
+    model: SaturatedLoop,
+    omega: float,
+    amplitude: float,
+    *,
+    seeds: str | Sequence[str] | npt.ArrayLike = "candidates",
+    candidates: Sequence[OscillationCandidate] | None = None,
+    periods: int = 1,
+    saddles: bool = True,
+    tol: float = 1e-11,
+    max_iterations: int = 40,
+    transient_periods: int = 8,
+    max_transient_periods: int = 200,
+    marginal_tolerance: float = MARGINAL_TOLERANCE,
+) -> list[PeriodicOrbit]:
     """Exact periodic steady states under the leader ``p_lead = R sin(wt)``.
 
     Shooting with Newton's method on the exact period map, from several
@@ -509,7 +532,9 @@ def _is_stable(loop, shot, tolerance):
 _PRIMARY_RULES = ("rest", "smallest")
 
 
-def primary_orbit(orbits, rule="rest"):
+def primary_orbit(
+    orbits: Sequence[PeriodicOrbit], rule: str = "rest"
+) -> PeriodicOrbit | None:
     """The orbit a frequency response reports at one point, or None.
 
     Parameters
@@ -544,7 +569,9 @@ def _uses_candidates(seeds):
             and any(isinstance(s, str) and s == "candidates" for s in seeds))
 
 
-def match_candidates(candidates, orbits):
+def match_candidates(
+    candidates: Sequence[OscillationCandidate], orbits: Sequence[PeriodicOrbit]
+) -> list[tuple[OscillationCandidate, PeriodicOrbit | None]]:
     """Pair DF candidates with exact orbits, one to one, by nearest response.
 
     Minimises the total ``|F_candidate - F_orbit|`` over one-to-one pairings
@@ -606,9 +633,17 @@ def _orbit_chunk(omegas, amplitudes, model, options):
             for w, r, c in zip(omegas, amplitudes, candidates, strict=True)]
 
 
-def periodic_orbit_response(model, omega, amplitude, *, primary="rest",
-                            executor=None, chunk_size=None, progress=False,
-                            **options):
+def periodic_orbit_response(
+    model: SaturatedLoop,
+    omega: npt.ArrayLike,
+    amplitude: npt.ArrayLike,
+    *,
+    primary: str = "rest",
+    executor: Executor | None = None,
+    chunk_size: int | None = None,
+    progress: bool = False,
+    **options: Any,
+) -> NonlinearFrequencyResponse:
     """Exact-orbit frequency response on a grid, as a `NonlinearFrequencyResponse`.
 
     Runs `periodic_orbits` at every point of ``amplitude x omega``.
