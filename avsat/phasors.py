@@ -16,10 +16,21 @@ rule at its amplitude, and ``x0`` lies in the null space of A with
 ``C_y x0 = b``. For the seed's loop ``mean p = -b_a / k1``.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from . import chainbalance as chainmod
 from .didf import PLAIN
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
+
+    from .loop import SaturatedLoop
+    from .loopview import LoopView
+    from .nonlinear import Saturation
 
 __all__ = ["bias_offsets", "forced_zero_means", "role_table"]
 
@@ -32,7 +43,9 @@ def _undelayed(loop, signal):
     return signal
 
 
-def role_table(loop, view):
+def role_table(
+    loop: SaturatedLoop, view: LoopView
+) -> dict[str, tuple[str | None, int | None, Saturation | None]]:
     """Per role ('accel', 'velocity'): (signal, index in `view` or None, saturation).
 
     The signal is the role saturation's input, before any delay. A role
@@ -148,7 +161,9 @@ class _Fields:
         return self.state_offsets @ row + 0.0
 
 
-def bias_offsets(view, biases):
+def bias_offsets(
+    view: LoopView, biases: npt.NDArray[np.float64]
+) -> npt.NDArray[np.float64]:
     """State means x0 for given saturation input biases (U0 = 0 forced).
 
     In a periodic steady state the DC part of ``x' = A x + B s`` vanishes:
@@ -189,7 +204,7 @@ def bias_offsets(view, biases):
     return z @ basis.T + 0.0
 
 
-def dc_structure(view):
+def dc_structure(view: LoopView) -> dict[str, Any]:
     """The DC balance of a loop: ``A_bar``, ``B_bar``, null basis, bias rows."""
     cache = chainmod._cache(view)
     if "dc" in cache:
@@ -219,7 +234,7 @@ def dc_structure(view):
     return cache["dc"]
 
 
-def forced_zero_means(view):
+def forced_zero_means(view: LoopView) -> bool:
     """Whether the loop forces every saturation output to have zero mean.
 
     True when ``A_bar x0 + B_bar U0 = 0`` has no solution with ``U0 != 0``

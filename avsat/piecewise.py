@@ -60,11 +60,25 @@ back; `PiecewiseLinearLoop.integrals` adds them to a finished
 mode matrices, so the shooting iterations do not carry them.
 """
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass
 from types import SimpleNamespace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    import numpy.typing as npt
+
+    from .loop import SaturatedLoop
+
+    #: A mode: per saturation of `PiecewiseLinearLoop.saturation_names`, an
+    #: index into `MODE_NAMES`.
+    ModeKey = tuple[int, ...]
 
 __all__ = ["MODE_NAMES", "Integrals", "PiecewiseLinearLoop", "Propagation"]
 
@@ -90,7 +104,7 @@ _FIRST_BLOCK = 16
 ROLE_ORDER = ("accel", "velocity", "jerk")
 
 
-def block_roles(loop):
+def block_roles(loop: SaturatedLoop) -> dict[str, str]:
     """``{role: block name}`` of every saturation block whose role is known.
 
     The rule of `avsat.loopview.LoopView.roles`, applied to all saturation
@@ -251,11 +265,11 @@ class Propagation:
         Augmented state at the start of each segment.
     """
 
-    final_state: np.ndarray
-    transition: np.ndarray
-    segment_starts: np.ndarray
-    segment_modes: tuple
-    segment_states: np.ndarray
+    final_state: npt.NDArray[np.float64]
+    transition: npt.NDArray[np.float64]
+    segment_starts: npt.NDArray[np.float64]
+    segment_modes: tuple[ModeKey, ...]
+    segment_states: npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -289,11 +303,11 @@ class Integrals:
 
     position: complex
     position_mean: float
-    input_phasors: tuple
-    input_means: tuple
-    state_phasors: tuple
-    state_means: tuple
-    direct_input_phasors: tuple = ()
+    input_phasors: tuple[complex, ...]
+    input_means: tuple[float, ...]
+    state_phasors: tuple[complex, ...]
+    state_means: tuple[float, ...]
+    direct_input_phasors: tuple[complex, ...] = ()
 
 
 class PiecewiseLinearLoop:
@@ -348,7 +362,7 @@ class PiecewiseLinearLoop:
     ['linear', 'lower', 'upper']
     """
 
-    def __init__(self, model, omega, *, periods=1):
+    def __init__(self, model: SaturatedLoop, omega: float, *, periods: int = 1) -> None:
         view = model.view
         if view.q:
             delays = dict(zip(view.delay_names, view.delays.tolist(), strict=True))
@@ -392,7 +406,7 @@ class PiecewiseLinearLoop:
         """The mode as `LoopView.mode_system` takes it (-1/0/+1, view order)."""
         return tuple(key[i] - 1 for i in self._record_index)
 
-    def reachable_modes(self):
+    def reachable_modes(self) -> list[ModeKey]:
         """Every mode allowed by the finite limits (all, not only those reached)."""
         import itertools
 
@@ -402,7 +416,7 @@ class PiecewiseLinearLoop:
                     if math.isfinite(limit)]
         return list(itertools.product(*(allowed(sat) for sat in self.saturations)))
 
-    def mode_system(self, key):
+    def mode_system(self, key: ModeKey) -> dict[str, Any]:
         """`LoopView.mode_system` of a mode (cached)."""
         system = self._systems.get(key)
         if system is None:
@@ -415,7 +429,9 @@ class PiecewiseLinearLoop:
         return np.column_stack([D[:, 0] - w * w * D[:, 2], w * D[:, 1],
                                 np.asarray(const, dtype=float) / self.scale])
 
-    def signal_rows(self, key, names):
+    def signal_rows(
+        self, key: ModeKey, names: Sequence[str]
+    ) -> npt.NDArray[np.float64]:
         """Rows on z of named signals in a mode, shape (len(names), n + 3)."""
         names = tuple(names)
         cached = self._signal_rows.get((key, names))
@@ -431,7 +447,7 @@ class PiecewiseLinearLoop:
         return np.hstack([system["Cy"],
                           self._leader_columns(system["Dyw"], system["dy"])])
 
-    def mode_matrix(self, key):
+    def mode_matrix(self, key: ModeKey) -> npt.NDArray[np.float64]:
         """The (n + 3) x (n + 3) matrix M of ``z' = M z`` in one mode."""
         system = self.mode_system(key)
         n, w = self.n_states, self.omega
@@ -441,7 +457,7 @@ class PiecewiseLinearLoop:
         m[self.index_s, self.index_c], m[self.index_c, self.index_s] = w, -w
         return m
 
-    def exits(self, key):
+    def exits(self, key: ModeKey) -> tuple[_Exit, ...]:
         """Switching functions of a mode (finite limits only)."""
         out = []
         inputs = self._input_rows(key) if self.view.m else None
@@ -461,7 +477,7 @@ class PiecewiseLinearLoop:
                     out.append(_Exit(-sign * row, position, LINEAR))
         return tuple(out)
 
-    def mode(self, *key):
+    def mode(self, *key: int | ModeKey) -> _Mode:
         """Precomputed flow data of a mode (built on first use).
 
         ``mode(key)`` or, for the seed's model, ``mode(accel_mode,
@@ -474,7 +490,7 @@ class PiecewiseLinearLoop:
             found = self._modes[key] = _Mode(self, key)
         return found
 
-    def linear_phasors(self):
+    def linear_phasors(self) -> tuple[npt.NDArray[np.complex128], complex]:
         """Phasors of the states and of p on the linear loop, per unit R.
 
         ``(X, P)``: ``x(t) = Im(X R e^{j omega t})`` and ``p(t) = Im(P R
@@ -496,7 +512,7 @@ class PiecewiseLinearLoop:
         return cached
 
     # -- legacy rows of the seed's model -------------------------------------
-    def accel_command_row(self, velocity_mode):
+    def accel_command_row(self, velocity_mode: int) -> npt.NDArray[np.float64]:
         """Row on z of the acceleration saturation's input (``a_cmd``) with the
         speed saturation in `velocity_mode` (the seed's model)."""
         key = [LINEAR] * len(self.saturation_names)
@@ -508,7 +524,7 @@ class PiecewiseLinearLoop:
         return self.signal_rows(tuple(key), (name,))[0]
 
     # -- states ----------------------------------------------------------------
-    def augment(self, x0, amplitude):
+    def augment(self, x0: npt.ArrayLike, amplitude: float) -> npt.NDArray[np.float64]:
         """Augmented state at t = 0 for loop state `x0` (``view.state_labels``)."""
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (self.n_states,):
@@ -520,7 +536,7 @@ class PiecewiseLinearLoop:
         z[self.index_const] = self.scale
         return z
 
-    def select_mode(self, z):
+    def select_mode(self, z: npt.NDArray[np.float64]) -> ModeKey:
         """Mode at state z; a saturation input at a limit counts as clipped if
         it is moving outwards.
 
@@ -677,7 +693,9 @@ class PiecewiseLinearLoop:
                 return _poly_root(coefs, 0.0, peak, start, f_peak)
         return None
 
-    def propagate(self, x0, amplitude, *, modes=None):
+    def propagate(
+        self, x0: npt.ArrayLike, amplitude: float, *, modes: Sequence[int] | None = None
+    ) -> Propagation:
         """Exact flow over the horizon from state `x0` at t = 0.
 
         Parameters
@@ -730,7 +748,9 @@ class PiecewiseLinearLoop:
         return Propagation(y, transition, np.array(starts), tuple(mode_list),
                            np.array(states))
 
-    def sample(self, run, times):
+    def sample(
+        self, run: Propagation, times: npt.ArrayLike
+    ) -> npt.NDArray[np.float64]:
         """Augmented states of a `Propagation` at times in ``[0, horizon]``.
 
         Returns
@@ -754,7 +774,9 @@ class PiecewiseLinearLoop:
             out[mask] = (flows @ grid[:, :, None])[:, :, 0]
         return out
 
-    def sample_signals(self, run, times, names):
+    def sample_signals(
+        self, run: Propagation, times: npt.ArrayLike, names: Sequence[str]
+    ) -> npt.NDArray[np.float64]:
         """Named signals of a `Propagation` at times in ``[0, horizon]``.
 
         Returns
@@ -802,7 +824,7 @@ class PiecewiseLinearLoop:
         flow = self._extended[key] = _Flow(big, self.horizon)
         return flow
 
-    def integrals(self, run):
+    def integrals(self, run: Propagation) -> Integrals:
         """First harmonics and means of a `Propagation` (see `Integrals`).
 
         Exact as the propagation: per segment the extended mode's flow from

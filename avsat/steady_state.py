@@ -34,7 +34,16 @@ stop being finite or exceed ``1e8 R``. Otherwise it is still running, and
 once the period budget is spent, *not settled*.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    import numpy.typing as npt
 
 __all__ = ["KINDS", "PeriodSums", "SteadyStateMonitor", "response_from_sums"]
 
@@ -76,7 +85,9 @@ class PeriodSums:
     array([2.63274769+1.43827662j])
     """
 
-    def __init__(self, size, n_samples, signals=("p", "v", "a")):
+    def __init__(
+        self, size: int, n_samples: int, signals: Sequence[str] = ("p", "v", "a")
+    ) -> None:
         self.n_samples = int(n_samples)
         self.signals = tuple(signals)
         if not self.signals:
@@ -89,7 +100,7 @@ class PeriodSums:
         self._buffer = None
         self.reset(size)
 
-    def reset(self, size):
+    def reset(self, size: int) -> None:
         """Start a new period for `size` cases."""
         # Samples wait in a buffer of at most _BUFFER_FLOATS and are summed a
         # buffer at a time: three row writes per sample cost the small batches
@@ -106,7 +117,7 @@ class PeriodSums:
         self._square = np.zeros(size)
         self.count = 0
 
-    def add(self, index, *values):
+    def add(self, index: int, *values: npt.ArrayLike) -> None:
         """Add the samples at phase index `index` of the period.
 
         One array per signal, in the order of `signals` (the seed's default:
@@ -124,7 +135,7 @@ class PeriodSums:
         self._filled += 1
         self.count += 1
 
-    def _flush(self):
+    def _flush(self) -> None:
         """Add the buffered samples to the sums, in order, and empty the buffer."""
         samples = self._buffer[:self._filled]
         # weighted[i, j] sums signal i times weight j.
@@ -136,7 +147,7 @@ class PeriodSums:
             self._square += sample_square
         self._filled = 0
 
-    def summary(self):
+    def summary(self) -> dict[str, npt.NDArray[Any]]:
         """Harmonics of the period just completed.
 
         Returns
@@ -161,7 +172,9 @@ class PeriodSums:
         return out
 
 
-def response_from_sums(summary, amplitude):
+def response_from_sums(
+    summary: dict[str, npt.NDArray[Any]], amplitude: npt.ArrayLike
+) -> tuple[npt.NDArray[np.complex128], npt.NDArray[np.float64]]:
     """``F = P1 / R`` and the total harmonic distortion of p from a `summary`.
 
     THD = sqrt(power of p's harmonics 2, 3, ...) / (power of its first), from
@@ -206,7 +219,15 @@ class SteadyStateMonitor:
         Windows seen.
     """
 
-    def __init__(self, omega, amplitude, *, rtol, max_order=4, monitored=None):
+    def __init__(
+        self,
+        omega: npt.ArrayLike,
+        amplitude: npt.ArrayLike,
+        *,
+        rtol: float,
+        max_order: int = 4,
+        monitored: Sequence[tuple[str, npt.ArrayLike]] | None = None,
+    ) -> None:
         self.omega = np.asarray(omega, dtype=float)
         self.amplitude = np.asarray(amplitude, dtype=float)
         if monitored is None:
@@ -223,7 +244,7 @@ class SteadyStateMonitor:
         self.order = np.zeros(n, dtype=np.int64)
         self.change = np.full(n, np.inf)
 
-    def select(self, keep):
+    def select(self, keep: npt.NDArray[np.bool_] | npt.NDArray[np.intp]) -> None:
         """Keep only the cases in `keep` (index array or mask)."""
         self.omega, self.amplitude = self.omega[keep], self.amplitude[keep]
         self.status, self.order = self.status[keep], self.order[keep]
@@ -267,7 +288,7 @@ class SteadyStateMonitor:
         extrapolated = d0 / (1 - rho)
         return extrapolated <= self.rtol, extrapolated
 
-    def update(self, summary):
+    def update(self, summary: dict[str, npt.NDArray[Any]]) -> npt.NDArray[np.bool_]:
         """Add the window just completed; returns the mask of cases now decided."""
         self._history.append(summary)
         keep = 4 * max(self.max_order, 1) + 1
@@ -298,7 +319,7 @@ class SteadyStateMonitor:
                 running &= ~now
         return self.status != RUNNING
 
-    def recent(self, key, count):
+    def recent(self, key: str, count: int) -> npt.NDArray[Any]:
         """The last `count` windows' ``summary[key]``, oldest first.
 
         Returns
@@ -316,6 +337,6 @@ class SteadyStateMonitor:
             out[:, column] = item[key]
         return out
 
-    def give_up(self):
+    def give_up(self) -> None:
         """Mark every case still running as not settled (budget spent)."""
         self.status[self.status == RUNNING] = NOT_SETTLED
