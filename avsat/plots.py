@@ -4,10 +4,23 @@ Each function draws one kind of figure and returns a `control.ControlPlot`
 (lines, axes, figure), like python-control's plotting functions.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import numpy as np
 from control import ControlPlot
 
 from .nonlinear import Saturation
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    import numpy.typing as npt
+    from matplotlib.axes import Axes
+
+    from .loop import SaturatedLoop
+    from .response import NonlinearFrequencyResponse
 
 __all__ = [
     "df_curves_plot",
@@ -17,7 +30,14 @@ __all__ = [
 ]
 
 
-def df_curves_plot(bounds, *, max_amplitude=None, num=400, ax=None, title=None):
+def df_curves_plot(
+    bounds: Sequence[float],
+    *,
+    max_amplitude: float | None = None,
+    num: int = 400,
+    ax: Axes | None = None,
+    title: str | None = None,
+) -> ControlPlot:
     """DF of symmetric saturations against input amplitude (seed Section 3.2).
 
     Parameters
@@ -87,7 +107,9 @@ def _heatmap(ax, x, y, values, *, label, cmap, norm=None, vmin=None, vmax=None):
     return mesh
 
 
-def saturation_onset(model, omega):
+def saturation_onset(
+    model: SaturatedLoop, omega: npt.ArrayLike
+) -> npt.NDArray[np.float64]:
     """Leader amplitude R [m] at which the *linear* loop first reaches a limit.
 
     In the linear loop (saturations as unit gains) the input of each
@@ -130,9 +152,17 @@ def saturation_onset(model, omega):
     return onset.reshape(w.shape)
 
 
-def response_maps_plot(responses, ratio, *, quantities=("magnitude", "phase"),
-                       ylabel="R / a_bound  [-]", onset=None, titles=None,
-                       share_scale=True, suptitle=None):
+def response_maps_plot(
+    responses: Sequence[NonlinearFrequencyResponse],
+    ratio: npt.ArrayLike,
+    *,
+    quantities: Sequence[str] = ("magnitude", "phase"),
+    ylabel: str = "R / a_bound  [-]",
+    onset: npt.ArrayLike | None = None,
+    titles: Sequence[str] | None = None,
+    share_scale: bool = True,
+    suptitle: str | None = None,
+) -> ControlPlot:
     """Heat maps of responses over (frequency, amplitude) (seed's sensitivity maps).
 
     Parameters
@@ -196,8 +226,17 @@ def response_maps_plot(responses, ratio, *, quantities=("magnitude", "phase"),
     return _finish_maps(fig, axes, lines, onset is not None, suptitle)
 
 
-def difference_maps_plot(first, second, ratio, *, onset=None, ylabel="R / a_bound  [-]",
-                         labels=("lin", "IDF"), suptitle=None, phase_wrap=True):
+def difference_maps_plot(
+    first: NonlinearFrequencyResponse,
+    second: NonlinearFrequencyResponse,
+    ratio: npt.ArrayLike,
+    *,
+    onset: npt.ArrayLike | None = None,
+    ylabel: str = "R / a_bound  [-]",
+    labels: tuple[str, str] = ("lin", "IDF"),
+    suptitle: str | None = None,
+    phase_wrap: bool = True,
+) -> ControlPlot:
     """Maps of ``|F|_1 - |F|_2`` and ``angle F_1 - angle F_2`` (seed's difference maps).
 
     The regions below and above the `onset` line (where the limits start to

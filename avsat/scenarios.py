@@ -3,11 +3,24 @@
 All values follow the seed's Section 6.
 """
 
+from __future__ import annotations
+
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .model import CarFollowingModel
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
+
+    from .platoon import Platoon
+
+    #: ``(platoon, omega [rad/s], amplitude R [m])`` of a platoon scenario.
+    PlatoonScenario = tuple[
+        Platoon, npt.NDArray[np.float64], npt.NDArray[np.float64] | float
+    ]
 
 __all__ = [
     "ACCEL_BOUND",
@@ -37,7 +50,9 @@ ACCEL_BOUND = 5.0
 VELOCITY_BOUND = 10.0
 
 
-def default_model(*, accel=False, velocity=False, **kwargs):
+def default_model(
+    *, accel: bool = False, velocity: bool = False, **kwargs: Any
+) -> CarFollowingModel:
     """The seed's default controller: tau = 1 s, kd = 1 s^-2, kv = 2 s^-1.
 
     Parameters
@@ -69,8 +84,11 @@ def default_model(*, accel=False, velocity=False, **kwargs):
 RESPONSE_FREQUENCY_HZ = (0.01, 0.5)
 
 
-def frequency_grid_hz(start=RESPONSE_FREQUENCY_HZ[0], stop=RESPONSE_FREQUENCY_HZ[1],
-                      num=50):
+def frequency_grid_hz(
+    start: float = RESPONSE_FREQUENCY_HZ[0],
+    stop: float = RESPONSE_FREQUENCY_HZ[1],
+    num: int = 50,
+) -> npt.NDArray[np.float64]:
     """`num` frequencies [Hz] from `start` to `stop`, by default the seed's range.
 
     Examples
@@ -108,7 +126,7 @@ MISJUDGED_FREQUENCY_HZ = 0.02
 MISJUDGED_SIMULATION_FREQUENCY_HZ = (MISJUDGED_FREQUENCY_HZ, RESPONSE_FREQUENCY_HZ[1])
 
 
-def misjudged_model(**kwargs):
+def misjudged_model(**kwargs: Any) -> CarFollowingModel:
     """The seed's linearly string-unstable truck (seed Section 6.5).
 
     tau = 0.4 s, kd = 1 s^-2, kv = 0.4 s^-1 (k3 = -0.8 s^-1), |a| <= 1 m/s^2,
@@ -157,7 +175,7 @@ def misjudged_model(**kwargs):
         velocity_limits=(-VELOCITY_BOUND, VELOCITY_BOUND), **kwargs)
 
 
-def misjudged_amplitude():
+def misjudged_amplitude() -> float:
     """Leader amplitude R = a_p / w^2 [m] of the misjudged example, 189.98 m.
 
     The seed holds this R over the whole frequency range.
@@ -177,7 +195,7 @@ JUMP_FREQUENCY_HZ = 0.1
 JUMP_AMPLITUDE = 1.8
 
 
-def jump_resonance():
+def jump_resonance() -> tuple[CarFollowingModel, float, float]:
     """``(model, omega, amplitude)`` of the three-candidate case.
 
     The misjudged truck (`misjudged_model`) at 0.1 Hz and R = 1.8 m: a small
@@ -225,7 +243,7 @@ def _speed_limits():
     return (-VELOCITY_BOUND, VELOCITY_BOUND)
 
 
-def automated_truck(**kwargs):
+def automated_truck(**kwargs: Any) -> CarFollowingModel:
     """The automated truck of the seed's introduction: |a| <= 1 m/s^2.
 
     It runs the seed's default, linearly string-stable controller (tau = 1 s,
@@ -252,7 +270,7 @@ def _omega(band, num):
     return 2 * np.pi * np.linspace(*band, num)
 
 
-def truck_behind_car(num=46):
+def truck_behind_car(num: int = 46) -> PlatoonScenario:
     """Scenario (a): ``(platoon, omega, amplitude)``, the truck behind the car.
 
     `automated_truck` follows a passenger car oscillating with 3 m/s^2 of
@@ -273,7 +291,7 @@ def truck_behind_car(num=46):
             CAR_ACCEL_AMPLITUDE / omega**2)
 
 
-def string_unstable_platoon(n_vehicles=10, num=49):
+def string_unstable_platoon(n_vehicles: int = 10, num: int = 49) -> PlatoonScenario:
     """Scenario (b): ``(platoon, omega, amplitude)``, ten misjudged trucks.
 
     `misjudged_model` (linearly string unstable below 0.196 Hz, ``max |T| =
@@ -295,7 +313,7 @@ def string_unstable_platoon(n_vehicles=10, num=49):
             _omega(UNSTABLE_FREQUENCY_HZ, num), UNSTABLE_AMPLITUDE)
 
 
-def mixed_platoon(num=46):
+def mixed_platoon(num: int = 46) -> PlatoonScenario:
     """Scenario (c): ``(platoon, omega, amplitude)``, a mixed string.
 
     Behind the 3 m/s^2 car of scenario (a) (R = 3 / w^2 over
@@ -344,7 +362,7 @@ PLATOON_SCENARIOS = {"truck": truck_behind_car, "unstable": string_unstable_plat
                      "mixed": mixed_platoon}
 
 
-def platoon_scenario(name, num=None):
+def platoon_scenario(name: str, num: int | None = None) -> PlatoonScenario:
     """``(platoon, omega, amplitude)`` of scenario 'truck', 'unstable' or 'mixed'.
 
     Examples
@@ -385,7 +403,7 @@ COEXISTING_FREQUENCY_HZ = 0.05
 COEXISTING_AMPLITUDE = 28.0
 
 
-def lagged_model(actuator_lag=0.5, **kwargs):
+def lagged_model(actuator_lag: float = 0.5, **kwargs: Any) -> CarFollowingModel:
     """A linearly string-stable controller with an actuator lag.
 
     The seed's controller with kd = 0.8 s^-2, kv = 1.0 s^-1, time gap 1.2 s
@@ -414,7 +432,9 @@ def lagged_model(actuator_lag=0.5, **kwargs):
                              actuator_lag=actuator_lag, **kwargs)
 
 
-def coexisting_orbits(actuator_lag=0.5):
+def coexisting_orbits(
+    actuator_lag: float = 0.5,
+) -> tuple[CarFollowingModel, float, float]:
     """``(model, omega, amplitude)`` where two stable orbits coexist.
 
     `lagged_model` at `COEXISTING_FREQUENCY_HZ` and R =
