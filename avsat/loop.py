@@ -156,8 +156,10 @@ class DelayBlock:
 
 
 if TYPE_CHECKING:
+    from typing import TypeAlias
+
     #: What a `SaturatedLoop` is built from.
-    LoopBlock = ct.LTI | SaturationBlock | DelayBlock
+    LoopBlock: TypeAlias = ct.LTI | SaturationBlock | DelayBlock
 
 
 def _check_lti(block, index):
@@ -243,6 +245,8 @@ class SaturatedLoop:
     >>> round(abs(complex(loop.linear_frequency_response(0.5))), 4)
     0.8819
     """
+
+    _compiled: LoopView | None
 
     def __init__(self, blocks: Iterable[LoopBlock], name: str | None = None) -> None:
         if name is not None and not isinstance(name, str):

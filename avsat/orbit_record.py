@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -305,7 +305,7 @@ def _model_key(model):
                                              C, D)))
 
 
-_LOOPS = {}
+_LOOPS: dict[tuple[Any, ...], PiecewiseLinearLoop] = {}
 _LOOP_CACHE_SIZE = 8
 
 

@@ -463,7 +463,7 @@ def periodic_orbits(
     if not (marginal_tolerance >= 0):
         raise ValueError(f"marginal_tolerance must be >= 0, got {marginal_tolerance!r}")
     loop = _loop(model, omega, periods)
-    found = []     # [(shot, [labels])]
+    found: list[tuple[Any, list[str]]] = []     # [(shot, [labels])]
     options = dict(tol=tol, max_iterations=max_iterations)
 
     def add(label, shot):

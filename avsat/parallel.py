@@ -57,7 +57,7 @@ def executor_workers(executor: Executor | CountingExecutor | object) -> int:
     workers = getattr(executor, "_max_workers", None)
     if workers:
         return int(workers)
-    client = getattr(executor, "_client", executor)
+    client: Any = getattr(executor, "_client", executor)
     if callable(getattr(client, "scheduler_info", None)):
         try:
             # Older dask reports only the first few workers unless asked.

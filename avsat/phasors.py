@@ -57,7 +57,7 @@ def role_table(
         return cache["roles"]
     names = getattr(loop, "saturation_roles", None) or {}
     blocks = {block.name: block for block in loop.saturation_blocks}
-    table = {}
+    table: dict[str, tuple[str | None, int | None, Saturation | None]] = {}
     for role in ("accel", "velocity"):
         index = view.roles.get(role)
         if index is not None:

@@ -399,7 +399,8 @@ class PiecewiseLinearLoop:
         # keeps ||M|| (hence the number of grid steps) independent of them.
         self.scale = max(finite, default=1.0)
         self._modes, self._systems, self._extended = {}, {}, {}
-        self._signal_rows = {}
+        self._signal_rows: dict[
+            tuple[ModeKey, tuple[str, ...]], npt.NDArray[np.float64]] = {}
 
     # -- modes -------------------------------------------------------------
     def _view_mode(self, key):
@@ -551,7 +552,7 @@ class PiecewiseLinearLoop:
             return tuple(key)
         inputs, field, rates, links, B_u, C_y, limits = self._selection_tables()
         y = (inputs @ z).tolist()
-        u = []
+        u: list[float] = []
         for i, (lower, upper) in enumerate(limits):
             value = y[i] + sum(gain * u[j] for j, gain in links[i])
             y[i] = value

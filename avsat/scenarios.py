@@ -13,6 +13,8 @@ import numpy as np
 from .model import CarFollowingModel
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     import numpy.typing as npt
 
     from .platoon import Platoon
@@ -358,8 +360,9 @@ def mixed_platoon(num: int = 46) -> PlatoonScenario:
 
 
 #: The platoon scenarios by name (the CLI's and notebook 06's choices).
-PLATOON_SCENARIOS = {"truck": truck_behind_car, "unstable": string_unstable_platoon,
-                     "mixed": mixed_platoon}
+PLATOON_SCENARIOS: dict[str, Callable[..., PlatoonScenario]] = {
+    "truck": truck_behind_car, "unstable": string_unstable_platoon,
+    "mixed": mixed_platoon}
 
 
 def platoon_scenario(name: str, num: int | None = None) -> PlatoonScenario:

@@ -178,7 +178,9 @@ def _chain_z_abs(theta, *arrays):
 
 
 def open_loop(
-    model: CarFollowingModel, omega: npt.ArrayLike, gain: npt.ArrayLike
+    model: CarFollowingModel,
+    omega: npt.ArrayLike,
+    gain: complex | npt.NDArray[np.complex128],
 ) -> complex | npt.NDArray[np.complex128]:
     """The seed's closed form ``T_o(jw) = (k1 + k2 jw) H / (jw)``, kept as a reference.
 

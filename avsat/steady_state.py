@@ -97,7 +97,7 @@ class PeriodSums:
         # harmonic's sin and cos, and 1 for the mean.
         self._weights = np.stack([np.sin(angle), np.cos(angle),
                                   np.ones(self.n_samples)], axis=1)
-        self._buffer = None
+        self._buffer: npt.NDArray[np.float64] | None = None
         self.reset(size)
 
     def reset(self, size: int) -> None:
@@ -173,7 +173,8 @@ class PeriodSums:
 
 
 def response_from_sums(
-    summary: dict[str, npt.NDArray[Any]], amplitude: npt.ArrayLike
+    summary: dict[str, npt.NDArray[Any]],
+    amplitude: float | npt.NDArray[np.float64],
 ) -> tuple[npt.NDArray[np.complex128], npt.NDArray[np.float64]]:
     """``F = P1 / R`` and the total harmonic distortion of p from a `summary`.
 
@@ -237,7 +238,7 @@ class SteadyStateMonitor:
                           for name, ratio in monitored]
         self.rtol = float(rtol)
         self.max_order = int(max_order)
-        self._history = []
+        self._history: list[dict[str, npt.NDArray[Any]]] = []
         self.periods = 0
         n = self.omega.size
         self.status = np.zeros(n, dtype=np.int8)
