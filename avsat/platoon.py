@@ -53,9 +53,12 @@ Branches
     `avsat.frequency_response` does for one vehicle.
 """
 
+from __future__ import annotations
+
 import itertools
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import control as ct
 import numpy as np
@@ -65,6 +68,14 @@ from .loop import SaturatedLoop
 from .parallel import map_chunks
 from .platoon_response import PlatoonBranch, PlatoonResponse
 from .response import METHODS, _explicit_points, _saturated, frequency_response
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable
+    from concurrent.futures import Executor
+
+    import numpy.typing as npt
+
+    from .platoon_string import StringLoop
 
 __all__ = ["DEFAULT_MAX_BRANCHES", "Platoon"]
 
@@ -173,38 +184,49 @@ class Platoon:
     ['p_lead', 'v_lead']
     """
 
-    def __init__(self, models, *, name=None):
+    def __init__(
+        self, models: Iterable[SaturatedLoop], *, name: str | None = None
+    ) -> None:
         self._models = _check_vehicles(models)
         if name is not None and not isinstance(name, str):
             raise ValueError(f"name must be a string or None, got {name!r}")
         self._name = name or "platoon"
 
-    models = property(lambda self: self._models,
-                      doc="The vehicles, first follower first.")
-    name = property(lambda self: self._name, doc="System name.")
+    # (def properties rather than property(lambda ...), so they carry hints)
+    @property
+    def models(self) -> tuple[SaturatedLoop, ...]:
+        """The vehicles, first follower first."""
+        return self._models
 
     @property
-    def n_vehicles(self):
+    def name(self) -> str:
+        """System name."""
+        return self._name
+
+    @property
+    def n_vehicles(self) -> int:
         """Number of followers in the string."""
         return len(self._models)
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self._models)
 
-    def __getitem__(self, index):
+    def __getitem__(
+        self, index: int | slice
+    ) -> SaturatedLoop | tuple[SaturatedLoop, ...]:
         return self._models[index]
 
     @property
-    def vehicle_names(self):
+    def vehicle_names(self) -> list[str]:
         """Subsystem names ``vehicle1``, ``vehicle2``, ..., one per vehicle."""
         return [f"vehicle{k}" for k in range(1, self.n_vehicles + 1)]
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return f"Platoon({list(self._models)!r})"
 
     # -- python-control systems ---------------------------------------------
     @property
-    def output_labels(self):
+    def output_labels(self) -> list[str]:
         """``'p[1]', 'v[1]', 'a_cmd[1]', 'a[1]', 'v_tilde[1]', 'p[2]', ...``.
 
         Every vehicle's `SaturatedLoop.system_outputs`, suffixed ``[k]``.
@@ -213,7 +235,7 @@ class Platoon:
                 for signal in model.system_outputs]
 
     @property
-    def state_labels(self):
+    def state_labels(self) -> list[str]:
         """``'vehicle1_v_tilde', 'vehicle1_p', ...``: each vehicle's own states.
 
         In each vehicle's ``view.state_labels`` order (the states of the fast
@@ -224,7 +246,7 @@ class Platoon:
                 for label in model.view.state_labels]
 
     @property
-    def string_loop(self):
+    def string_loop(self) -> StringLoop:
         """The whole string as one loop (`avsat.platoon_string.StringLoop`).
 
         Built at first use and kept; what the simulation integrates.
@@ -236,7 +258,9 @@ class Platoon:
             cached = self._string_loop = StringLoop(self._models, name=self._name)
         return cached
 
-    def nonlinear_system(self, *, pade_order=4, name=None):
+    def nonlinear_system(
+        self, *, pade_order: int = 4, name: str | None = None
+    ) -> ct.InterconnectedSystem:
         """The saturated string as a `control.InterconnectedSystem`.
 
         Each vehicle is its own `SaturatedLoop.nonlinear_system` (named
@@ -296,7 +320,9 @@ class Platoon:
                              f"got {vehicle!r}")
         return int(vehicle)
 
-    def transfer_function(self, vehicle=None, *, pade_order=4):
+    def transfer_function(
+        self, vehicle: int | None = None, *, pade_order: int = 4
+    ) -> ct.TransferFunction:
         """Linear transfer function ``p_k / p_lead = T_1 T_2 ... T_k``.
 
         Parameters
@@ -324,7 +350,9 @@ class Platoon:
         return ct.tf(product.num[0][0], product.den[0][0], inputs="p_lead",
                      outputs=f"p[{k}]", name=f"{self._name}_T{k}")
 
-    def linear_frequency_response(self, omega):
+    def linear_frequency_response(
+        self, omega: npt.ArrayLike
+    ) -> npt.NDArray[np.complex128]:
         """Exact linear ``p_k / p_lead`` of every vehicle, delays included.
 
         Parameters
@@ -340,7 +368,13 @@ class Platoon:
         factors = np.array([m.linear_frequency_response(omega) for m in self._models])
         return np.cumprod(factors, axis=0)
 
-    def simulate(self, omega, amplitude, timepts=None, **options):
+    def simulate(
+        self,
+        omega: float,
+        amplitude: float,
+        timepts: npt.ArrayLike | None = None,
+        **options: Any,
+    ) -> ct.TimeResponseData:
         """Time response of the string from rest (`avsat.platoon_sim.simulate_platoon`).
 
         Examples
@@ -355,9 +389,17 @@ class Platoon:
         return simulate_platoon(self, omega, amplitude, timepts, **options)
 
     # -- frequency responses ------------------------------------------------
-    def amplitude_profile(self, omega, amplitude, *, method="idf", executor=None,
-                          chunk_size=None, max_branches=DEFAULT_MAX_BRANCHES,
-                          **options):
+    def amplitude_profile(
+        self,
+        omega: npt.ArrayLike,
+        amplitude: npt.ArrayLike,
+        *,
+        method: str = "idf",
+        executor: Executor | None = None,
+        chunk_size: int | None = None,
+        max_branches: int = DEFAULT_MAX_BRANCHES,
+        **options: Any,
+    ) -> PlatoonResponse:
         """Oscillation amplitude of every vehicle, by DF cascade or by simulation.
 
         Parameters

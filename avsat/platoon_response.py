@@ -5,12 +5,24 @@ frequency, every vehicle's oscillation: arrays shaped (n_vehicles, n_omega),
 row k-1 for vehicle k (vehicle 1 is the first follower).
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from control import ControlPlot
 
 from .response import _STYLES, _Verdict
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    import numpy.typing as npt
+    from matplotlib.axes import Axes
+
+    from .balance import OscillationCandidate
+    from .platoon import Platoon
 
 __all__ = ["PlatoonBranch", "PlatoonResponse", "PlatoonStringStability", "profile_plot",
            "profile_table"]
@@ -49,23 +61,23 @@ class PlatoonBranch:
         ``'no_stable'`` or ``'unbounded'`` when `end` is set.
     """
 
-    choice: tuple
-    amplitude: np.ndarray
-    response: np.ndarray
-    vehicle_response: np.ndarray
-    accel_amplitude: np.ndarray
-    velocity_amplitude: np.ndarray
-    saturated: np.ndarray
-    candidates: tuple
-    end: object = None
-    reason: object = None
+    choice: tuple[int, ...]
+    amplitude: npt.NDArray[np.float64]
+    response: npt.NDArray[np.complex128]
+    vehicle_response: npt.NDArray[np.complex128]
+    accel_amplitude: npt.NDArray[np.float64]
+    velocity_amplitude: npt.NDArray[np.float64]
+    saturated: npt.NDArray[np.bool_]
+    candidates: tuple[OscillationCandidate | None, ...]
+    end: int | None = None
+    reason: str | None = None
 
     @property
-    def primary(self):
+    def primary(self) -> bool:
         """True for the branch of least-amplitude candidates."""
         return not any(self.choice)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         last = self.amplitude[-1]
         tail = (f"ends at vehicle {self.end} ({self.reason})" if self.end
                 else f"last amplitude {last:.4g} m")
@@ -115,11 +127,11 @@ class PlatoonStringStability(_Verdict):
     worst_omega: float
     leader_amplitude: float
     method: str
-    branch: object
+    branch: tuple[int, ...] | None
     tolerance: float
     undefined: int
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         verdict = "string stable" if self.stable else "string UNSTABLE"
         where = f"vehicle {self.worst_vehicle}, {self.worst_frequency_hz:.4g} Hz"
         branch = "" if self.branch is None else f", branch {self.branch}"
@@ -172,9 +184,23 @@ class PlatoonResponse:
         ``no_stable``, ``kind``, ``periods``).
     """
 
-    def __init__(self, platoon, omega, leader_amplitude, method, *, amplitude,
-                 response, vehicle_response, accel_amplitude, label=None,
-                 branches=None, n_branches=None, converged=None, **extra):
+    def __init__(
+        self,
+        platoon: Platoon,
+        omega: npt.ArrayLike,
+        leader_amplitude: npt.ArrayLike,
+        method: str,
+        *,
+        amplitude: npt.ArrayLike,
+        response: npt.ArrayLike,
+        vehicle_response: npt.ArrayLike,
+        accel_amplitude: npt.ArrayLike,
+        label: str | None = None,
+        branches: list[list[PlatoonBranch]] | None = None,
+        n_branches: npt.ArrayLike | None = None,
+        converged: npt.ArrayLike | None = None,
+        **extra: Any,
+    ) -> None:
         self.platoon = platoon
         self.omega = np.asarray(omega, dtype=float)
         self.leader_amplitude = np.asarray(leader_amplitude, dtype=float)
@@ -197,7 +223,14 @@ class PlatoonResponse:
             setattr(self, key, value)
 
     @classmethod
-    def from_branches(cls, platoon, omega, leader, method, points):
+    def from_branches(
+        cls,
+        platoon: Platoon,
+        omega: npt.ArrayLike,
+        leader: npt.ArrayLike,
+        method: str,
+        points: Sequence[tuple[list[PlatoonBranch], bool]],
+    ) -> PlatoonResponse:
         """Assemble the cascade's per-point ``(branches, truncated)`` results."""
         branches = [found for found, _ in points]
         primary = [found[0] for found in branches]
@@ -228,30 +261,30 @@ class PlatoonResponse:
                    truncated=np.array([t for _, t in points], dtype=bool))
 
     @property
-    def n_vehicles(self):
+    def n_vehicles(self) -> int:
         """Number of followers."""
         return self.amplitude.shape[0]
 
     @property
-    def frequency_hz(self):
+    def frequency_hz(self) -> npt.NDArray[np.float64]:
         """Frequencies [Hz]."""
         return self.omega / (2 * np.pi)
 
     @property
-    def amplification(self):
+    def amplification(self) -> npt.NDArray[np.float64]:
         """``|F_k|``: each vehicle's amplitude over its leader's [-]."""
         return np.abs(self.vehicle_response)
 
     @property
-    def gain(self):
+    def gain(self) -> npt.NDArray[np.float64]:
         """``|p_k / p_lead|``: amplitude over the platoon leader's [-]."""
         return np.abs(self.response)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return (f"<PlatoonResponse method={self.method!r}, {self.n_vehicles} "
                 f"vehicles, {self.omega.size} frequencies>")
 
-    def string_stability(self, *, tolerance=1e-9):
+    def string_stability(self, *, tolerance: float = 1e-9) -> PlatoonStringStability:
         """Verdict ``|F_k| <= 1`` for every vehicle and frequency.
 
         For the cascade every branch counts: a string is called stable only
@@ -267,7 +300,9 @@ class PlatoonResponse:
             If there is no finite value at all.
         """
         tol = float(tolerance)
-        candidates = [(self.amplification, None)]
+        candidates: list[
+            tuple[npt.NDArray[np.float64], tuple[int, tuple[int, ...]] | None]
+        ] = [(self.amplification, None)]
         if self.branches is not None:
             for i, found in enumerate(self.branches):
                 for branch in found[1:]:
@@ -297,7 +332,7 @@ class PlatoonResponse:
             else None,
             tolerance=tol, undefined=int((~finite).sum()))
 
-    def plot(self, *others, **kwargs):
+    def plot(self, *others: PlatoonResponse, **kwargs: Any) -> ControlPlot:
         """Overlay this profile and `others`; see `profile_plot`."""
         return profile_plot([self, *others], **kwargs)
 
@@ -312,8 +347,17 @@ def _style(method):
     return style
 
 
-def profile_plot(profiles, *, vehicles=None, frequencies=None, hz=True, axes=None,
-                 title=None, log=True, branches=True):
+def profile_plot(
+    profiles: PlatoonResponse | Sequence[PlatoonResponse],
+    *,
+    vehicles: Sequence[int] | None = None,
+    frequencies: Sequence[float] | None = None,
+    hz: bool = True,
+    axes: Sequence[Axes] | npt.NDArray[np.object_] | None = None,
+    title: str | None = None,
+    log: bool = True,
+    branches: bool = True,
+) -> ControlPlot:
     """Amplitude along the string and against frequency, for several methods.
 
     Top: the amplitude [m] of the chosen `vehicles` against frequency, with
@@ -395,7 +439,7 @@ def profile_plot(profiles, *, vehicles=None, frequencies=None, hz=True, axes=Non
     for profile in profiles:
         x = profile.frequency_hz if hz else profile.omega
         style = _style(profile.method)
-        branch_label = f"{profile.label}: other stable"
+        branch_label: str | None = f"{profile.label}: other stable"
         for count, k in enumerate(shown):
             row_style = dict(style)
             if count:
@@ -475,7 +519,12 @@ def _cell(value, converged=True, multivalued=False):
     return f"{value:10.4g}{'*' if multivalued else ' '}"
 
 
-def profile_table(profiles, *, frequency=None, hz=True):
+def profile_table(
+    profiles: Sequence[PlatoonResponse],
+    *,
+    frequency: float | None = None,
+    hz: bool = True,
+) -> str:
     """The profiles as text: last vehicle against frequency, verdicts, one profile.
 
     Parameters

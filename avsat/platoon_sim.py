@@ -50,7 +50,10 @@ Steady state
     (or one has diverged).
 """
 
+from __future__ import annotations
+
 import math
+from typing import TYPE_CHECKING, Any
 
 import control as ct
 import numpy as np
@@ -60,6 +63,17 @@ from .fastsim import BatchIntegrator, hermite, steps_per_period
 from .parallel import executor_workers, map_chunks
 from .platoon_string import StringLoop
 from .simulate_runs import Watch, leader_signals
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+    from concurrent.futures import Executor
+
+    import numpy.typing as npt
+
+    from .loop import SaturatedLoop
+    from .loopplan import Stage
+    from .platoon import Platoon
+    from .platoon_response import PlatoonResponse
 
 __all__ = ["PlatoonIntegrator", "platoon_steps_per_period", "simulate_platoon",
            "simulated_profile"]
@@ -72,7 +86,13 @@ DEFAULT_RTOL = 1e-5
 DEFAULT_OUTPUT_POINTS = 128
 
 
-def platoon_steps_per_period(models, omega, *, minimum=None, max_step=None):
+def platoon_steps_per_period(
+    models: Iterable[SaturatedLoop],
+    omega: npt.ArrayLike,
+    *,
+    minimum: int | None = None,
+    max_step: float | None = None,
+) -> npt.NDArray[np.int64]:
     """Steps per leader period for a string: the largest any vehicle needs.
 
     `avsat.fastsim.steps_per_period` of each vehicle (its time constants and
@@ -137,37 +157,62 @@ class PlatoonIntegrator:
     ((2, 1), [6.283185])
     """
 
-    def __init__(self, models, omega, amplitude, n_steps):
+    def __init__(
+        self,
+        models: Sequence[SaturatedLoop] | StringLoop,
+        omega: npt.ArrayLike,
+        amplitude: npt.ArrayLike,
+        n_steps: int,
+    ) -> None:
         self.string = _string(models)
         self.models = self.string.models
         self.run = BatchIntegrator(self.string.loop, omega, amplitude, n_steps)
 
-    step = property(lambda self: self.run.step, doc="Step per case [s].")
-    time = property(lambda self: self.run.time, doc="Current time per case [s].")
-    size = property(lambda self: self.run.size, doc="Number of cases.")
-    step_index = property(lambda self: self.run.step_index, doc="Steps taken.")
-    splits = property(lambda self: self.run.splits,
-                      doc="Case-steps redone in pieces at a switching time.")
+    # (def properties rather than property(lambda ...), so they carry hints)
+    @property
+    def step(self) -> npt.NDArray[np.float64]:
+        """Step per case [s]."""
+        return self.run.step
 
-    def sample(self):
+    @property
+    def time(self) -> npt.NDArray[np.float64]:
+        """Current time per case [s]."""
+        return self.run.time
+
+    @property
+    def size(self) -> int:
+        """Number of cases."""
+        return self.run.size
+
+    @property
+    def step_index(self) -> int:
+        """Steps taken."""
+        return self.run.step_index
+
+    @property
+    def splits(self) -> int:
+        """Case-steps redone in pieces at a switching time."""
+        return self.run.splits
+
+    def sample(self) -> Stage:
         """The string's signals at the current grid point (a `loopplan.Stage`)."""
         return self.run.sample()
 
-    def advance(self):
+    def advance(self) -> None:
         """Take one step for every case, split at switching times where needed."""
         self.run.advance()
 
-    def select(self, keep):
+    def select(self, keep: npt.ArrayLike) -> None:
         """Drop every case not in `keep` (an index array or boolean mask)."""
         self.run.select(keep)
 
-    def signal(self, name, stage=None):
+    def signal(self, name: str, stage: Stage | None = None) -> npt.NDArray[np.float64]:
         """Every vehicle's signal `name` at `stage` (default: now), (n_vehicles, n)."""
         stage = self.sample() if stage is None else stage
         return np.stack([stage[self.string.signal(k, name)]
                          for k in range(1, len(self.models) + 1)])
 
-    def __getattr__(self, name):
+    def __getattr__(self, name: str) -> npt.NDArray[np.float64]:
         string = self.__dict__.get("string")
         if string is not None and all(name in model.view.signal_rows
                                       for model in string.models):
@@ -327,8 +372,15 @@ def _steady_state_chunk(omega, amplitude, string, settings):
     return [tuple(out[key][:, i] for key in _RESULT_KEYS) for i in range(len(omega))]
 
 
-def simulated_profile(platoon, omega, leader, *, executor=None, chunk_size=None,
-                      **options):
+def simulated_profile(
+    platoon: Platoon,
+    omega: npt.NDArray[np.float64],
+    leader: npt.NDArray[np.float64],
+    *,
+    executor: Executor | None = None,
+    chunk_size: int | None = None,
+    **options: Any,
+) -> PlatoonResponse:
     """`Platoon.amplitude_profile` with ``method='simulation'``.
 
     Every frequency is one case: the whole string starts at rest and is
@@ -409,8 +461,16 @@ def simulated_profile(platoon, omega, leader, *, executor=None, chunk_size=None,
 # time responses
 
 
-def simulate_platoon(platoon, omega, amplitude, timepts=None, *, periods=10,
-                     steps_per_period=None, max_step=None):
+def simulate_platoon(
+    platoon: Platoon,
+    omega: float,
+    amplitude: float,
+    timepts: npt.ArrayLike | None = None,
+    *,
+    periods: float = 10,
+    steps_per_period: int | None = None,
+    max_step: float | None = None,
+) -> ct.TimeResponseData:
     """Time response of the whole string to ``p_lead = R sin(omega t)``, from rest.
 
     Parameters

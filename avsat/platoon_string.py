@@ -23,9 +23,18 @@ vehicle's own loop, so a one-vehicle platoon is the single-vehicle fast
 backend bit for bit.
 """
 
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
 import control as ct
 
 from .loop import LEADER_SIGNALS, DelayBlock, SaturatedLoop, SaturationBlock
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable
+
+    from .loopview import LoopView
 
 __all__ = ["StringLoop"]
 
@@ -68,7 +77,9 @@ class StringLoop:
     ('p', 'a_cmd[2]')
     """
 
-    def __init__(self, models, name=None):
+    def __init__(
+        self, models: Iterable[SaturatedLoop], name: str | None = None
+    ) -> None:
         self.models = tuple(models)
         if len(self.models) == 1:
             self.loop = self.models[0]
@@ -86,22 +97,22 @@ class StringLoop:
         self.state_offsets, self.delay_offsets = tuple(offsets), tuple(delays)
 
     @property
-    def view(self):
+    def view(self) -> LoopView:
         """The stacked loop's compiled view."""
         return self.loop.view
 
-    def signal(self, k, name):
+    def signal(self, k: int, name: str) -> str:
         """Name in the stacked loop of vehicle k's (1-based) signal `name`."""
         if name in LEADER_SIGNALS and k > 1:
             return _suffixed(LEAD_SOURCES[name], k - 1)
         return _suffixed(name, k)
 
-    def states(self, k):
+    def states(self, k: int) -> range:
         """Indices of vehicle k's states in the stacked state vector (a range)."""
         start = self.state_offsets[k - 1]
         return range(start, start + self.models[k - 1].view.n_states)
 
-    def delays(self, k):
+    def delays(self, k: int) -> range:
         """Indices of vehicle k's positive delays among the stacked delay lines."""
         start = self.delay_offsets[k - 1]
         return range(start, start + self.models[k - 1].view.q)

@@ -35,6 +35,10 @@ ANNOTATED_MODULES = (
     "avsat.parallel",
     "avsat.phasors",
     "avsat.piecewise",
+    "avsat.platoon",
+    "avsat.platoon_response",
+    "avsat.platoon_sim",
+    "avsat.platoon_string",
     "avsat.plots",
     "avsat.progress",
     "avsat.scenarios",
@@ -51,10 +55,6 @@ NOT_YET_ANNOTATED = frozenset(
         # avsat.balance
         "avsat.balance.OscillationCandidate",
         "avsat.balance.oscillation_candidates",
-        # avsat.platoon, avsat.platoon_response
-        "avsat.platoon.Platoon",
-        "avsat.platoon_response.PlatoonBranch",
-        "avsat.platoon_response.PlatoonResponse",
         # avsat.response
         "avsat.response.NonlinearFrequencyResponse",
         "avsat.response.frequency_response",
