@@ -53,20 +53,6 @@ def _terms(n, c, d):
     return tuple(sorted(terms, key=lambda term: term[1] != 1.0))
 
 
-def _clipper(saturation):
-    """``saturation(y)`` for arrays, as `Saturation.__call__` computes it.
-
-    ``minimum(maximum(y, lower), upper)``, without the operation of an
-    infinite limit (which returns y unchanged, NaN included).
-    """
-    lower, upper = float(saturation.lower), float(saturation.upper)
-    if math.isinf(lower):
-        return lambda y: np.minimum(y, upper)
-    if math.isinf(upper):
-        return lambda y: np.maximum(y, lower)
-    return lambda y: np.minimum(np.maximum(y, lower), upper)
-
-
 def _combine(values, terms, shape):
     """``sum(coefficient * values[slot])`` over `terms`, left to right."""
     if not terms:
@@ -82,6 +68,80 @@ def _combine(values, terms, shape):
         else:
             total = total + gain * values[slot]
     return total
+
+
+def _sum_source(terms, constants):
+    """Python source of `_combine` for `terms`, the same operations in order.
+
+    Coefficients other than +-1 become names bound in `constants`, so that
+    the compiled sum multiplies by the very same floats.
+    """
+    if not terms:
+        return "zeros(shape)"
+
+    def scaled(slot, gain):
+        name = f"c{len(constants)}"
+        constants[name] = gain
+        return f"{name} * v{slot}"
+
+    (slot, gain), *rest = terms
+    text = (f"v{slot}" if gain == 1.0 else
+            f"(-v{slot})" if gain == -1.0 else scaled(slot, gain))
+    for slot, gain in rest:
+        if gain == 1.0:
+            text = f"({text} + v{slot})"
+        elif gain == -1.0:
+            text = f"({text} - v{slot})"
+        else:
+            text = f"({text} + {scaled(slot, gain)})"
+    return text
+
+
+def _clip_source(saturation, value, constants):
+    """Python source of ``saturation(value)`` for arrays, as `Saturation` clips.
+
+    ``minimum(maximum(y, lower), upper)``, without the operation of an
+    infinite limit (which leaves y unchanged, NaN included).
+    """
+    lower, upper = float(saturation.lower), float(saturation.upper)
+    index = len(constants)
+    constants[f"lo{index}"], constants[f"hi{index}"] = lower, upper
+    if math.isinf(lower):
+        return f"minimum({value}, hi{index})"
+    if math.isinf(upper):
+        return f"maximum({value}, lo{index})"
+    return f"minimum(maximum({value}, lo{index}), hi{index})"
+
+
+def _compiled_core(plan):
+    """``core(x, leader, delayed) -> (y, u, dx)``, `LoopPlan.evaluate`'s arithmetic.
+
+    The right-hand side is called several times per Runge-Kutta step for
+    small batches, where walking the coefficient lists costs more than the
+    arithmetic; the generated function does the same operations in the
+    same order (so the same floats), without the walk.
+    """
+    n, m, q = plan.n_states, plan.m, plan.q
+    constants = {"zeros": np.zeros, "empty": np.empty, "minimum": np.minimum,
+                 "maximum": np.maximum}
+    lines = ["def core(x, leader, delayed):", "    shape = x.shape[1:]"]
+    lines += [f"    v{i} = x[{i}]" for i in range(n)]
+    lines += [f"    v{n + k} = leader[{k}]" for k in range(N_LEADER)]
+    lines += [f"    v{n + N_LEADER + m + k} = delayed[{k}]" for k in range(q)]
+    for i, terms in enumerate(plan.y_terms):
+        lines.append(f"    y{i} = {_sum_source(terms, constants)}")
+        clipped = _clip_source(plan.saturations[i], f"y{i}", constants)
+        lines.append(f"    v{n + N_LEADER + i} = {clipped}")
+    lines.append("    dx = empty(x.shape)")
+    for a, terms in enumerate(plan.dx_terms):
+        lines.append(f"    dx[{a}] = {_sum_source(terms, constants)}")
+    ys = ", ".join(f"y{i}" for i in range(m))
+    us = ", ".join(f"v{n + N_LEADER + i}" for i in range(m))
+    lines.append(f"    return [{ys}], [{us}], dx")
+    namespace = dict(constants)
+    # the source holds names and operators only; every float is bound by name
+    exec("\n".join(lines), namespace)
+    return namespace["core"]
 
 
 class Stage:
@@ -193,7 +253,6 @@ class LoopPlan:
         n, m, q = view.n_states, view.m, view.q
         self.n_states, self.m, self.q = n, m, q
         self.saturations = tuple(view.saturation_objects)
-        self._clip = [_clipper(sat) for sat in self.saturations]
         self.y_terms = [_terms(n, view.C_y[i], view.D_y[i]) for i in range(m)]
         self.r_terms = [_terms(n, view.C_r[k], view.D_r[k]) for k in range(q)]
         self.dx_terms = [_terms(n, view.A[a], view.B[a]) for a in range(n)]
@@ -226,6 +285,7 @@ class LoopPlan:
         for k, name in enumerate(("p_lead", "v_lead", "a_lead")):
             self._derived.setdefault(name, ("leader", k))
         self._degrees = _relative_degrees(view)
+        self._core = _compiled_core(self)
         #: Largest eigenvalue magnitude over the loop's modes [1/s], set by
         #: `avsat.fastsim.default_max_step` at first use.
         self.fastest_rate = None
@@ -252,34 +312,13 @@ class LoopPlan:
         -------
         Stage
         """
-        n = self.n_states
-        shape = x.shape[1:]
-        values = [*x, *leader, *([None] * self.m), *delayed]
-        y, u = [], []
-        for i, terms in enumerate(self.y_terms):
-            value = _combine(values, terms, shape)
-            out = self._clip[i](value)
-            y.append(value)
-            u.append(out)
-            values[n + N_LEADER + i] = out
-        dx = np.empty(x.shape)
-        for a, terms in enumerate(self.dx_terms):
-            dx[a] = _combine(values, terms, shape)
+        y, u, dx = self._core(x, leader, delayed)
+        values = [*x, *leader, *u, *delayed]
         return Stage(self, x, dx, y, u, leader, list(delayed), values)
 
     def derivative(self, x, leader, delayed):
         """``x'`` alone (the inner Runge-Kutta stages): `evaluate`'s ``dx``."""
-        n = self.n_states
-        shape = x.shape[1:]
-        values = [*x, *leader, *([None] * self.m), *delayed]
-        slot = n + N_LEADER
-        for terms, clip in zip(self.y_terms, self._clip, strict=True):
-            values[slot] = clip(_combine(values, terms, shape))
-            slot += 1
-        dx = np.empty(x.shape)
-        for a, terms in enumerate(self.dx_terms):
-            dx[a] = _combine(values, terms, shape)
-        return dx
+        return self._core(x, leader, delayed)[2]
 
     def knows(self, name):
         return name in self._derived or name in self._signal_terms
