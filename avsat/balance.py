@@ -233,6 +233,8 @@ def _check_omega(omega):
     w = np.asarray(omega, dtype=float)
     if w.ndim > 1:
         raise ValueError(f"omega must be a scalar or 1-D, got shape {w.shape}")
+    if w.size == 0:
+        raise ValueError("omega must not be empty [rad/s]")
     if not np.all(np.isfinite(w)):
         raise ValueError("omega must be finite [rad/s]")
     if np.any(w <= 0):
@@ -244,6 +246,8 @@ def _check_amplitude(amplitude):
     r = np.asarray(amplitude, dtype=float)
     if r.ndim > 1:
         raise ValueError(f"amplitude must be a scalar or 1-D, got shape {r.shape}")
+    if r.size == 0:
+        raise ValueError("amplitude must not be empty [m]")
     if not np.all(np.isfinite(r)):
         raise ValueError("amplitude R must be finite [m]")
     if np.any(r < 0):

@@ -676,9 +676,13 @@ def periodic_orbit_response(model, omega, amplitude, *, primary="rest",
         raise ValueError(f"primary must be one of {list(_PRIMARY_RULES)}, "
                          f"got {primary!r}")
     w = np.atleast_1d(np.asarray(omega, dtype=float))
+    if w.size == 0:
+        raise ValueError("omega must not be empty [rad/s]")
     if w.ndim != 1 or not np.all(np.isfinite(w)) or np.any(w <= 0):
         raise ValueError("omega must be 1-D, finite and > 0 [rad/s]")
     r = np.asarray(amplitude, dtype=float)
+    if r.size == 0:
+        raise ValueError("amplitude must not be empty [m]")
     if r.ndim > 1 or not np.all(np.isfinite(r)) or np.any(r < 0):
         raise ValueError("amplitude must be a scalar or 1-D, finite and >= 0 [m]")
     if model.view.q:

@@ -289,7 +289,10 @@ def response_plot(responses, *, hz=True, amplitude_index=None, axes=None,
     Points of a simulation that did not converge, and points of an
     ``'idf'`` response without any stable candidate (``no_stable``), are
     drawn as grey crosses along the bottom of the magnitude axis and the top
-    of the phase axis, never as values.
+    of the phase axis, never as values. Points whose value is marginal
+    (``marginal``: an exact orbit with a Floquet multiplier on the unit
+    circle, or an IDF candidate on the stability boundary) get a hollow grey
+    diamond on the line, labelled "marginal (need not settle)".
 
     Examples
     --------
@@ -340,6 +343,16 @@ def response_plot(responses, *, hz=True, amplitude_index=None, axes=None,
                         x[j], np.abs(value), **marks,
                         label=f"{resp.label}: other stable" if count == 0 else None)
                     lines[1, 0] += axes[1].plot(x[j], degrees, **marks)
+            marginal = _flag_row(resp, "marginal", i)
+            if marginal is not None and marginal.any():
+                # a marginal steady state is no plain one: the loop need not
+                # settle there, so it is marked on the line
+                for ax, y in ((axes[0], mags[i]), (axes[1], phases[i])):
+                    lines[0 if ax is axes[0] else 1, 0] += ax.plot(
+                        x[marginal], y[marginal], linestyle="none", marker="D",
+                        markersize=6, markerfacecolor="none", color="0.3",
+                        label=("marginal (need not settle)"
+                               if ax is axes[0] and count == 0 else None))
             for name, text, invert in (("converged", "not converged", True),
                                        ("no_stable", "no stable candidate", False)):
                 flags = _flag_row(resp, name, i)
@@ -660,6 +673,71 @@ class _Verdict:
         return self.stable
 
 
+def _is_branch(candidate):
+    """Whether a point's candidate is a steady state the loop may sit in.
+
+    IDF candidates and exact orbits carry ``stable``; a marginal orbit
+    (a Floquet multiplier on the unit circle) counts too, flagged, since it
+    is what `avsat.primary_orbit` may report. A simulated steady state
+    (`avsat.SimulatedSteadyState`) was reached, so it counts.
+    """
+    return bool(getattr(candidate, "stable", True) or getattr(candidate, "marginal",
+                                                              False))
+
+
+def _branches(response):
+    """Every known steady state of every point.
+
+    Records ``(|F|, index, branch, marginal, shown)``:
+
+    `index` is the grid index (row, column) of the 2-D view, `branch` the
+    position in that point's `candidates` list (None for the value shown
+    when it has no candidate list), `shown` whether it is the response's
+    value there. The value shown comes first at each point, so that a tie
+    is reported on it.
+    """
+    values = np.atleast_2d(response.complex)
+    shown_marginal = getattr(response, "marginal", None)
+    shown_marginal = (np.zeros(values.shape, dtype=bool) if shown_marginal is None
+                      else np.atleast_2d(np.asarray(shown_marginal, dtype=bool)))
+    cands = response.candidates
+    records = []
+    for index in np.ndindex(values.shape):
+        value = values[index]
+        point = None
+        if cands is not None:
+            point = (cands[index[0]][index[1]] if response.amplitude.ndim
+                     else cands[index[1]])
+        point = list(point or ())
+        shown_branch = next((k for k, c in enumerate(point)
+                             if np.isfinite(value) and c.response == value), None)
+        if np.isfinite(value):
+            records.append((float(np.abs(value)), index, shown_branch,
+                            bool(shown_marginal[index]), True))
+        for k, cand in enumerate(point):
+            if k == shown_branch or not _is_branch(cand):
+                continue
+            if np.isfinite(cand.response):
+                records.append((float(np.abs(cand.response)), index, k,
+                                bool(getattr(cand, "marginal", False)), False))
+    return records
+
+
+def _check_tolerance(tolerance):
+    """The slack of a verdict: a real number, finite and >= 0."""
+    if isinstance(tolerance, bool) or not isinstance(
+            tolerance, (int, float, np.integer, np.floating)):
+        raise ValueError(f"tolerance must be a real number >= 0, got {tolerance!r}")
+    tol = float(tolerance)
+    if not (np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"tolerance must be finite and >= 0, got {tolerance!r}")
+    return tol
+
+
+#: What a verdict says where its worst value is a marginal steady state.
+MARGINAL_NOTE = "marginal: the loop need not settle here"
+
+
 @dataclass(frozen=True)
 class StringStability(_Verdict):
     """Verdict ``max |F| <= 1`` over a frequency response.
@@ -683,6 +761,19 @@ class StringStability(_Verdict):
         Why the verdict is what it is when it is not the magnitude test
         alone: ``'the loop is unstable: no steady state'`` for a linear or
         DF-approximation response of an unstable loop; empty otherwise.
+    branch : int or None
+        Where the worst value lies in the point's `candidates` list (the
+        IDF candidate, exact orbit or simulated steady state), None for a
+        response without candidates.
+    shown : bool
+        The worst value is the one the response shows at that point (its
+        primary value); False when another stable branch is worse.
+    marginal : bool
+        The worst value is a marginal steady state (a Floquet multiplier or
+        the incremental locus on the stability boundary): the loop need not
+        settle there, so it is no plain steady state.
+    marginal_points : int
+        Points at which some branch of the verdict is marginal.
 
     Examples
     --------
@@ -702,11 +793,23 @@ class StringStability(_Verdict):
     tolerance: float
     undefined: int
     reason: str = ""
+    branch: object = None
+    shown: bool = True
+    marginal: bool = False
+    marginal_points: int = 0
 
     def __repr__(self):
         verdict = "string stable" if self.stable else "string UNSTABLE"
         note = (f"; {self.undefined} point(s) without a value left out"
                 if self.undefined else "")
+        if not self.shown:
+            note += (f"; worst branch: candidates[{self.branch}], not the value "
+                     "shown")
+        if self.marginal:
+            note += f"; {MARGINAL_NOTE}"
+        elif self.marginal_points:
+            note += (f"; marginal at {self.marginal_points} point(s): the loop "
+                     "need not settle there")
         if self.reason:
             note += f"; {self.reason}"
         return (f"<StringStability {self.method!r}: {verdict}, max |F| = "
@@ -718,13 +821,20 @@ def string_stability(response, *, tolerance=1e-9):
     """String-stability verdict of a response: ``max |F| <= 1``.
 
     The criterion of the seed's Section 6.5 over the response's whole grid
-    of frequencies and amplitudes.
+    of frequencies and amplitudes, and over every steady state known at
+    each point: the value shown and every other stable branch in its
+    `candidates` (the stable IDF candidates of ``'idf'`` and ``'didf'``, the
+    stable and marginal exact orbits of ``'orbit'``, the steady states of a
+    simulation run with ``initial_state='candidates'``). A string is stable
+    only if none of them amplifies; the verdict says which branch is the
+    worst, as `avsat.PlatoonResponse.string_stability` does for a platoon.
 
     Parameters
     ----------
     response : NonlinearFrequencyResponse
     tolerance : float, optional
-        Slack on the threshold, for round-off (``|T(0)| = 1`` exactly).
+        Slack on the threshold, for round-off (``|T(0)| = 1`` exactly);
+        finite and >= 0.
 
     Returns
     -------
@@ -733,12 +843,15 @@ def string_stability(response, *, tolerance=1e-9):
         ``loop_stable=False`` (``'linear'`` and ``'df_approx'`` of a loop
         whose linear mode is unstable, `avsat.linear_stability`) is never
         called stable: the loop has no steady state to be string stable in
-        (``reason`` says so).
+        (``reason`` says so). A worst value that is marginal is flagged
+        (``marginal``, and the text "marginal: the loop need not settle
+        here").
 
     Raises
     ------
     ValueError
-        If the response has no finite value at all.
+        If the response has no finite value at all, or for a negative or
+        non-finite `tolerance`.
 
     Examples
     --------
@@ -750,20 +863,35 @@ def string_stability(response, *, tolerance=1e-9):
     <StringStability 'linear': string UNSTABLE, max |F| = 1.435 at 0.13 Hz, R = 190 m>
     >>> bool(string_stability(frequency_response(model, w, misjudged_amplitude())))
     True
+
+    In a jump resonance the worst branch need not be the value shown (the
+    stable candidate of least amplitude): at R = 1.8 m and 0.1 Hz the
+    misjudged truck has two stable candidates, and the verdict takes the
+    larger one, which a downward frequency sweep follows:
+
+    >>> idf = frequency_response(model, 2 * np.pi * np.array([0.08, 0.1]), 1.8)
+    >>> verdict = string_stability(idf)
+    >>> round(verdict.max_magnitude, 3), verdict.shown, verdict.branch
+    (1.774, False, 2)
     """
+    tol = _check_tolerance(tolerance)
+    records = _branches(response)
     magnitude = np.atleast_2d(response.magnitude)
     finite = np.isfinite(magnitude)
-    if not finite.any():
+    if not records:
         raise ValueError("the response has no finite value")
-    index = np.unravel_index(np.argmax(np.where(finite, magnitude, -np.inf)),
-                             magnitude.shape)
+    # the first record of greatest |F|: the value shown wins a tie
+    worst_value, index, branch, marginal, is_shown = max(records,
+                                                         key=lambda rec: rec[0])
     amplitudes = np.atleast_1d(response.amplitude)
-    worst = float(magnitude[index])
+    worst = float(worst_value)
     loop_stable = getattr(response, "loop_stable", True)
     reason = "" if loop_stable else "the loop is unstable: no steady state"
+    marginal_points = len({rec[1] for rec in records if rec[3]})
     return StringStability(
-        stable=bool(worst <= 1 + tolerance) and bool(loop_stable), max_magnitude=worst,
+        stable=bool(worst <= 1 + tol) and bool(loop_stable), max_magnitude=worst,
         worst_omega=float(response.omega[index[1]]),
         worst_amplitude=float(amplitudes[index[0]]), method=response.method,
-        tolerance=float(tolerance), undefined=int((~finite).sum()), reason=reason)
-
+        tolerance=tol, undefined=int((~finite).sum()), reason=reason,
+        branch=branch, shown=bool(is_shown), marginal=bool(marginal),
+        marginal_points=marginal_points)
