@@ -152,6 +152,7 @@ import math
 
 import numpy as np
 
+from .budget import check_grid
 from .orbit_record import PeriodicOrbit, _build_orbit, _harmonic_size, _loop
 from .orbit_search import (
     MARGINAL_TOLERANCE,
@@ -606,7 +607,8 @@ def _orbit_chunk(omegas, amplitudes, model, options):
 
 
 def periodic_orbit_response(model, omega, amplitude, *, primary="rest",
-                            executor=None, chunk_size=None, **options):
+                            executor=None, chunk_size=None, max_points=None,
+                            **options):
     """Exact-orbit frequency response on a grid, as a `NonlinearFrequencyResponse`.
 
     Runs `periodic_orbits` at every point of ``amplitude x omega``.
@@ -627,6 +629,10 @@ def periodic_orbit_response(model, omega, amplitude, *, primary="rest",
         identical to the serial run.
     chunk_size : int, optional
         Points per chunk.
+    max_points : float, optional
+        Budget of the grid in IDF points (default
+        `avsat.budget.MAX_GRID_POINTS`; an orbit point weighs 32): a larger
+        grid is refused before anything is computed. ``math.inf`` for none.
     **options
         Passed to `periodic_orbits` (``seeds``, ``periods``, ``tol``, ...).
 
@@ -688,6 +694,7 @@ def periodic_orbit_response(model, omega, amplitude, *, primary="rest",
     if model.view.q:
         _loop(model, float(w[0]), 1)    # raises the NotImplementedError
     amplitudes = np.atleast_1d(r)
+    check_grid(w.size * amplitudes.size, "orbit", max_points=max_points)
     # Omega-major order, so that consecutive points share a loop's tables.
     grid_w, grid_r = np.meshgrid(w, amplitudes, indexing="ij")
     results = map_chunks(_orbit_chunk, [grid_w.ravel(), grid_r.ravel()],

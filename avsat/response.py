@@ -47,6 +47,7 @@ from .balance import (
     candidates_from_fields,
     role_table,
 )
+from .budget import check_grid
 from .parallel import map_chunks
 from .stability import MARGINAL_TOLERANCE, _loop_is_stable
 
@@ -446,7 +447,7 @@ def _idf_chunk(omega, amplitude, model, options):
 
 def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
                        chunk_size=None, n_scan=N_SCAN,
-                       marginal_tolerance=MARGINAL_TOLERANCE):
+                       marginal_tolerance=MARGINAL_TOLERANCE, max_points=None):
     """Amplitude-dependent frequency response ``F = p / p_lead`` of the AV loop.
 
     Parameters
@@ -468,6 +469,11 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
     n_scan, marginal_tolerance : optional
         Passed to the harmonic-balance solver (``'idf'`` and ``'didf'``);
         see `avsat.oscillation_candidates`.
+    max_points : float, optional
+        Budget of the grid ``n_amplitude x n_omega`` in IDF points (default
+        `avsat.budget.MAX_GRID_POINTS`, 200 000; a linear point weighs 1/32):
+        a larger grid is refused before anything is computed, with its
+        estimated time and memory. ``math.inf`` for none.
 
     Returns
     -------
@@ -495,8 +501,9 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
     ------
     ValueError
         For an unknown method (the message lists the valid ones), invalid
-        omega or amplitude, or ``'df_approx'`` with more than one bounded
-        saturation (both, for the seed's loop).
+        or empty omega or amplitude, a grid past `max_points`, or
+        ``'df_approx'`` with more than one bounded saturation (both, for the
+        seed's loop).
 
     Notes
     -----
@@ -566,6 +573,7 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
     w = np.atleast_1d(_check_omega(omega))
     r = _check_amplitude(amplitude)
     amplitudes = np.atleast_1d(r)
+    check_grid(w.size * amplitudes.size, method, max_points=max_points)
     if method == "df_approx" and model.view.m > 1:
         raise ValueError(
             "method='df_approx' is undefined with both saturations finite (the "

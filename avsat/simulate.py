@@ -50,6 +50,7 @@ import numpy as np
 
 from . import simulate_runs as runs
 from . import steady_state as ss
+from .budget import check_steps, resolve_budget, simulation_work
 from .parallel import executor_workers, map_chunks
 from .response import NonlinearFrequencyResponse
 from .simulate_runs import (
@@ -241,7 +242,8 @@ def _timepts(timepts):
 def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
                       initial_state=None, accel_history=None, delay_history=None,
                       periods=10, steps_per_period=None, max_step=None,
-                      solver_options=None, pade_order=DEFAULT_PADE_ORDER):
+                      solver_options=None, pade_order=DEFAULT_PADE_ORDER,
+                      max_steps=None):
     """Time response of the loop to the leader ``p_lead = R sin(omega t)``.
 
     Parameters
@@ -287,6 +289,11 @@ def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
         ``atol``, ``input_points_per_period``).
     pade_order : int, optional
         Control backend with delay: order of the Padé approximant (default 6).
+    max_steps : float, optional
+        Budget of integration steps (default `avsat.budget.MAX_STEPS`, 1e10;
+        ``math.inf`` for none). The work is estimated before the run
+        (`avsat.budget.simulation_work`: steps per period times periods,
+        each batch counting at least 256 cases) and refused past it.
 
     Returns
     -------
@@ -307,7 +314,9 @@ def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
     Raises
     ------
     ValueError
-        For invalid input, naming the parameter.
+        For invalid input, naming the parameter; for a run past the budget
+        of `max_steps` (the message names what drives it and gives the
+        estimate, e.g. ``omega=1e-06 rad/s`` with 10 periods).
 
     Notes
     -----
@@ -353,6 +362,11 @@ def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
     w_all = np.broadcast_to(w, shape).ravel()
     r_all = np.broadcast_to(r, shape).ravel()
     t = _default_timepts(w_all, periods) if timepts is None else _timepts(timepts)
+    check_steps(simulation_work(model, w_all, t[-1] * w_all / (2 * np.pi),
+                                backend=backend, options=options,
+                                periods_name="periods" if timepts is None
+                                else "timepts"),
+                max_steps, what="simulate_sinusoid")
     names = list(model.system_outputs)
     if backend == "fast":
         out, states = runs.fast_trajectories(model, w_all, r_all, state0, history, t,
@@ -496,7 +510,7 @@ def simulated_frequency_response(
         accel_history=None, delay_history=None, rtol=1e-5,
         max_periods=DEFAULT_MAX_PERIODS, max_order=4, steps_per_period=None,
         max_step=None, solver_options=None, pade_order=DEFAULT_PADE_ORDER,
-        executor=None, chunk_size=None, progress=False):
+        executor=None, chunk_size=None, progress=False, max_steps=None):
     """Frequency response ``F = p / p_lead`` from simulation to steady state.
 
     Each grid point is simulated, period by period, until its steady state is
@@ -550,6 +564,13 @@ def simulated_frequency_response(
         backend.
     progress : bool, optional
         Print the count of cases done to stderr.
+    max_steps : float, optional
+        Budget of integration steps (default `avsat.budget.MAX_STEPS`,
+        1e10; ``math.inf`` for none), against the worst case: every case
+        runs all `max_periods` (`avsat.budget.simulation_work`). A grid past
+        it is refused with a `ValueError` that names what drives the work
+        (a delay, a fast mode of the loop, a low frequency, the size of the
+        grid) before anything runs.
 
     Returns
     -------
@@ -604,6 +625,14 @@ def simulated_frequency_response(
                          pade_order=pade_order)
     grid_w = np.broadcast_to(w, shape).ravel()
     grid_r = np.broadcast_to(r[..., None] if r.ndim else r, shape).ravel()
+    resolve_budget(max_steps, 0, "max_steps")
+
+    def check(omegas):
+        check_steps(simulation_work(model, omegas, settings["max_periods"],
+                                    backend=settings["backend"], options=settings),
+                    max_steps, what="simulated_frequency_response")
+
+    check(grid_w)
     want_candidates = isinstance(initial_state, str) and initial_state == "candidates"
     if want_candidates and (accel_history is not None or delay_history is not None):
         raise ValueError("accel_history cannot be combined with "
@@ -621,6 +650,7 @@ def simulated_frequency_response(
             start = np.concatenate([start, [k for _, k, _ in extra]])
             state0 = np.concatenate([state0, [s[0] for _, _, s in extra]])
             history = np.concatenate([history, [s[1] for _, _, s in extra]])
+            check(grid_w[point])
     results = _run_cases(model, grid_w[point], grid_r[point], state0, history,
                          settings, executor=executor, chunk_size=chunk_size,
                          progress=progress)
@@ -690,7 +720,7 @@ def frequency_sweep(model, omega, amplitude, direction="up", *, backend="fast",
                     initial_state=None, rtol=1e-5, max_periods=DEFAULT_MAX_PERIODS,
                     max_order=4, steps_per_period=None, max_step=None,
                     solver_options=None, pade_order=DEFAULT_PADE_ORDER,
-                    executor=None, chunk_size=None, progress=False):
+                    executor=None, chunk_size=None, progress=False, max_steps=None):
     """Frequency response by a sweep that carries the state between frequencies.
 
     The frequencies are visited in increasing (``direction='up'``) or
@@ -725,6 +755,10 @@ solver_options, pade_order, progress
     chunk_size : int, optional
         Amplitudes per chunk. Default with an executor: one chunk per worker
         (`avsat.parallel.executor_workers`).
+    max_steps : float, optional
+        Budget of integration steps, as for `simulated_frequency_response`;
+        a sweep steps its frequencies one after another, each a batch of the
+        amplitudes.
 
     Returns
     -------
@@ -752,6 +786,11 @@ solver_options, pade_order, progress
                          max_step=max_step, solver_options=solver_options,
                          pade_order=pade_order)
     amplitudes = np.atleast_1d(r)
+    check_steps(simulation_work(model, np.repeat(w, amplitudes.size),
+                                settings["max_periods"], backend=settings["backend"],
+                                options=settings,
+                                groups=np.repeat(np.arange(w.size), amplitudes.size)),
+                max_steps, what="frequency_sweep")
     state0, history = _initial_arrays(model, initial_state, None, (amplitudes.size,))
     reporter = _Progress(w.size * amplitudes.size, "swept") if progress else None
     arrays = [amplitudes, state0, history]
