@@ -61,7 +61,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BATCH_FLOOR", "CONTROL_STEP_COST", "GRID_POINT_BYTES", "GRID_POINT_COST",
+__all__ = ["BATCH_FLOOR", "BUFFER_SLOT_COST", "CONTROL_STEP_COST", "GRID_POINT_BYTES",
+           "GRID_POINT_COST",
            "MAX_GRID_POINTS", "MAX_STEPS", "SimulationWork", "check_grid",
            "check_steps", "grid_work", "resolve_budget", "simulation_work"]
 
@@ -71,6 +72,8 @@ MAX_STEPS = 1e10
 MAX_GRID_POINTS = 200_000
 #: A batch of the fast backend counts at least this many cases per step.
 BATCH_FLOOR = 256
+#: One slot of a delay's history buffer (8 B), in fast case-steps.
+BUFFER_SLOT_COST = 16
 #: One control-backend step, in fast case-steps.
 CONTROL_STEP_COST = 256
 #: Least samples per period of the control backend (``max_step = T / 64``).
@@ -116,6 +119,7 @@ class SimulationWork:
 
 def _step_terms(model, omega, options, backend):
     """Per case: steps per period N and its three terms (floor, step, delay)."""
+    from .delayline import DELAY_STEPS
     from .fastsim import DEFAULT_STEPS_PER_PERIOD, default_max_step, steps_per_period
 
     omega = np.asarray(omega, dtype=float)
@@ -124,18 +128,22 @@ def _step_terms(model, omega, options, backend):
     step = default_max_step(model) if user_step is None else float(user_step)
     delays = model.view.delays
     shortest = float(delays.min()) if delays.size else math.inf
-    if backend == "fast":
-        floor = options.get("steps_per_period") or DEFAULT_STEPS_PER_PERIOD
-        count = steps_per_period(model, omega, minimum=floor,
-                                 max_step=user_step).astype(float)
-    else:
-        floor = CONTROL_STEPS_PER_PERIOD
+    floor = ((options.get("steps_per_period") or DEFAULT_STEPS_PER_PERIOD)
+             if backend == "fast" else CONTROL_STEPS_PER_PERIOD)
+    with np.errstate(over="ignore"):
         count = np.maximum(floor, np.ceil(period / step - 1e-9))
         if delays.size:
-            count = np.maximum(count, np.ceil(5 * period / shortest))
+            count = np.maximum(count, np.ceil(DELAY_STEPS * period / shortest))
+    if backend == "fast":
+        # the integrator's own count where it fits its integers (beyond,
+        # the run is refused anyway, and the float is estimate enough)
+        fits = count < 2.0**52
+        count[fits] = steps_per_period(model, omega[fits], minimum=floor,
+                                       max_step=user_step)
     terms = {"floor": np.full(omega.shape, float(floor)),
              "step": period / step,
-             "delay": 5 * period / shortest if delays.size else np.zeros(omega.shape)}
+             "delay": (DELAY_STEPS * period / shortest if delays.size
+                       else np.zeros(omega.shape))}
     return count, terms, step, user_step is not None, shortest
 
 
@@ -176,6 +184,18 @@ def simulation_work(model, omega, periods, *, backend, options=None, groups=None
         longest = np.zeros(sizes.size)
         np.maximum.at(longest, inverse, case_steps)
         estimate = float(np.sum(longest * np.maximum(sizes, BATCH_FLOOR)))
+        # each delay's history buffer: lag / step slots per case
+        slots = model.view.delays.sum() * count * omega / (2 * np.pi)
+        buffer = BUFFER_SLOT_COST * float(np.sum(slots))
+        if buffer > estimate:
+            longest_delay = float(model.view.delays.max())
+            worst = int(np.argmax(slots))
+            estimate += buffer
+            return SimulationWork(estimate, (
+                f"the delay of {longest_delay:.3g} s at omega={omega[worst]:.3g} "
+                f"rad/s: histories of ~{slots[worst]:.2g} steps per case x "
+                f"{omega.size} case(s), ~{8 * float(np.sum(slots)):.2g} B"))
+        estimate += buffer
         n_groups = sizes.size
     else:
         estimate = float(np.sum(case_steps)) * CONTROL_STEP_COST

@@ -122,11 +122,12 @@ class DelayLine:
         self.rows = np.arange(size)
         self.buffer = np.empty((size, self.ring))
         sin, cos = phase_table
-        # The history before t = 0, at grid indices -ring+1 .. -1.
-        for index in range(-self.ring + 1, 0):
-            j = (2 * index) % (2 * self.n_steps)
-            value = history.imag * cos[j] + history.real * sin[j]
-            self.buffer[:, index % self.ring] = value
+        # The history before t = 0, at grid indices -ring+1 .. -1 (in one
+        # go: a long delay on short steps has millions of them)
+        index = np.arange(-self.ring + 1, 0)
+        j = (2 * index) % (2 * self.n_steps)
+        self.buffer[:, index % self.ring] = (history.imag[:, None] * cos[j]
+                                             + history.real[:, None] * sin[j])
 
     # -- writing ------------------------------------------------------------------
     def write(self, k, values, rows=None):

@@ -153,3 +153,10 @@ def test_cli_refuses_never_ending_work_in_one_line(argv, words, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and words in err[0] and "integration steps" in err[0]
+
+
+def test_a_long_delay_at_a_high_frequency_is_refused_by_its_memory():
+    # the history buffer holds delay / step slots per case: 6.5 GB here
+    model = _seed(actuation_delay=1000.0)
+    with pytest.raises(ValueError, match=r"the delay of 1e\+03 s at omega=1e\+05"):
+        avsat.simulate_sinusoid(model, 1e5, 1.0, periods=1)

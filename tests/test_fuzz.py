@@ -362,3 +362,31 @@ def test_cli_on_arbitrary_tokens(tokens):
     assert status in (0, 2), (argv, status, err)
     if status == 2:
         assert len(err.strip().splitlines()) == 1, err
+
+
+# -- work budgets ----------------------------------------------------------------
+
+log_uniform = st.floats(-9, 9).map(lambda e: 10.0 ** e)
+small_budget = 2e6      # weighed steps: a run of ~8000 steps at most
+
+
+@settings(max_examples=60, **SETTINGS)
+@given(kd=log_uniform, delay=st.one_of(st.just(0.0), st.floats(-9, 0).map(
+    lambda e: 10.0 ** e)), omega=log_uniform, periods=st.floats(0.01, 1e6))
+def test_simulation_is_refused_or_ends(kd, delay, omega, periods):
+    # Whatever the loop's speed, its delay and the leader's frequency, a run
+    # is refused by its estimate (naming what drives it) or ends quickly.
+    from avsat import CarFollowingModel, simulate_sinusoid
+
+    model = CarFollowingModel(kd, 1.0, 1.0, accel_limits=(-3.0, 2.0),
+                              actuation_delay=delay)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        try:
+            out = simulate_sinusoid(model, omega, 1.0, periods=periods,
+                                    max_steps=small_budget)
+        except ValueError as error:
+            _names(error, "max_steps=")
+            _names(error, "omega=", "delay of", "the grid", "max_step=")
+        else:
+            assert out.outputs.shape[0] == len(model.system_outputs)
