@@ -155,6 +155,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .budget import check_grid
 from .orbit_record import PeriodicOrbit, _build_orbit, _harmonic_size, _loop
 from .orbit_search import (
     MARGINAL_TOLERANCE,
@@ -642,6 +643,7 @@ def periodic_orbit_response(
     executor: Executor | None = None,
     chunk_size: int | None = None,
     progress: bool = False,
+    max_points: float | None = None,
     **options: Any,
 ) -> NonlinearFrequencyResponse:
     """Exact-orbit frequency response on a grid, as a `NonlinearFrequencyResponse`.
@@ -668,6 +670,10 @@ def periodic_orbit_response(
     progress : bool, optional
         A tqdm bar of the points done, on stderr (`avsat.progress`); off by
         default.
+    max_points : float, optional
+        Budget of the grid in IDF points (default
+        `avsat.budget.MAX_GRID_POINTS`; an orbit point weighs 32): a larger
+        grid is refused before anything is computed. ``math.inf`` for none.
     **options
         Passed to `periodic_orbits` (``seeds``, ``periods``, ``tol``, ...).
 
@@ -717,14 +723,19 @@ def periodic_orbit_response(
         raise ValueError(f"primary must be one of {list(_PRIMARY_RULES)}, "
                          f"got {primary!r}")
     w = np.atleast_1d(np.asarray(omega, dtype=float))
+    if w.size == 0:
+        raise ValueError("omega must not be empty [rad/s]")
     if w.ndim != 1 or not np.all(np.isfinite(w)) or np.any(w <= 0):
         raise ValueError("omega must be 1-D, finite and > 0 [rad/s]")
     r = np.asarray(amplitude, dtype=float)
+    if r.size == 0:
+        raise ValueError("amplitude must not be empty [m]")
     if r.ndim > 1 or not np.all(np.isfinite(r)) or np.any(r < 0):
         raise ValueError("amplitude must be a scalar or 1-D, finite and >= 0 [m]")
     if model.view.q:
         _loop(model, float(w[0]), 1)    # raises the NotImplementedError
     amplitudes = np.atleast_1d(r)
+    check_grid(w.size * amplitudes.size, "orbit", max_points=max_points)
     # Omega-major order, so that consecutive points share a loop's tables.
     grid_w, grid_r = np.meshgrid(w, amplitudes, indexing="ij")
     with ProgressBar(grid_w.size, "avsat: exact orbits", "point",
