@@ -299,7 +299,9 @@ class PlatoonResponse:
         ValueError
             If there is no finite value at all.
         """
-        tol = float(tolerance)
+        from .response import _check_tolerance
+
+        tol = _check_tolerance(tolerance)
         candidates: list[
             tuple[npt.NDArray[np.float64], tuple[int, tuple[int, ...]] | None]
         ] = [(self.amplification, None)]

@@ -59,6 +59,7 @@ import control as ct
 import numpy as np
 
 from . import steady_state as ss
+from .budget import SimulationWork, check_steps, simulation_work
 from .fastsim import BatchIntegrator, hermite, steps_per_period
 from .parallel import executor_workers, map_chunks
 from .platoon_string import StringLoop
@@ -277,6 +278,24 @@ def _settings(models, *, rtol=DEFAULT_RTOL, max_periods=DEFAULT_MAX_PERIODS,
             else int(steps_per_period), "max_step": max_step}
 
 
+def _check_budget(platoon, omega, periods, settings, max_steps, what):
+    """`avsat.budget`'s refusal for a string: its costliest vehicle, n times.
+
+    The string steps at the largest step count any vehicle needs, with all
+    its vehicles' states; the estimate is that vehicle's work times the
+    number of vehicles (never the string's own modes, whose count grows as
+    3^m).
+    """
+    options = {"steps_per_period": settings["steps_per_period"],
+               "max_step": settings["max_step"]}
+    works = [simulation_work(model, omega, periods, backend="fast", options=options)
+             for model in platoon.models]
+    k = max(range(len(works)), key=lambda i: works[i].estimate)
+    check_steps(SimulationWork(works[k].estimate * len(works),
+                               f"vehicle {k + 1}, {works[k].driver}"),
+                max_steps, what=what)
+
+
 # --------------------------------------------------------------------------
 # steady states
 
@@ -408,6 +427,9 @@ def simulated_profile(
     max_step : float, optional
         Largest step [s] (default: 0.2 over the fastest linear pole of any
         vehicle).
+    max_steps : float, optional
+        Work budget, as for `simulate_platoon` (each frequency may run all
+        `max_periods`).
 
     Returns
     -------
@@ -423,13 +445,16 @@ def simulated_profile(
     from .platoon_response import PlatoonResponse
 
     unknown = set(options) - {"rtol", "max_periods", "max_order", "steps_per_period",
-                              "max_step"}
+                              "max_step", "max_steps"}
     if unknown:
         raise TypeError(f"amplitude_profile(method='simulation') got unexpected "
                         f"keyword(s) {sorted(unknown)}")
     if np.any(leader <= 0):
         raise ValueError("amplitude must be > 0 [m] for method='simulation'")
+    max_steps = options.pop("max_steps", None)
     settings = _settings(platoon.models, **options)
+    _check_budget(platoon, omega, settings["max_periods"], settings, max_steps,
+                  "amplitude_profile(method='simulation')")
     if executor is not None and chunk_size is None:
         # One chunk per worker: a batch costs about as much as its slowest
         # case (per-step overhead), so more chunks would repeat that cost.
@@ -470,6 +495,7 @@ def simulate_platoon(
     periods: float = 10,
     steps_per_period: int | None = None,
     max_step: float | None = None,
+    max_steps: float | None = None,
 ) -> ct.TimeResponseData:
     """Time response of the whole string to ``p_lead = R sin(omega t)``, from rest.
 
@@ -488,6 +514,10 @@ def simulate_platoon(
     steps_per_period, max_step : optional
         Integration settings, as for `Platoon.amplitude_profile` with
         ``method='simulation'``.
+    max_steps : float, optional
+        Work budget (default `avsat.budget.MAX_STEPS`): a run estimated past
+        it, its costliest vehicle's steps times the number of vehicles, is
+        refused with a `ValueError` that names what drives it.
 
     Returns
     -------
@@ -516,6 +546,11 @@ def simulate_platoon(
     >>> bool(np.max(np.abs(resp.outputs['a[3]'])) <= 5)
     True
     """
+    for name, value in (("omega", omega), ("amplitude", amplitude)):
+        if np.ndim(value) != 0:
+            raise ValueError(f"{name} must be a scalar, got shape {np.shape(value)}; "
+                             "for several frequencies use "
+                             "Platoon.amplitude_profile(..., method='simulation')")
     w = float(omega)
     r = float(amplitude)
     if not (math.isfinite(w) and w > 0):
@@ -534,6 +569,8 @@ def simulate_platoon(
             or np.any(np.diff(t) <= 0):
         raise ValueError("timepts must be a non-empty, strictly increasing 1-D array "
                          "of times >= 0 [s]")
+    _check_budget(platoon, np.array([w]), t[-1] * w / (2 * np.pi), settings, max_steps,
+                  "simulate_platoon")
     string = platoon.string_loop
     models = string.models
     count = int(platoon_steps_per_period(models, [w],

@@ -260,3 +260,24 @@ def test_delayed_platoon_start_up_converges():
     positions = [coarse.state_labels.index(f"vehicle{k}_p") for k in (1, 2, 3)]
     assert_allclose(np.asarray(coarse.states)[positions],
                     np.asarray(fine.states)[positions], rtol=0, atol=2e-6)
+
+
+def test_platoon_simulations_are_budgeted_and_checked():
+    from avsat.scenarios import default_model
+
+    stiff = avsat.CarFollowingModel(1e6, 1, 1, accel_limits=(-3, 2))
+    platoon = avsat.Platoon([default_model(accel=True), stiff])
+    w = 2 * np.pi * np.array([0.1, 0.2])
+    with pytest.raises(ValueError, match=r"vehicle 2.*max_steps="):
+        platoon.amplitude_profile(w, 1.0, method="simulation")
+    with pytest.raises(ValueError, match=r"simulate_platoon: vehicle 2"):
+        platoon.simulate(1.0, 1.0)
+    short = avsat.Platoon([default_model(accel=True)] * 2)
+    with pytest.raises(ValueError, match="omega must be a scalar"):
+        short.simulate(w, 1.0)
+    with pytest.raises(ValueError, match="amplitude must be a scalar"):
+        short.simulate(1.0, [1.0, 2.0])
+    profile = short.amplitude_profile(w, 1.0, method="linear")
+    for bad in (-1.0, float("nan"), float("inf"), "1"):
+        with pytest.raises(ValueError, match="tolerance"):
+            profile.string_stability(tolerance=bad)
