@@ -438,6 +438,7 @@ def profile_plot(
     lines[0, 0] += top.plot(x_first, first.leader_amplitude, color="0.6",
                             linewidth=1.0, label="leader R")
     cross = blended_transform_factory(top.transData, top.transAxes)
+    missing_label: str | None = "no value (not converged, or no stable candidate)"
     for profile in profiles:
         x = profile.frequency_hz if hz else profile.omega
         style = _style(profile.method)
@@ -453,7 +454,8 @@ def profile_plot(
             if missing.any():
                 lines[0, 0] += top.plot(x[missing], np.full(missing.sum(), 0.03),
                                         transform=cross, linestyle="none", marker="x",
-                                        color="0.4")
+                                        color="0.4", label=missing_label)
+                missing_label = None
             if branches and profile.branches is not None:
                 j, value = [], []
                 for i, found in enumerate(profile.branches):
@@ -500,13 +502,19 @@ def profile_plot(
             bottom.set_yscale("log")
     top.set_xlabel("frequency  [Hz]" if hz else "frequency  [rad/s]")
     top.set_ylabel("amplitude  [m]")
+    top.set_title(f"vehicle {shown[0]} of {n_vehicles}" if len(shown) == 1 else
+                  f"vehicles {', '.join(map(str, shown))} of {n_vehicles}",
+                  fontsize="medium")
     bottom.set_xlabel("vehicle (0 = leader)")
     bottom.set_ylabel("amplitude  [m]")
     bottom.set_xticks(positions)
     for ax in axes:
         ax.grid(True, alpha=0.3)
-    legend = top.legend(fontsize="small")
-    bottom.legend(fontsize="small")
+    # beside the axes, not over the markers
+    legend = top.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                        borderaxespad=0.0)
+    bottom.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                  borderaxespad=0.0)
     if title:
         fig.suptitle(title)
     fig.tight_layout()

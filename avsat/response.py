@@ -231,6 +231,21 @@ _STYLES = {
                        markersize=4, markerfacecolor="none"),
     "orbit": dict(color="black", linestyle="none", marker="x", markersize=4),
 }
+#: Frequency sweeps (`frequency_sweep`, label 'sweep up' / 'sweep down'): each
+#: direction its own marker, so that a hysteresis loop shows.
+_SWEEP_STYLES = {
+    "sweep up": dict(color="tab:brown", linestyle="none", marker="^", markersize=5,
+                     markerfacecolor="none"),
+    "sweep down": dict(color="tab:pink", linestyle="none", marker="v", markersize=5,
+                       markerfacecolor="none"),
+}
+
+
+def _style_of(resp):
+    for label, style in _SWEEP_STYLES.items():
+        if str(resp.label).startswith(label):
+            return dict(style)
+    return dict(_STYLES.get(resp.method, {}))
 
 
 def _other_stable(resp, row):
@@ -322,7 +337,7 @@ def response_plot(responses, *, hz=True, amplitude_index=None, axes=None,
         mags = np.atleast_2d(resp.magnitude)
         phases = np.atleast_2d(np.degrees(resp.phase))
         rows = range(mags.shape[0]) if amplitude_index is None else [amplitude_index]
-        style = dict(_STYLES.get(resp.method, {}))
+        style = _style_of(resp)
         for count, i in enumerate(rows):
             label = resp.label if count == 0 else None
             if len(rows) > 1 and resp.amplitude.ndim:
@@ -374,7 +389,9 @@ def response_plot(responses, *, hz=True, amplitude_index=None, axes=None,
     axes[1].set_xlabel("frequency  [Hz]" if hz else "frequency  [rad/s]")
     for ax in axes:
         ax.grid(True, alpha=0.3)
-    legend = axes[0].legend(fontsize="small")
+    # beside the axes, not over the markers
+    legend = axes[0].legend(fontsize="small", loc="upper left",
+                            bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     if title:
         fig.suptitle(title)
     return ControlPlot(lines, axes.reshape(2, 1), fig, legend=legend)
