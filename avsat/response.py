@@ -67,6 +67,8 @@ METHODS = ("linear", "idf", "df_approx", "didf")
 def _nan_unwrap(phase):
     """Unwrap along the last axis, stepping over NaN entries."""
     phase = np.array(phase, dtype=float, copy=True)
+    if phase.ndim and np.isfinite(phase).all():
+        return np.unwrap(phase, axis=-1)   # row by row, the same arithmetic
     rows = phase.reshape(-1, phase.shape[-1]) if phase.ndim else phase.reshape(1, 1)
     for row in rows:
         finite = np.isfinite(row)
@@ -435,6 +437,14 @@ def _explicit_points(omega, amplitude, model, method):
     loop; saturated when any bounded saturation's input exceeds its linear
     range there.
     """
+    t, accel, velocity, saturated = _explicit_arrays(omega, amplitude, model,
+                                                     method)[0]
+    return list(zip(t.tolist(), accel.tolist(), velocity.tolist(), saturated.tolist(),
+                    strict=True))
+
+
+def _explicit_arrays(omega, amplitude, model, method):
+    """`_explicit_points` as one ``[(F, B_a, B_v, saturated)]`` of arrays per chunk."""
     t, y, role = _linear_phasors(model, omega)
     view = model.view
     reach = amplitude[:, None] * np.abs(y)
@@ -445,8 +455,7 @@ def _explicit_points(omega, amplitude, model, method):
     saturated = (reach > edges).any(axis=1) if view.m else np.zeros(omega.size, bool)
     accel = amplitude * np.abs(role["accel"])
     velocity = amplitude * np.abs(role["velocity"])
-    return list(zip(t.tolist(), accel.tolist(), velocity.tolist(), saturated.tolist(),
-                    strict=True))
+    return [(t, accel, velocity, saturated)]
 
 
 def _explicit_chunk(omega, amplitude, model, method):
@@ -606,10 +615,10 @@ def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
                             chunk_size=chunk_size, args=(model, options))
         fields = _assemble_idf(points, shape, biases=method == "didf")
     else:
-        points = map_chunks(_explicit_points, flat, executor=executor,
+        chunks = map_chunks(_explicit_arrays, flat, executor=executor,
                             chunk_size=chunk_size, args=(model, method))
         values, accel, velocity, saturated = (
-            np.array(x).reshape(shape) for x in zip(*points, strict=True))
+            np.concatenate(x).reshape(shape) for x in zip(*chunks, strict=True))
         fields = dict(response=values, candidates=None,
                       multivalued=np.zeros(shape, dtype=bool),
                       accel_amplitude=accel, velocity_amplitude=velocity,
