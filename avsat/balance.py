@@ -30,10 +30,13 @@ phasors) follow the loop's ``view`` order; the legacy fields ``accel_*`` and
 ``'velocity'`` roles (``a_cmd`` and ``v_tilde`` for a `CarFollowingModel`).
 """
 
+from __future__ import annotations
+
 import itertools
 import math
 import warnings
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -41,6 +44,9 @@ from . import chainbalance as chainmod
 from .didf import PLAIN, describing_rule
 from .phasors import _check_bias_aware, _Fields, role_table
 from .stability import MARGINAL_TOLERANCE, chain_verdicts, determinant_verdicts
+
+if TYPE_CHECKING:
+    from .loop import SaturatedLoop
 
 __all__ = ["OscillationCandidate", "oscillation_candidates", "role_table"]
 
@@ -60,12 +66,12 @@ class FirstHarmonic:
     __slots__ = ()
 
     @property
-    def magnitude(self):
+    def magnitude(self) -> float:
         """``|F|`` [-]."""
         return abs(self.response)
 
     @property
-    def phase(self):
+    def phase(self) -> float:
         """``angle F`` [rad]."""
         return math.atan2(self.response.imag, self.response.real)
 
@@ -179,35 +185,35 @@ class OscillationCandidate(FirstHarmonic):
     accel_bias: float = 0.0
     velocity_bias: float = 0.0
     position_offset: float = 0.0
-    saturation_names: tuple = field(default=(), compare=False)
-    input_amplitudes: tuple = field(default=(), compare=False)
-    input_phases: tuple = field(default=(), compare=False)
-    gains: tuple = field(default=(), compare=False)
-    regimes: tuple = field(default=(), compare=False)
-    input_biases: tuple = field(default=(), compare=False)
-    state_phasors: tuple = field(default=(), compare=False)
-    state_offsets: tuple = field(default=(), compare=False)
-    delay_phasors: tuple = field(default=(), compare=False)
+    saturation_names: tuple[str, ...] = field(default=(), compare=False)
+    input_amplitudes: tuple[float, ...] = field(default=(), compare=False)
+    input_phases: tuple[float, ...] = field(default=(), compare=False)
+    gains: tuple[float, ...] = field(default=(), compare=False)
+    regimes: tuple[str, ...] = field(default=(), compare=False)
+    input_biases: tuple[float, ...] = field(default=(), compare=False)
+    state_phasors: tuple[complex, ...] = field(default=(), compare=False)
+    state_offsets: tuple[float, ...] = field(default=(), compare=False)
+    delay_phasors: tuple[complex, ...] = field(default=(), compare=False)
 
     @property
-    def accel_phasor(self):
+    def accel_phasor(self) -> complex:
         """``B_a exp(j phi_a)`` [m/s^2]."""
         return self.accel_amplitude * complex(math.cos(self.accel_phase),
                                               math.sin(self.accel_phase))
 
     @property
-    def velocity_phasor(self):
+    def velocity_phasor(self) -> complex:
         """``B_v exp(j phi_v)``, the phasor of ``v~`` [m/s]."""
         return self.velocity_amplitude * complex(math.cos(self.velocity_phase),
                                                  math.sin(self.velocity_phase))
 
     @property
-    def position_phasor(self):
+    def position_phasor(self) -> complex:
         """``F R``, the phasor of the follower's oscillatory position p [m]."""
         return self.response * self.amplitude
 
     @property
-    def initial_state(self):
+    def initial_state(self) -> tuple[float, ...]:
         """The state on the predicted orbit at ``t = 0`` (n-tuple, view state order).
 
         ``Im(state_phasors) + state_offsets`` (``p_lead(0) = 0``); for the
@@ -556,9 +562,15 @@ def candidate_lists(model, omega, amplitude, *, n_scan=N_SCAN,
     return candidates_from_fields(omega, amplitude, fields), unbounded
 
 
-def oscillation_candidates(model, omega, amplitude, *,
-                           marginal_tolerance=MARGINAL_TOLERANCE, n_scan=N_SCAN,
-                           describing="df"):
+def oscillation_candidates(
+    model: SaturatedLoop,
+    omega: float,
+    amplitude: float,
+    *,
+    marginal_tolerance: float = MARGINAL_TOLERANCE,
+    n_scan: int = N_SCAN,
+    describing: str = "df",
+) -> list[OscillationCandidate]:
     """Every forced-oscillation candidate for the leader ``R sin(wt)``.
 
     Solves the first-harmonic balance (seed Section 4.2 in phasor form;

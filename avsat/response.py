@@ -34,7 +34,10 @@ when the amplitude is a scalar.
     bounded saturation, as the seed says for both.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from control import ControlPlot
@@ -50,6 +53,15 @@ from .balance import (
 from .budget import check_grid
 from .parallel import map_chunks
 from .stability import MARGINAL_TOLERANCE, _loop_is_stable
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+    from concurrent.futures import Executor
+
+    import numpy.typing as npt
+    from matplotlib.axes import Axes
+
+    from .loop import SaturatedLoop
 
 __all__ = [
     "METHODS",
@@ -139,9 +151,20 @@ class NonlinearFrequencyResponse:
     array([0.1, 0.2, 0.3])
     """
 
-    def __init__(self, omega, amplitude, response, *, method, candidates=None,
-                 multivalued=None, converged=None, model=None, label=None,
-                 **extra):
+    def __init__(
+        self,
+        omega: npt.ArrayLike,
+        amplitude: npt.ArrayLike,
+        response: npt.ArrayLike,
+        *,
+        method: str,
+        candidates: list[Any] | None = None,
+        multivalued: npt.ArrayLike | None = None,
+        converged: npt.ArrayLike | None = None,
+        model: SaturatedLoop | None = None,
+        label: str | None = None,
+        **extra: Any,
+    ) -> None:
         self.omega = np.atleast_1d(np.asarray(omega, dtype=float))
         if self.omega.ndim != 1:
             raise ValueError("omega must be 1-D")
@@ -167,22 +190,24 @@ class NonlinearFrequencyResponse:
             setattr(self, key, value)
 
     @property
-    def frequency_hz(self):
+    def frequency_hz(self) -> npt.NDArray[np.float64]:
         """Frequencies [Hz]."""
         return self.omega / (2 * np.pi)
 
     @property
-    def shape(self):
+    def shape(self) -> tuple[int, ...]:
         """Shape of the per-point arrays."""
         return self.complex.shape
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         amp = (f"R={float(self.amplitude):g}" if self.amplitude.ndim == 0
                else f"{self.amplitude.size} amplitudes")
         return (f"<NonlinearFrequencyResponse method={self.method!r}, "
                 f"{self.omega.size} frequencies, {amp}>")
 
-    def plot(self, *others, **kwargs):
+    def plot(
+        self, *others: NonlinearFrequencyResponse, **kwargs: Any
+    ) -> ControlPlot:
         """Plot magnitude and phase against frequency; see `response_plot`.
 
         Further responses given in `others` are overlaid.
@@ -202,7 +227,7 @@ class NonlinearFrequencyResponse:
         """
         return response_plot([self, *others], **kwargs)
 
-    def string_stability(self, *, tolerance=1e-9):
+    def string_stability(self, *, tolerance: float = 1e-9) -> StringStability:
         """String-stability verdict ``max |F| <= 1``; see `string_stability`.
 
         Examples
@@ -272,8 +297,16 @@ def _flag_row(resp, name, row):
     return np.atleast_2d(np.asarray(flags, dtype=bool))[row]
 
 
-def response_plot(responses, *, hz=True, amplitude_index=None, axes=None,
-                  title=None, threshold=True, branches=True):
+def response_plot(
+    responses: NonlinearFrequencyResponse | Sequence[NonlinearFrequencyResponse],
+    *,
+    hz: bool = True,
+    amplitude_index: int | None = None,
+    axes: Sequence[Axes] | npt.NDArray[np.object_] | None = None,
+    title: str | None = None,
+    threshold: bool = True,
+    branches: bool = True,
+) -> ControlPlot:
     """Bode-style magnitude and phase plot of one or more responses.
 
     Parameters
@@ -462,9 +495,18 @@ def _idf_chunk(omega, amplitude, model, options):
                     strict=True))
 
 
-def frequency_response(model, omega, amplitude, *, method="idf", executor=None,
-                       chunk_size=None, n_scan=N_SCAN,
-                       marginal_tolerance=MARGINAL_TOLERANCE, max_points=None):
+def frequency_response(
+    model: SaturatedLoop,
+    omega: npt.ArrayLike,
+    amplitude: npt.ArrayLike,
+    *,
+    method: str = "idf",
+    executor: Executor | None = None,
+    chunk_size: int | None = None,
+    n_scan: int = N_SCAN,
+    marginal_tolerance: float = MARGINAL_TOLERANCE,
+    max_points: float | None = None,
+) -> NonlinearFrequencyResponse:
     """Amplitude-dependent frequency response ``F = p / p_lead`` of the AV loop.
 
     Parameters
@@ -690,11 +732,11 @@ class _Verdict:
     __slots__ = ()
 
     @property
-    def worst_frequency_hz(self):
+    def worst_frequency_hz(self) -> float:
         """`worst_omega` in [Hz]."""
         return self.worst_omega / (2 * np.pi)
 
-    def __bool__(self):
+    def __bool__(self) -> bool:
         return self.stable
 
 
@@ -818,12 +860,12 @@ class StringStability(_Verdict):
     tolerance: float
     undefined: int
     reason: str = ""
-    branch: object = None
+    branch: int | None = None
     shown: bool = True
     marginal: bool = False
     marginal_points: int = 0
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         verdict = "string stable" if self.stable else "string UNSTABLE"
         note = (f"; {self.undefined} point(s) without a value left out"
                 if self.undefined else "")
@@ -842,7 +884,9 @@ class StringStability(_Verdict):
                 f"R = {self.worst_amplitude:.4g} m{note}>")
 
 
-def string_stability(response, *, tolerance=1e-9):
+def string_stability(
+    response: NonlinearFrequencyResponse, *, tolerance: float = 1e-9
+) -> StringStability:
     """String-stability verdict of a response: ``max |F| <= 1``.
 
     The criterion of the seed's Section 6.5 over the response's whole grid

@@ -41,7 +41,10 @@ subharmonic, unsettled and diverging responses are told apart, and
 `avsat.simulate_runs` which signals are watched (p and every state).
 """
 
+from __future__ import annotations
+
 import math
+from typing import TYPE_CHECKING, Any
 
 import control as ct
 import numpy as np
@@ -64,6 +67,13 @@ from .simulate_states import (
     _distinct_states,
     _same,  # noqa: F401  (the merging rule, for the tests)
 )
+
+if TYPE_CHECKING:
+    from concurrent.futures import Executor
+
+    import numpy.typing as npt
+
+    from .loop import SaturatedLoop
 
 __all__ = [
     "BACKENDS",
@@ -238,11 +248,23 @@ def _timepts(timepts):
     return t
 
 
-def simulate_sinusoid(model, omega, amplitude, timepts=None, *, backend="fast",
-                      initial_state=None, accel_history=None, delay_history=None,
-                      periods=10, steps_per_period=None, max_step=None,
-                      solver_options=None, pade_order=DEFAULT_PADE_ORDER,
-                      max_steps=None):
+def simulate_sinusoid(
+    model: SaturatedLoop,
+    omega: npt.ArrayLike,
+    amplitude: npt.ArrayLike,
+    timepts: npt.ArrayLike | None = None,
+    *,
+    backend: str = "fast",
+    initial_state: npt.ArrayLike | str | None = None,
+    accel_history: npt.ArrayLike | None = None,
+    delay_history: npt.ArrayLike | None = None,
+    periods: float = 10,
+    steps_per_period: int | None = None,
+    max_step: float | None = None,
+    solver_options: dict[str, Any] | None = None,
+    pade_order: int = DEFAULT_PADE_ORDER,
+    max_steps: float | None = None,
+) -> ct.TimeResponseData:
     """Time response of the loop to the leader ``p_lead = R sin(omega t)``.
 
     Parameters
@@ -474,11 +496,26 @@ def _grid(omega, amplitude):
 
 
 def simulated_frequency_response(
-        model, omega, amplitude, *, backend="fast", initial_state=None,
-        accel_history=None, delay_history=None, rtol=1e-5,
-        max_periods=DEFAULT_MAX_PERIODS, max_order=4, steps_per_period=None,
-        max_step=None, solver_options=None, pade_order=DEFAULT_PADE_ORDER,
-        executor=None, chunk_size=None, progress=False, max_steps=None):
+    model: SaturatedLoop,
+    omega: npt.ArrayLike,
+    amplitude: npt.ArrayLike,
+    *,
+    backend: str = "fast",
+    initial_state: npt.ArrayLike | str | None = None,
+    accel_history: npt.ArrayLike | None = None,
+    delay_history: npt.ArrayLike | None = None,
+    rtol: float = 1e-5,
+    max_periods: int = DEFAULT_MAX_PERIODS,
+    max_order: int = 4,
+    steps_per_period: int | None = None,
+    max_step: float | None = None,
+    solver_options: dict[str, Any] | None = None,
+    pade_order: int = DEFAULT_PADE_ORDER,
+    executor: Executor | None = None,
+    chunk_size: int | None = None,
+    progress: bool = False,
+    max_steps: float | None = None,
+) -> NonlinearFrequencyResponse:
     """Frequency response ``F = p / p_lead`` from simulation to steady state.
 
     Each grid point is simulated, period by period, until its steady state is
@@ -685,11 +722,26 @@ def _sweep_chunk(amplitude, state, history, model, omega, direction, settings,
              for key in keys} for row in range(amplitude.size)]
 
 
-def frequency_sweep(model, omega, amplitude, direction="up", *, backend="fast",
-                    initial_state=None, rtol=1e-5, max_periods=DEFAULT_MAX_PERIODS,
-                    max_order=4, steps_per_period=None, max_step=None,
-                    solver_options=None, pade_order=DEFAULT_PADE_ORDER,
-                    executor=None, chunk_size=None, progress=False, max_steps=None):
+def frequency_sweep(
+    model: SaturatedLoop,
+    omega: npt.ArrayLike,
+    amplitude: npt.ArrayLike,
+    direction: str = "up",
+    *,
+    backend: str = "fast",
+    initial_state: npt.ArrayLike | str | None = None,
+    rtol: float = 1e-5,
+    max_periods: int = DEFAULT_MAX_PERIODS,
+    max_order: int = 4,
+    steps_per_period: int | None = None,
+    max_step: float | None = None,
+    solver_options: dict[str, Any] | None = None,
+    pade_order: int = DEFAULT_PADE_ORDER,
+    executor: Executor | None = None,
+    chunk_size: int | None = None,
+    progress: bool = False,
+    max_steps: float | None = None,
+) -> NonlinearFrequencyResponse:
     """Frequency response by a sweep that carries the state between frequencies.
 
     The frequencies are visited in increasing (``direction='up'``) or

@@ -7,6 +7,8 @@ that reached the same steady state (`_distinct_states`) into the
 `SimulatedSteadyState` records of a point.
 """
 
+from __future__ import annotations
+
 import math
 from dataclasses import dataclass, field
 
@@ -52,7 +54,7 @@ class SimulatedSteadyState(FirstHarmonic):
     kind: str
     order: int
     from_rest: bool
-    candidates: tuple = field(default=())
+    candidates: tuple[int, ...] = field(default=())
     thd: float = math.nan
     dc_offset: float = math.nan
     periods: int = 0

@@ -23,6 +23,7 @@ import avsat
 
 # Submodules whose public names (their ``__all__``) are annotated.
 ANNOTATED_MODULES = (
+    "avsat.balance",
     "avsat.didf",
     "avsat.limitcycles",
     "avsat.loop",
@@ -41,31 +42,13 @@ ANNOTATED_MODULES = (
     "avsat.platoon_string",
     "avsat.plots",
     "avsat.progress",
+    "avsat.response",
     "avsat.scenarios",
+    "avsat.simulate",
+    "avsat.simulate_states",
     "avsat.stability",
     "avsat.steady_state",
 )
-
-# Public names, reached through ``avsat.__all__``, of modules not annotated yet
-# (``module.qualname`` of the defining module; a class stands for all its
-# members). Shrink this set as the modules get their hints: the test fails if a
-# name here is in fact fully annotated, so the set cannot go stale.
-NOT_YET_ANNOTATED = frozenset(
-    {
-        # avsat.balance
-        "avsat.balance.OscillationCandidate",
-        "avsat.balance.oscillation_candidates",
-        # avsat.response
-        "avsat.response.NonlinearFrequencyResponse",
-        "avsat.response.frequency_response",
-        "avsat.response.string_stability",
-        # avsat.simulate
-        "avsat.simulate.frequency_sweep",
-        "avsat.simulate.simulate_sinusoid",
-        "avsat.simulate.simulated_frequency_response",
-    }
-)
-
 
 def _public_objects():
     """{"module.qualname": object} of every public class and function."""
@@ -145,11 +128,7 @@ def _problems(function, is_property):
 
 
 PUBLIC = _public_objects()
-CHECKED = sorted(set(PUBLIC) - NOT_YET_ANNOTATED)
-
-
-def test_exempt_names_are_public_names():
-    assert sorted(NOT_YET_ANNOTATED - set(PUBLIC)) == []
+CHECKED = sorted(PUBLIC)
 
 
 @pytest.mark.parametrize("qualified", CHECKED)
@@ -160,15 +139,3 @@ def test_public_names_are_fully_annotated(qualified):
         if (problems := _problems(function, is_property))
     }
     assert incomplete == {}
-
-
-@pytest.mark.parametrize("qualified", sorted(NOT_YET_ANNOTATED))
-def test_exempt_names_are_in_fact_not_annotated(qualified):
-    # Once a name is fully annotated, drop it from NOT_YET_ANNOTATED.
-    incomplete = [
-        label
-        for label, function, is_property in _checked_callables(PUBLIC[qualified])
-        if _problems(function, is_property)
-    ]
-    assert incomplete != []
-
