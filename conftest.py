@@ -1,18 +1,13 @@
-"""Shared pytest set-up: a non-interactive matplotlib backend, numpy in doctests."""
+"""Shared pytest set-up: a non-interactive matplotlib backend, figures closed.
+
+Doctests get no names from here: every docstring example imports what it
+uses, so that it runs as written when pasted into Python.
+"""
 
 import matplotlib
-import numpy as np
 import pytest
 
 matplotlib.use("Agg")
-
-
-@pytest.fixture(autouse=True)
-def _doctest_namespace(doctest_namespace):
-    import control
-
-    doctest_namespace["np"] = np
-    doctest_namespace["ct"] = control
 
 
 @pytest.fixture(autouse=True)

@@ -156,6 +156,7 @@ class OscillationCandidate(FirstHarmonic):
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat.scenarios import misjudged_model
     >>> low, middle, high = oscillation_candidates(misjudged_model(),
     ...                                            2 * np.pi * 0.1, 1.8)
@@ -627,6 +628,7 @@ def oscillation_candidates(
     The seed's default controller with ``|a| <= 5`` m/s^2 and speeds in
     [0, 20] m/s, for a leader of amplitude 20 m at 0.3 Hz:
 
+    >>> import numpy as np
     >>> from avsat.scenarios import default_model
     >>> model = default_model(accel=True, velocity=True)
     >>> (cand,) = oscillation_candidates(model, 2 * np.pi * 0.3, 20.0)

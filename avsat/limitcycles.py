@@ -59,6 +59,7 @@ class LimitCycle:
     truck oscillates on its own, and the cycle closes the balance
     ``N c(w) = 1``:
 
+    >>> import numpy as np
     >>> from avsat.scenarios import default_model
     >>> model = default_model(accel=True, actuation_delay=1.2)
     >>> (cycle,) = limit_cycles(model)

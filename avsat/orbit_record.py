@@ -228,6 +228,7 @@ class PeriodicOrbit(FirstHarmonic):
 
         Examples
         --------
+        >>> import numpy as np
         >>> from avsat import periodic_orbits
         >>> from avsat.scenarios import default_model
         >>> (orbit,) = periodic_orbits(default_model(accel=True), 1.0, 8.0)

@@ -425,6 +425,7 @@ def periodic_orbits(
     --------
     Without limits the orbit is the linear response:
 
+    >>> import numpy as np
     >>> from avsat.scenarios import default_model
     >>> model = default_model()
     >>> (orbit,) = periodic_orbits(model, 1.0, 2.0, seeds='rest')
@@ -591,6 +592,7 @@ def match_candidates(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat import oscillation_candidates
     >>> from avsat.scenarios import default_model
     >>> model, omega = default_model(accel=True), 2 * np.pi * 0.2
@@ -692,6 +694,7 @@ def periodic_orbit_response(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat.scenarios import default_model
     >>> model = default_model(accel=True)
     >>> w = 2 * np.pi * np.array([0.1, 0.3])

@@ -144,6 +144,7 @@ def map_chunks(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from concurrent.futures import ThreadPoolExecutor
     >>> with ThreadPoolExecutor(2) as pool:
     ...     out = map_chunks(np.add, [np.arange(5), np.ones(5)], executor=pool,

@@ -162,6 +162,7 @@ class Platoon:
     Three of the seed's default AVs: linearly, vehicle k answers a leader
     of amplitude R with ``|T|^k R``.
 
+    >>> import numpy as np
     >>> from avsat.scenarios import default_model
     >>> platoon = Platoon([default_model()] * 3)
     >>> w = 2 * np.pi * np.array([0.1, 0.3])
@@ -284,6 +285,8 @@ class Platoon:
 
         Examples
         --------
+        >>> import numpy as np
+        >>> import control as ct
         >>> from avsat.scenarios import default_model
         >>> sys = Platoon([default_model(accel=True)] * 2).nonlinear_system()
         >>> sys.state_labels
@@ -458,6 +461,7 @@ class Platoon:
         0.11 Hz: linear theory multiplies the amplitude by 1.4 per truck;
         the limits hold it near 2.65 m.
 
+        >>> import numpy as np
         >>> from avsat.scenarios import misjudged_model
         >>> platoon = Platoon([misjudged_model()] * 10)
         >>> w = np.array([2 * np.pi * 0.11])

@@ -111,6 +111,7 @@ class PlatoonStringStability(_Verdict):
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat import Platoon
     >>> from avsat.scenarios import misjudged_model
     >>> w = 2 * np.pi * np.linspace(0.05, 0.3, 26)
@@ -401,6 +402,7 @@ def profile_plot(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat import Platoon
     >>> from avsat.scenarios import misjudged_model
     >>> platoon = Platoon([misjudged_model()] * 4)
@@ -554,6 +556,7 @@ def profile_table(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat import Platoon
     >>> from avsat.scenarios import misjudged_model
     >>> platoon = Platoon([misjudged_model()] * 3)

@@ -102,6 +102,7 @@ def platoon_steps_per_period(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat.scenarios import default_model, misjudged_model
     >>> w = [0.1, 1.0]
     >>> models = [default_model(), misjudged_model(actuation_delay=0.05)]
@@ -537,6 +538,7 @@ def simulate_platoon(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat import Platoon
     >>> from avsat.scenarios import default_model
     >>> platoon = Platoon([default_model(accel=True)] * 3)

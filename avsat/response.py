@@ -131,6 +131,7 @@ class NonlinearFrequencyResponse:
     Usually made by `frequency_response`; here the default truck at two
     leader amplitudes, the second one beyond the acceleration limit:
 
+    >>> import numpy as np
     >>> from avsat.scenarios import default_model
     >>> model = default_model(accel=True)
     >>> w = 2 * np.pi * np.array([0.1, 0.2, 0.3])
@@ -216,6 +217,7 @@ class NonlinearFrequencyResponse:
 
         Examples
         --------
+        >>> import numpy as np
         >>> from avsat.scenarios import default_model
         >>> model = default_model(accel=True)
         >>> w = 2 * np.pi * np.linspace(0.01, 0.5, 25)
@@ -237,6 +239,7 @@ class NonlinearFrequencyResponse:
         The misjudged truck of the seed's Section 6.5: string unstable by
         the linear response, string stable at its actual amplitude:
 
+        >>> import numpy as np
         >>> from avsat.scenarios import misjudged_model, misjudged_amplitude
         >>> model, R = misjudged_model(), misjudged_amplitude()
         >>> w = 2 * np.pi * np.linspace(0.03, 0.5, 48)
@@ -347,6 +350,7 @@ def response_plot(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat import CarFollowingModel
     >>> m = CarFollowingModel(1, 2, 1)
     >>> w = np.linspace(0.1, 3, 50)
@@ -605,6 +609,7 @@ def frequency_response(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat.scenarios import default_model
     >>> model = default_model(accel=True, velocity=True)
     >>> w = 2 * np.pi * np.linspace(0.1, 0.5, 5)
@@ -853,6 +858,7 @@ class StringStability(_Verdict):
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat.scenarios import default_model
     >>> w = 2 * np.pi * np.linspace(0.01, 0.5, 50)
     >>> verdict = frequency_response(default_model(), w, 1.0,
@@ -933,6 +939,7 @@ def string_stability(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat.scenarios import misjudged_model, misjudged_amplitude
     >>> model = misjudged_model()
     >>> w = 2 * np.pi * np.linspace(0.03, 0.5, 48)

@@ -159,6 +159,7 @@ def misjudged_model(**kwargs: Any) -> CarFollowingModel:
 
     Examples
     --------
+    >>> import numpy as np
     >>> misjudged_model().k3
     -0.8
     >>> from avsat import oscillation_candidates
@@ -282,6 +283,7 @@ def truck_behind_car(num: int = 46) -> PlatoonScenario:
 
     Examples
     --------
+    >>> import numpy as np
     >>> platoon, omega, amplitude = truck_behind_car(num=3)
     >>> platoon.n_vehicles, np.round(amplitude, 2)
     (1, array([30.4,  1. ,  0.3]))

@@ -348,6 +348,7 @@ def simulate_sinusoid(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat.scenarios import default_model
     >>> model = default_model(accel=True)
     >>> resp = simulate_sinusoid(model, 2 * np.pi * 0.2, 20.0, periods=3)
@@ -601,6 +602,7 @@ def simulated_frequency_response(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat.scenarios import default_model
     >>> model = default_model(accel=True, velocity=True)
     >>> w = 2 * np.pi * np.array([0.2, 0.3])
@@ -790,6 +792,7 @@ solver_options, pade_order, progress
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat.scenarios import default_model
     >>> w = 2 * np.pi * np.array([0.1, 0.2])
     >>> up = frequency_sweep(default_model(), w, 1.0)

@@ -260,6 +260,7 @@ def incremental_locus(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat import oscillation_candidates
     >>> from avsat.scenarios import default_model
     >>> model = default_model(accel=True)
@@ -306,6 +307,7 @@ def winding_number(
 
     Examples
     --------
+    >>> import numpy as np
     >>> t = np.linspace(0, 2 * np.pi, 50, endpoint=False)
     >>> winding_number(np.exp(1j * t)), winding_number(np.exp(-2j * t) + 3)
     (1, 0)
@@ -607,6 +609,7 @@ def locus_plot(
 
     Examples
     --------
+    >>> import numpy as np
     >>> from avsat import oscillation_candidates
     >>> from avsat.scenarios import default_model
     >>> model = default_model(accel=True)

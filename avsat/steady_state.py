@@ -77,6 +77,7 @@ class PeriodSums:
 
     Examples
     --------
+    >>> import numpy as np
     >>> sums = PeriodSums(1, 8)
     >>> for j in range(8):
     ...     phase = 2 * np.pi * j / 8
