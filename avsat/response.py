@@ -525,14 +525,26 @@ def frequency_response(
     Parameters
     ----------
     model : SaturatedLoop or CarFollowingModel
+        The AV loop: its blocks, saturations and delays (`avsat.SaturatedLoop`,
+        of which the seed's `avsat.CarFollowingModel` is one). F is its
+        ``p / p_lead`` for the leader ``p_lead = R sin(omega t)``.
     omega : float or array_like
         Frequencies [rad/s], 1-D, finite and > 0.
     amplitude : float or array_like
         Leader amplitudes R [m], scalar or 1-D, finite and >= 0.
     method : {'idf', 'didf', 'linear', 'df_approx'}
-        See the module docstring. ``'didf'`` is the bias-aware balance for
-        asymmetric limits; ``'df_approx'`` is this project's reading of the
-        seed's DF-approximation baseline.
+        - ``'idf'``: the harmonic balance with each saturation replaced by
+          its describing function, every root, with the incremental-DF
+          stability verdict (`avsat.oscillation_candidates`);
+        - ``'didf'``: the same with bias-aware DFs (each saturation's input
+          carries the bias that zeroes its output's mean), for asymmetric
+          limits; refused on a loop whose integrators do not fix that mean;
+        - ``'linear'``: the transfer function ``T(j omega)``, every
+          saturation a unit gain, delays exact;
+        - ``'df_approx'``: this project's reading of the seed's
+          DF-approximation baseline, ``T(j omega)`` times the DF of the one
+          bounded saturation at its linear input amplitude; defined only
+          where one saturation is bounded.
     executor : concurrent.futures.Executor, optional
         Fan the grid out with `avsat.parallel.map_chunks`; the result is
         identical to the serial run (every point depends only on itself).
