@@ -464,6 +464,23 @@ def _misjudged(ctx):
             f"speed windup), too slowly to settle.",
             xy=(1.02, 0.5), xycoords="axes fraction", fontsize="small",
             va="center")
+    # The verdict over the figure's own grid, and from the first frequency
+    # where the limits are reached at every point: the lowest frequencies,
+    # where no limit is reached, decide it (README, "The misjudged truck").
+    from .response import string_stability
+
+    verdicts = {}
+    for label, keep in ((f"{theory_hz[0]:g}-{theory_hz[-1]:g} Hz", theory_hz > 0),
+                        (f"{sim_hz[0]:g}-{theory_hz[-1]:g} Hz",
+                         theory_hz >= sim_hz[0] - 1e-12)):
+        verdict = string_stability(frequency_response(model, theory_w[keep],
+                                                      amplitude, method="idf"))
+        verdicts[label] = verdict
+    lines = [f"IDF over {label}: {'string stable' if v.stable else 'string UNSTABLE'}, "
+             f"max |F| = {v.max_magnitude:.3f} at {v.worst_frequency_hz:.3g} Hz"
+             for label, v in verdicts.items()]
+    ax_mag.annotate("\n".join(lines), xy=(1.02, 0.02), xycoords="axes fraction",
+                    fontsize="small", va="bottom")
     cplt.figure.suptitle(
         "Linearly string-unstable truck (tau = 0.4 s, kd = 1, kv = 0.4; |a| <= 1 "
         f"m/s², v~ in [-10, 10] m/s)\nleader R = {amplitude:.2f} m at every "
@@ -485,6 +502,7 @@ def _misjudged(ctx):
                  theory_hz[linear_unstable].max())
              if linear_unstable.any() else None,
              "idf_max_magnitude": float(np.nanmax(curves["idf"].magnitude)),
+             "idf_verdicts": {label: str(v) for label, v in verdicts.items()},
              "exact_orbit_max_magnitude": float(np.nanmax(exact.magnitude))}
     return cplt.figure, entry
 
