@@ -136,32 +136,28 @@ def _integer(low, high):
     return check
 
 
-def _count(text):
-    # The tables' counts: >= 2 (kept for its message), within the budget.
+def _bounded_count(text, limit, budget_note):
+    """An integer >= 2 (kept for its message) and <= `limit`."""
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
     if value < 2:
         raise argparse.ArgumentTypeError(f"must be >= 2, got {text}")
-    if value > MAX_TABLE_POINTS:
+    if value > limit:
         raise argparse.ArgumentTypeError(
-            f"must be <= {MAX_TABLE_POINTS} (the CLI's budget), got {text}")
+            f"must be <= {limit} ({budget_note}), got {text}")
     return value
+
+
+def _count(text):
+    """The tables' counts, within the CLI's budget."""
+    return _bounded_count(text, MAX_TABLE_POINTS, "the CLI's budget")
 
 
 def _frequency_count(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if value < 2:
-        raise argparse.ArgumentTypeError(f"must be >= 2, got {text}")
-    if value > MAX_FREQUENCIES:
-        raise argparse.ArgumentTypeError(
-            f"must be <= {MAX_FREQUENCIES} (the CLI's budget; call the library "
-            f"for more), got {text}")
-    return value
+    return _bounded_count(text, MAX_FREQUENCIES,
+                          "the CLI's budget; call the library for more")
 
 
 def _frequency(text):

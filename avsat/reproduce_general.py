@@ -159,6 +159,18 @@ def _count(mask):
     return int(np.count_nonzero(mask))
 
 
+def _loop_summary(ctx, model, maps, marks):
+    """What the summary says of every loop of the figure, drawn or table only."""
+    return {"model": repr(model),
+            "amplifying_points": _count(marks["amplifying"]),
+            "coexisting_points": _count(marks["coexisting"]),
+            **_coexistence_seen_by_idf(maps, marks),
+            "points_without_stable_orbit": _missing_points(ctx, model, maps,
+                                                           marks["missing"]),
+            "marginal_points": _count(marks["marginal"]),
+            "errors_against_exact_orbits": _errors(maps)}
+
+
 def _coexistence_seen_by_idf(maps, marks):
     """Where the IDF has two stable candidates, against the exact coexistence."""
     idf = np.asarray(maps["idf"].multivalued, dtype=bool)
@@ -234,18 +246,11 @@ def _actuator_lag_and_jerk(ctx):
         _draw_row(row_axes, freq, amplitude, maps, marks, norm, label)
         excess = maps["exact"].magnitude - maps["linear"].magnitude
         entry["rows"][label] = {
-            "model": repr(model),
             "max_linear_magnitude": float(np.nanmax(maps["linear"].magnitude)),
             "max_exact_magnitude": float(np.nanmax(maps["exact"].magnitude)),
             "max_exact_minus_linear": float(np.nanmax(excess)),
-            "amplifying_points": _count(marks["amplifying"]),
             "exact_above_one_where_linear_below": _count(marks["misjudged"]),
-            "coexisting_points": _count(marks["coexisting"]),
-            **_coexistence_seen_by_idf(maps, marks),
-            "points_without_stable_orbit": _missing_points(ctx, model, maps,
-                                                           marks["missing"]),
-            "marginal_points": _count(marks["marginal"]),
-            "errors_against_exact_orbits": _errors(maps)}
+            **_loop_summary(ctx, model, maps, marks)}
     handles, names = [], []
     for ax in axes[:, 3]:
         more, more_names = ax.get_legend_handles_labels()
@@ -269,13 +274,5 @@ def _actuator_lag_and_jerk(ctx):
         model = scenarios.lagged_model(**options)
         maps = _maps(ctx, model, omega, amplitude)
         marks = _classify(maps)
-        entry["other_loops"][label] = {
-            "model": repr(model),
-            "amplifying_points": _count(marks["amplifying"]),
-            "coexisting_points": _count(marks["coexisting"]),
-            **_coexistence_seen_by_idf(maps, marks),
-            "points_without_stable_orbit": _missing_points(ctx, model, maps,
-                                                           marks["missing"]),
-            "marginal_points": _count(marks["marginal"]),
-            "errors_against_exact_orbits": _errors(maps)}
+        entry["other_loops"][label] = _loop_summary(ctx, model, maps, marks)
     return fig, entry

@@ -422,9 +422,12 @@ def test_notebooks_subcommand_is_python_m_avsat_notebooks(tmp_path, capsys):
     from avsat import notebooks
 
     assert main(["notebooks", "--check"]) == notebooks.main(["--check"])
+    import nbformat
+
     stale = tmp_path / "x.ipynb"
-    shutil.copy(notebooks.default_notebooks()[0], stale)
-    text = stale.read_text().replace("import", "import  ", 1)
-    stale.write_text(text)
+    book = nbformat.read(notebooks.default_notebooks()[0], as_version=4)
+    code = next(cell for cell in book.cells if cell.cell_type == "code")
+    code.source += "\n# edited after its outputs were stored"
+    nbformat.write(book, stale)
     assert main(["notebooks", "--check", str(stale)]) == 1
     assert str(stale) in capsys.readouterr().out
