@@ -34,10 +34,15 @@ Delays
     delayed vehicles against the seed's platoon integrator, which kept a
     plain cubic history that reached across the jump at ``t = 0``: its start-up
     transient was O(h) off (3.4e-2 m of a 6 m leader at 0.6 rad/s, 0.3 s
-    delay, 616 steps per period; now 1e-6 m, ``tests/test_platoon_loops.py``),
-    and its settled first harmonics by up to 4e-8 (relative, measured on
-    three seed vehicles with 0.1-0.3 s delays); a one-vehicle platoon with
-    a delay is now the single-vehicle backend bit for bit. Without delays
+    delay, 616 steps per period; now 1e-6 m, ``tests/test_platoon_loops.py``).
+    The steady state is unchanged: run to rtol 1e-10, delayed seed strings
+    settle where the seed's integrator settled, to 2e-13 (tested against its
+    values). At the default rtol the detector stops after the same few
+    periods on transients that started differently, so the reported first
+    harmonics differ by up to 6e-8 (relative; three seed vehicles with
+    0.1-0.3 s delays), both within 5e-7 of the converged ones. A one-vehicle
+    platoon with a delay is now the single-vehicle backend bit for bit (the
+    seed's differed from it by 2e-12). Without delays
     the arithmetic is the seed platoon's: scenarios (a) and (b) of
     `avsat.scenarios` reproduce it bit for bit, and (c), whose third car has
     a 0.2 s delay, to 6e-14.

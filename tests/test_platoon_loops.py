@@ -262,6 +262,31 @@ def test_delayed_platoon_start_up_converges():
                     np.asarray(fine.states)[positions], rtol=0, atol=2e-6)
 
 
+#: Settled responses p_k / p_lead of two delayed seed trucks (0.3 s, then 0.1 s
+#: of actuation delay, both limits) at 1 rad/s, R = 6 m, rtol 1e-10, as
+#: computed by the platoon integrator of commit 1e6949b, before the general
+#: loops (its own cubic delay history, which reached across the jump at t = 0).
+_PRE_REDESIGN_DELAYED_STRING = (0.7454168539252779 - 0.3574465852389941j,
+                                0.39166691036832313 - 0.5028515707446709j)
+
+
+def test_delayed_seed_platoon_settles_where_it_did_before_the_redesign():
+    """The delay lines changed the start-up transient (the test above), not
+    the steady state: run to rtol 1e-10, the string settles on the responses
+    the pre-redesign integrator gave, to 1e-12 (measured 5e-14). At the default
+    rtol of 1e-5 the two differ by up to 6e-8, because the detector stops
+    after the same few periods on transients that started differently; both
+    are then within 5e-7 of the converged responses."""
+    models = [default_model(accel=True, velocity=True, actuation_delay=d)
+              for d in (0.3, 0.1)]
+    profile = Platoon(models).amplitude_profile(np.array([1.0]), 6.0,
+                                                method="simulation", rtol=1e-10,
+                                                max_periods=600)
+    assert profile.kind[:, 0].tolist() == ["periodic", "periodic"]
+    assert_allclose(profile.response[:, 0], _PRE_REDESIGN_DELAYED_STRING,
+                    rtol=1e-12, atol=0)
+
+
 def test_platoon_simulations_are_budgeted_and_checked():
     from avsat.scenarios import default_model
 
