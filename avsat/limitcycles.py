@@ -8,6 +8,12 @@ the seed's loop ``c = exp(-jwd)(k1/w^2 - j k3/w)``; without delay
 `limit_cycles` finds the frequencies where ``Im c = 0`` and ``Re c >= 1``,
 the amplitudes that close the balance, and their stability by Loeb's
 criterion.
+
+On a loop whose saturations do not form a chain (a jerk limit, whose input
+depends on its own output) the balance is m-dimensional, ``Y = G_yu(jw)
+diag N(|Y|) Y``: `avsat.cyclebalance` solves it (a grid on frequency and
+amplitudes, Newton on the 2m real equations, Loeb's criterion along the
+family of quasi-linear oscillations).
 """
 
 from __future__ import annotations
@@ -51,7 +57,19 @@ class LimitCycle:
         Loeb's criterion: a slightly larger amplitude moves the quasi-linear
         root into the left half-plane (``d sigma / dB < 0``).
     growth_rate : float
-        ``d sigma / dB`` [1/s per unit of the root amplitude].
+        ``d sigma / dB`` [1/s per unit of the root amplitude; on a loop that
+        is not a chain, of the acceleration saturation's amplitude, else the
+        first saturation's, along the family of quasi-linear oscillations
+        (`avsat.cyclebalance`)].
+    saturation_names : tuple of str
+        The bounded saturations (``model.view.saturation_names`` order).
+    input_amplitudes, input_phases, gains : tuple of float
+        Per saturation: the amplitude B_i of its input's first harmonic,
+        its phase [rad] (the root's, or on a general loop the most saturated
+        one's, is 0) and ``N_i(B_i)``. On a loop that is not a chain these
+        are the cycle (``accel_amplitude`` and ``velocity_amplitude`` are
+        the saturations with those roles, NaN if there is none, and
+        ``describing_function`` is the product of the gains).
 
     Examples
     --------
@@ -81,6 +99,10 @@ class LimitCycle:
     describing_function: float
     stable: bool
     growth_rate: float
+    saturation_names: tuple[str, ...] = ()
+    input_amplitudes: tuple[float, ...] = ()
+    input_phases: tuple[float, ...] = ()
+    gains: tuple[float, ...] = ()
 
 
 def _chain_at(view, omega):
@@ -113,12 +135,20 @@ def _cycle_gain_derivative(view, s):
 
 
 def limit_cycles(
-    model: SaturatedLoop, *, omega_max: float | None = None
+    model: SaturatedLoop,
+    *,
+    omega_max: float | None = None,
+    method: str = "auto",
 ) -> list[LimitCycle]:
     """Self-sustained oscillations of the loop without a leader (p_lead = 0).
 
-    First-harmonic balance over frequency and amplitude (seed Section 4.1)
-    on a chain loop (`avsat.chainbalance`): ``1 = N c(w)`` with c the cycle
+    First-harmonic balance over frequency and amplitude (seed Section 4.1).
+    On a loop whose saturations do not form a chain it is the m-dimensional
+    balance ``Y = G_yu(jw) diag N(|Y|) Y`` (``det(I - G_yu diag n) = 0``
+    with Y in the null space), solved by `avsat.cyclebalance`, with Loeb's
+    criterion generalised to the family of quasi-linear oscillations
+    through the cycle; the rest of this paragraph is the chain's fast path.
+    On a chain loop (`avsat.chainbalance`): ``1 = N c(w)`` with c the cycle
     gain from the loop's view and N real in ``[N_inf, 1]``. So c must be
     real and ``>= 1``: the frequencies solve ``Im c(w) = 0`` with ``Re c >=
     1``, and then ``N = 1 / c`` gives the amplitude. All frequencies lie
@@ -144,9 +174,15 @@ def limit_cycles(
     Parameters
     ----------
     model : SaturatedLoop
-        A chain loop.
+        Any loop.
     omega_max : float, optional
-        Upper end of the frequency search [rad/s]; default `w_max`.
+        Upper end of the frequency search [rad/s]; default `w_max` (on a
+        loop that is not a chain, the largest frequency where the principal
+        minors of ``G_yu`` sum to 1, `avsat.cyclebalance`).
+    method : {'auto', 'chain', 'general'}
+        'auto' takes the chain's solver on a chain loop and the general one
+        elsewhere; 'general' solves a chain loop's balance the general way
+        too (the tests compare the two); 'chain' refuses other loops.
 
     Returns
     -------
@@ -158,11 +194,8 @@ def limit_cycles(
     Raises
     ------
     ValueError
-        For a bad `omega_max`.
-    NotImplementedError
-        For a loop whose saturations do not form a chain (the unforced
-        m-dimensional balance ``det(I - G_yu diag N) = 0`` is not solved
-        yet).
+        For a bad `omega_max` or `method`, or ``method='chain'`` on a loop
+        that is not a chain.
 
     Examples
     --------
@@ -172,15 +205,33 @@ def limit_cycles(
     >>> (cycle,) = limit_cycles(default_model(accel=True, actuation_delay=1.2))
     >>> round(cycle.omega, 4), cycle.stable
     (1.0537, True)
+
+    The jerk-limited loop is not a chain; with half a second of actuation
+    delay it oscillates on its own, both limits reached:
+
+    >>> from avsat import CarFollowingModel
+    >>> jerk = CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2),
+    ...                          actuator_lag=0.5, jerk_limits=(-2, 2),
+    ...                          actuation_delay=0.5)
+    >>> (cycle,) = limit_cycles(jerk)
+    >>> cycle.saturation_names
+    ('accel_saturation', 'jerk_saturation')
+    >>> round(cycle.omega, 4), [round(b, 3) for b in cycle.input_amplitudes]
+    (1.0327, [4.786, 3.778])
+    >>> cycle.stable
+    True
     """
     from .chainbalance import chain_view
 
-    view = chain_view(model)
+    if method not in ("auto", "chain", "general"):
+        raise ValueError(f"method must be 'auto', 'chain' or 'general', got "
+                         f"{method!r}")
+    view = chain_view(model) if method != "general" else None
+    if view is None and method == "chain":
+        raise ValueError(f"the saturations of {model.name!r} do not form a chain; "
+                         "use method='auto' or 'general'")
     if view is None:
-        raise NotImplementedError(
-            f"limit_cycles needs a chain loop; the saturations of {model.name!r} "
-            "do not form one driven cycle, and the unforced m-dimensional balance "
-            "det(I - G_yu diag N(B)) = 0 is not implemented")
+        return _general_cycles(model, omega_max)
     if omega_max is not None:
         w_top = float(omega_max)
         if not (math.isfinite(w_top) and w_top > 0):
@@ -275,12 +326,58 @@ def _limit_cycle_at(view, omega, target, c):
         link = chain.links[0, k]
         cumulative = gains[0] if k == 0 else cumulative * link * gains[k]
         tapped = tapped + chain.G.zu[0, p, i] * cumulative
+    # per bounded saturation (the loop's view; the chain's view may also
+    # hold unbounded ones): Y_k = link_k N_{k-1} Y_{k-1}, Y_root = b
+    per_name, phase = {}, 0.0
+    for k, i in enumerate(chain.order):
+        if k:
+            phase += float(np.angle(chain.links[0, k]))
+        per_name[view.saturation_names[i]] = (
+            float(amplitudes[k]), float(np.angle(np.exp(1j * phase))),
+            float(gains[k]))
+    names = tuple(view.loop.view.saturation_names)
+    input_amplitudes, input_phases, view_gains = (
+        tuple(per_name[name][j] for name in names) for j in range(3))
     return LimitCycle(omega=float(omega), accel_amplitude=float(b),
                       velocity_amplitude=(float(amplitudes[1]) if len(sats) > 1
                                           else math.nan),
                       position_amplitude=float(abs(tapped) * b),
                       describing_function=float(target), stable=rate < 0,
-                      growth_rate=rate)
+                      growth_rate=rate,
+                      saturation_names=names, input_amplitudes=input_amplitudes,
+                      input_phases=input_phases, gains=view_gains)
+
+
+def _general_cycles(model, omega_max):
+    """The m-dimensional balance's roots as LimitCycles (`avsat.cyclebalance`)."""
+    from .cyclebalance import unforced_roots
+
+    view = model.view
+    roots = unforced_roots(view, omega_max=omega_max)
+    if not roots:
+        return []
+    omega = np.array([r.omega for r in roots])
+    G = view.frequency_matrices(omega)
+    p = G.outputs.index("p")
+    roles = view.roles
+    cycles = []
+    for k, root in enumerate(roots):
+        Y = root.amplitudes * np.exp(1j * root.phases)
+        position = abs(complex(G.zu[k, p] @ (root.gains * Y)))
+        cycles.append(LimitCycle(
+            omega=root.omega,
+            accel_amplitude=(float(root.amplitudes[roles["accel"]])
+                             if "accel" in roles else math.nan),
+            velocity_amplitude=(float(root.amplitudes[roles["velocity"]])
+                                if "velocity" in roles else math.nan),
+            position_amplitude=float(position),
+            describing_function=float(np.prod(root.gains)),
+            stable=bool(root.growth_rate < 0), growth_rate=root.growth_rate,
+            saturation_names=tuple(view.saturation_names),
+            input_amplitudes=tuple(float(b) for b in root.amplitudes),
+            input_phases=tuple(float(x) for x in root.phases),
+            gains=tuple(float(g) for g in root.gains)))
+    return cycles
 
 
 def sat_derivative(sat: Saturation, amplitude: float) -> float:

@@ -235,8 +235,25 @@ def incremental_locus(
     (module docstring): ``T_o = X / (1 - X)``, X the loop's response with
     its saturations replaced by their incremental gains, the perturbation at
     the root saturation's input at phase theta. The candidate is stable
-    when this closed curve does not encircle -1. Defined on chain loops; on
-    others the verdict is ``det_R(I - K)`` (`incremental_matrix`).
+    when this closed curve does not encircle -1.
+
+    On a loop whose saturations do not form a chain the perturbation loop
+    is reduced onto one saturation r (the acceleration saturation, else the
+    first): the Schur complement of ``I - K`` (`incremental_matrix`) onto
+    r's real plane, ``S = M_rr - M_ro M_oo^-1 M_or``, is a real-linear map
+    ``dY_r -> a dY_r + b conj(dY_r)``, and for ``dY_r = eps exp(j(phi_r +
+    theta))`` it multiplies the perturbation by ``z(theta) = a + b exp(2j
+    phi_r) exp(-2j theta)``: ``1 - L_r(theta)``, L_r the incremental loop
+    gain seen at r with the other saturations' incremental loops closed.
+    The locus returned is ``z(theta) - 1 = -L_r(theta)``. z is a circle,
+    which encircles 0 (clockwise, winding -1, as the chain's unstable
+    loci) iff ``det S = |a|^2 - |b|^2 < 0``, and ``det_R(I - K) = det M_oo
+    det S``: when ``det M_oo > 0`` the locus encircles -1 iff the
+    determinant verdict (`determinant_verdicts`) says unstable, so the
+    verdict reads the same as on a chain (where ``M_oo`` is unipotent and
+    ``det M_oo = 1``). For the jerk-limited loop ``M_oo`` is the jerk
+    limit's own incremental loop, ``det M_oo = 1 + 4 (alpha^2 - beta^2) /
+    (w tau)^2 >= 1`` (``alpha - |beta| = d(N B)/dB >= 0``).
 
     Parameters
     ----------
@@ -256,7 +273,9 @@ def incremental_locus(
     Raises
     ------
     ValueError
-        If the loop's saturations do not form a chain.
+        On a loop that is not a chain, if ``det M_oo <= 0`` (the other
+        saturations' incremental loop is unstable by itself, and the
+        reduced locus cannot carry the verdict; judge by ``det_R(I - K)``).
 
     Examples
     --------
@@ -270,11 +289,57 @@ def incremental_locus(
     ((361,), True)
     >>> winding_number(1 + locus)
     0
+
+    The jerk-limited loop is not a chain; its locus is the reduced one:
+
+    >>> from avsat import CarFollowingModel
+    >>> jerk = CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2),
+    ...                          actuator_lag=0.5, jerk_limits=(-2, 2))
+    >>> (cand, *_) = oscillation_candidates(jerk, 1.0, 5.0)
+    >>> winding_number(1 + incremental_locus(jerk, cand)), cand.winding_number
+    (0, 0)
     """
+    from .chainbalance import chain_view
+
     if theta is None:
         theta = np.linspace(0.0, np.pi, 361)
+    theta = np.asarray(theta, dtype=float)
+    if chain_view(model) is None:
+        return _reduced_locus(model, candidate, theta)
     parts = _candidate_parts(model, candidate)
-    return _chain_z(np.asarray(theta, dtype=float), *parts.sub(0)) - 1
+    return _chain_z(theta, *parts.sub(0)) - 1
+
+
+def _reduced_locus(model, candidate, theta):
+    """``z(theta) - 1`` of the perturbation loop reduced onto one saturation."""
+    view = model.view
+    names = tuple(candidate.saturation_names)
+    order = [names.index(name) for name in view.saturation_names]
+    amplitudes = np.asarray(candidate.input_amplitudes, dtype=float)[order]
+    phases = np.asarray(candidate.input_phases, dtype=float)[order]
+    gains = np.asarray(candidate.gains, dtype=float)[order]
+    rule = describing_rule(getattr(candidate, "describing", "df"))
+    matrix = incremental_matrix(view, np.array([candidate.omega]), amplitudes[None],
+                                phases[None], gains[None], rule)[0]
+    m = view.m
+    r = view.roles.get("accel", 0)
+    mine = [r, m + r]
+    others = [i for i in range(2 * m) if i not in mine]
+    schur = matrix[np.ix_(mine, mine)]
+    if others:
+        rest = matrix[np.ix_(others, others)]
+        if not np.linalg.det(rest) > 0:
+            raise ValueError(
+                f"the incremental loop of {model.name!r} without "
+                f"{view.saturation_names[r]!r} is unstable by itself (det <= 0): the "
+                "reduced locus cannot carry the verdict; judge by det_R(I - K) "
+                "(avsat.stability.determinant_verdicts)")
+        schur = schur - matrix[np.ix_(mine, others)] @ np.linalg.solve(
+            rest, matrix[np.ix_(others, mine)])
+    # S (Re, Im) -> (Re, Im) as dY -> a dY + b conj(dY)
+    a = 0.5 * complex(schur[0, 0] + schur[1, 1], schur[1, 0] - schur[0, 1])
+    b = 0.5 * complex(schur[0, 0] - schur[1, 1], schur[1, 0] + schur[0, 1])
+    return a + b * np.exp(2j * phases[r]) * np.exp(-2j * theta) - 1
 
 
 def winding_number(
