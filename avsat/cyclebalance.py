@@ -99,8 +99,9 @@ __all__ = ["UnforcedRoot", "unforced_roots"]
 
 #: Largest searched amplitude, in linear amplitudes of each saturation.
 AMPLITUDE_SPAN = 1e4
-#: Geometric cells per saturation between its linear amplitude and the span.
-DIVISIONS = 24
+#: Geometric cells per saturation between its linear amplitude and the span,
+#: for m <= 2 saturations and for more.
+DIVISIONS = (24, 12)
 # Newton: steps, relative residual |R| / |Y| of a root, relative distance
 # under which two roots are one.
 _NEWTON_STEPS = 60
@@ -238,20 +239,15 @@ def _null_vectors(matrix):
     return np.take_along_axis(adj, largest[..., None, None], axis=-1)[..., 0]
 
 
-def _grid_values(G, amplitudes, gains, reference):
-    """``Re D, Im D, c_i (i != r)`` at every (w, B) vertex, (k, P, m + 1)."""
-    m = gains.shape[-1]
-    matrix = np.eye(m) - G[:, None, :, :] * gains[None, :, None, :]
-    det = _det(matrix)
+def _consistency(matrix, amplitudes, reference):
+    """``c_i (i != r)`` (..., m - 1) from the null-vector estimate."""
+    m = matrix.shape[-1]
     size = np.abs(_null_vectors(matrix))
-    B = np.broadcast_to(amplitudes, size.shape)
     others = [i for i in range(m) if i != reference]
-    left = size[..., others] * B[..., [reference]]
-    right = size[..., [reference]] * B[..., others]
+    left = size[..., others] * amplitudes[..., [reference]]
+    right = size[..., [reference]] * amplitudes[..., others]
     with np.errstate(invalid="ignore", divide="ignore"):
-        consistency = np.where(left + right > 0, (left - right) / (left + right), 0.0)
-    return np.concatenate([det.real[..., None], det.imag[..., None], consistency],
-                          axis=-1)
+        return np.where(left + right > 0, (left - right) / (left + right), 0.0)
 
 
 def _kuhn_simplices_of(corners, shape):
@@ -274,11 +270,40 @@ def _sign_masks(values):
     return ((values <= 0) * bits).sum(axis=-1), ((values >= 0) * bits).sum(axis=-1)
 
 
+def _changing_cubes(low, high, shape, full, cubes=None):
+    """Lowest corners (c, d) of the cubes on which every masked component
+    changes sign (OR of the corners' masks full both ways), among `cubes`
+    (flat corner indices) or all."""
+    d = len(shape)
+    offsets = np.ravel_multi_index(
+        tuple(np.array(list(itertools.product((0, 1), repeat=d))).T), shape)
+    if cubes is None:
+        # every cube: OR of shifted views of the grid (no gather)
+        grid_low, grid_high = low.reshape(shape), high.reshape(shape)
+        cube_low = np.zeros(tuple(n - 1 for n in shape), dtype=low.dtype)
+        cube_high = np.zeros_like(cube_low)
+        for offset in itertools.product((0, 1), repeat=d):
+            index = tuple(slice(o, o + n - 1) for o, n in zip(offset, shape,
+                                                               strict=True))
+            cube_low |= grid_low[index]
+            cube_high |= grid_high[index]
+        corners = np.argwhere((cube_low == full) & (cube_high == full))
+        cubes = np.ravel_multi_index(tuple(corners.T), shape)
+        return cubes, cubes[:, None] + offsets[None, :]
+    vertices = cubes[:, None] + offsets[None, :]
+    ok = ((np.bitwise_or.reduce(low[vertices], axis=1) == full)
+          & (np.bitwise_or.reduce(high[vertices], axis=1) == full))
+    return cubes[ok], vertices[ok]
+
+
 def _starts(view, omega, axes):
-    """Zeros of the piecewise-linear interpolant on the (w, log B) grid."""
+    """Zeros of the piecewise-linear interpolant on the (w, log B) grid.
+
+    The determinant's two components first (cheap, at every vertex); the
+    consistency only at the vertices of the cells where both change sign.
+    """
     m = view.m
     d = m + 1
-    full = (1 << d) - 1
     reference = 0
     mesh = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, m)
     gains = _gains(view, mesh)
@@ -286,29 +311,34 @@ def _starts(view, omega, axes):
     G = view.frequency_matrices(omega).yu
     P = mesh.shape[0]
     sizes = tuple(a.size for a in axes)
-    slab = max(1, min(omega.size - 1, _BATCH_VALUES // (P * d * (d + 1))))
+    slab = max(1, min(omega.size - 1, _BATCH_VALUES // (P * m * m)))
     starts = []
     for k0 in range(0, omega.size - 1, slab):
         k1 = min(k0 + slab, omega.size - 1)
         shape = (k1 - k0 + 1, *sizes)
-        values = _grid_values(G[k0:k1 + 1], mesh, gains, reference)
-        values = np.where(np.isfinite(values), values, 0.0).reshape(-1, d)
-        low, high = (mask.reshape(shape) for mask in _sign_masks(values))
-        # a simplex can hold a zero only if its cube does: OR over the cube's
-        # 2^d corners, then triangulate only those cubes
-        cube_low = np.zeros(tuple(n - 1 for n in shape), dtype=low.dtype)
-        cube_high = np.zeros_like(cube_low)
-        for offset in itertools.product((0, 1), repeat=d):
-            index = tuple(slice(o, o + n - 1) for o, n in zip(offset, shape,
-                                                               strict=True))
-            cube_low |= low[index]
-            cube_high |= high[index]
-        corners = np.argwhere((cube_low == full) & (cube_high == full))
-        if corners.size == 0:
+        matrix = np.eye(m) - G[k0:k1 + 1, None, :, :] * gains[None, :, None, :]
+        matrix = matrix.reshape(-1, m, m)
+        det = _det(matrix)
+        values = np.zeros((det.size, d))
+        values[:, 0], values[:, 1] = det.real, det.imag
+        values = np.where(np.isfinite(values), values, 0.0)
+        low, high = _sign_masks(values[:, :2])
+        cubes, vertices = _changing_cubes(low, high, shape, 3)
+        if cubes.size == 0:
             continue
+        if m > 1:
+            needed = np.unique(vertices)
+            values[needed, 2:] = _consistency(matrix[needed], mesh[needed % P],
+                                              reference)
+            low, high = _sign_masks(values)
+            cubes, _ = _changing_cubes(low, high, shape, (1 << d) - 1, cubes)
+            if cubes.size == 0:
+                continue
+        full = (1 << d) - 1
+        corners = np.stack(np.unravel_index(cubes, shape), axis=1)
         simplices = _kuhn_simplices_of(corners, shape)
-        low_s = np.bitwise_or.reduce(low.ravel()[simplices], axis=1)
-        high_s = np.bitwise_or.reduce(high.ravel()[simplices], axis=1)
+        low_s = np.bitwise_or.reduce(low[simplices], axis=1)
+        high_s = np.bitwise_or.reduce(high[simplices], axis=1)
         chosen = simplices[(low_s == full) & (high_s == full)]
         corner = values[chosen]                                      # (c, d+1, d)
         system = np.concatenate([np.swapaxes(corner, 1, 2),
@@ -479,7 +509,7 @@ def unforced_roots(
     view: LoopView,
     *,
     omega_max: float | None = None,
-    divisions: int = DIVISIONS,
+    divisions: int | None = None,
     amplitude_span: float = AMPLITUDE_SPAN,
     reference: int | None = None,
 ) -> list[UnforcedRoot]:
@@ -493,7 +523,9 @@ def unforced_roots(
         Upper end of the frequency search [rad/s]; default ``w_top``, the
         largest frequency with ``beta(w) >= 1`` (module docstring).
     divisions : int, optional
-        Geometric cells per saturation's amplitude axis.
+        Geometric cells per saturation's amplitude axis; default 24 for
+        m <= 2 and 12 for more saturations (the grid has ``(divisions +
+        4)^m`` amplitude points per frequency).
     amplitude_span : float, optional
         Largest searched amplitude, in linear amplitudes.
     reference : int, optional
@@ -532,6 +564,8 @@ def unforced_roots(
             return []
     if reference is None:
         reference = view.roles.get("accel", 0)
+    if divisions is None:
+        divisions = DIVISIONS[0] if view.m <= 2 else DIVISIONS[1]
     omega = _frequency_grid(view, w_top)
     axes = [_amplitude_axis(sat, int(divisions), float(amplitude_span))
             for sat in view.saturation_objects]
