@@ -95,7 +95,7 @@ if TYPE_CHECKING:
 
     from .loopview import LoopView
 
-__all__ = ["UnforcedRoot", "unforced_roots"]
+__all__ = ["UnforcedRoot", "growth_rates", "unforced_roots"]
 
 #: Largest searched amplitude, in linear amplitudes of each saturation.
 AMPLITUDE_SPAN = 1e4
@@ -539,17 +539,18 @@ def unforced_roots(
 
     Examples
     --------
-    The jerk-limited loop with 0.3 s of actuation delay oscillates on its
-    own, its acceleration saturated and its jerk limit too:
+    The jerk-limited loop with 0.5 s of actuation delay oscillates on its
+    own, both limits reached (N below 1):
 
-    >>> import numpy as np
     >>> from avsat import CarFollowingModel
     >>> loop = CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2),
     ...                          actuator_lag=0.5, jerk_limits=(-2, 2),
-    ...                          actuation_delay=0.3)
+    ...                          actuation_delay=0.5)
     >>> (root,) = unforced_roots(loop.view)
-    >>> bool(root.residual < 1e-11), bool(root.growth_rate < 0)
-    (True, True)
+    >>> [round(float(n), 3) for n in root.gains], bool(root.residual < 1e-11)
+    ([0.629, 0.641], True)
+    >>> bool(root.growth_rate < 0)
+    True
     """
     if view.m == 0:
         return []

@@ -73,6 +73,22 @@ def test_delay_margin_of_a_general_loop_with_one_delay_block():
                                rtol=1e-12, atol=0)
 
 
+@pytest.mark.parametrize("model", [
+    CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2), actuator_lag=0.5,
+                      jerk_limits=(-2, 2)),
+    CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2), velocity_limits=(-6, 4),
+                      actuator_lag=0.5, jerk_limits=(-3, 3), actuation_delay=0.2),
+])
+def test_delay_margin_of_a_loop_that_is_not_a_chain(model):
+    # the jerk-limited loop: the exact verdict flips at the margin
+    assert model.view.chain() is None
+    margin = delay_margin(model)
+    assert 0 < margin < math.inf
+    for factor, stable in ((0.98, True), (1.02, False)):
+        verdict = linear_stability(model.replace(actuation_delay=factor * margin))
+        assert verdict.stable == stable
+
+
 def test_delay_margin_needs_one_delay():
     blocks = [
         ct.ss([], [], [], [[1.0, -1.0]], inputs=["p_lead", "p"], outputs=["u"],

@@ -313,15 +313,58 @@ def test_huge_amplitudes_store_finite_verdicts():
             assert isinstance(cand.stable, bool)
 
 
-def test_non_chain_loops_have_no_theta_locus_and_no_limit_cycle_search():
+def test_non_chain_loops_have_a_reduced_locus_and_limit_cycles():
     jerk = CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2),
                              velocity_limits=(-6, 4), actuator_lag=0.5,
                              jerk_limits=(-3, 3))
     (cand, *_) = oscillation_candidates(jerk, 1.0, 5.0)
-    with pytest.raises(ValueError, match="det_R"):
-        incremental_locus(jerk, cand)
-    with pytest.raises(NotImplementedError, match="chain loop"):
-        limit_cycles(jerk)
+    locus = incremental_locus(jerk, cand)
+    assert locus.shape == (361,) and abs(locus[0] - locus[-1]) < 1e-12
+    assert (winding_number(1 + locus) != 0) == (cand.winding_number != 0)
+    assert limit_cycles(jerk) == []
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.3, 0.5])
+def test_reduced_locus_verdict_equals_the_determinant_verdict(delay):
+    """On the jerk loop (not a chain) the locus reduced onto the acceleration
+    saturation encircles -1 exactly when det_R(I - K) < 0."""
+    jerk = CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2),
+                             actuator_lag=0.5, jerk_limits=(-2, 2),
+                             actuation_delay=delay)
+    cands = [cand for omega in np.linspace(0.2, 3.0, 15)
+             for amplitude in (0.5, 2.0, 5.0, 10.0, 30.0, 100.0)
+             for cand in oscillation_candidates(jerk, omega, amplitude)]
+    theta = np.linspace(0, np.pi, 721)
+    encircled = 0
+    for cand in cands:
+        locus = incremental_locus(jerk, cand, theta)
+        # winding -1 (clockwise, like the chain's unstable loci) or 0
+        assert winding_number(1 + locus) == -cand.winding_number
+        assert np.min(np.abs(1 + locus)) > 1e-6
+        encircled += cand.winding_number != 0
+    assert encircled  # both verdicts occur in the grid
+    assert len(cands) > encircled
+
+
+def test_reduced_locus_is_the_circle_of_the_schur_complement():
+    """z = 1 + locus: |z|'s extremes are |a| +- |b|, and |a|^2 - |b|^2 is
+    det_R(I - K) / det M_oo (M_oo the jerk limit's own incremental loop)."""
+    from avsat.didf import PLAIN
+    from avsat.stability import incremental_matrix
+
+    jerk = CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2),
+                             actuator_lag=0.5, jerk_limits=(-2, 2))
+    (cand, *_) = oscillation_candidates(jerk, 1.0, 5.0)
+    z = 1 + incremental_locus(jerk, cand, np.linspace(0, np.pi, 20001))
+    matrix = incremental_matrix(jerk.view, np.array([cand.omega]),
+                                np.array(cand.input_amplitudes)[None],
+                                np.array(cand.input_phases)[None],
+                                np.array(cand.gains)[None], PLAIN)[0]
+    rest = matrix[np.ix_([1, 3], [1, 3])]
+    big, small = np.abs(z).max(), np.abs(z).min()
+    np.testing.assert_allclose(big * small,
+                               abs(np.linalg.det(matrix) / np.linalg.det(rest)),
+                               rtol=1e-6, atol=0)
 
 
 def test_determinant_verdict_of_one_saturation_is_the_circle_test():

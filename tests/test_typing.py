@@ -24,6 +24,7 @@ import avsat
 # Submodules whose public names (their ``__all__``) are annotated.
 ANNOTATED_MODULES = (
     "avsat.balance",
+    "avsat.cyclebalance",
     "avsat.didf",
     "avsat.limitcycles",
     "avsat.loop",
