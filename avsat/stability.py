@@ -52,7 +52,13 @@ with N real in ``[N_inf, 1]``: c must be real and ``>= 1``. For the seed's
 loop ``c = exp(-jwd)(k1/w^2 - j k3/w)``; without delay ``Im c = -k3/w > 0``
 never vanishes (the seed's Proposition 1). `limit_cycles` finds the
 frequencies where ``Im c = 0`` and ``Re c >= 1``, and the amplitudes that
-close the balance, with Loeb's criterion for their stability.
+close the balance, with Loeb's criterion for their stability. On other loops
+it solves the m-dimensional ``Y = G_yu(jw) diag N(|Y|) Y``
+(`avsat.cyclebalance`).
+
+On a loop that is not a chain, `incremental_locus` is the perturbation loop
+reduced onto one saturation (a Schur complement of ``I - K``), whose winding
+about -1 carries the determinant's verdict (its docstring).
 """
 
 from __future__ import annotations
