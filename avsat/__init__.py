@@ -25,7 +25,8 @@ oscillation_candidates, OscillationCandidate
 incremental_locus, locus_plot, winding_number, delay_margin
     The open-loop incremental frequency response and its -1 test.
 limit_cycles, LimitCycle
-    Self-sustained oscillations of the unforced loop (with delay).
+    Self-sustained oscillations of the unforced loop (with delay), on any
+    loop (`avsat.cyclebalance` where the saturations are not a chain).
 frequency_response, string_stability, StringStability
     F = p / p_lead by the 'linear', 'idf', 'didf' (bias-aware, for
     asymmetric limits; `avsat.didf`) and 'df_approx' methods on an

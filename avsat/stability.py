@@ -665,7 +665,8 @@ def locus_plot(
     Parameters
     ----------
     model : SaturatedLoop
-        A chain loop (see `incremental_locus`).
+        Any loop (on one that is not a chain, the reduced locus of
+        `incremental_locus`).
     candidate : OscillationCandidate
     ax : matplotlib Axes, optional
     theta : array_like, optional
