@@ -160,3 +160,50 @@ def test_jerk_loop_cycle_is_reached_in_simulation(jerk_limit):
     # through a static gain, unfiltered)
     np.testing.assert_allclose(omega, cycle.omega, rtol=0.04, atol=0)
     np.testing.assert_allclose(amplitudes, cycle.input_amplitudes, rtol=0.05, atol=0)
+
+
+@pytest.mark.parametrize("model", [
+    jerk_loop(0.5),
+    CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2), velocity_limits=(-6, 4),
+                      actuator_lag=0.5, jerk_limits=(-3, 3), actuation_delay=0.5),
+])
+def test_growth_rate_is_the_slope_of_the_quasi_linear_family(model):
+    """Solve Y = G_yu(sigma + jw) diag N(B) Y with B_r held at (1 +- eps) of
+    the cycle's (a generic root finder, no Jacobian): the central difference
+    of sigma is the growth rate."""
+    from scipy.optimize import fsolve
+
+    view = model.view
+    (root,) = unforced_roots(view)
+    m, r = view.m, root.reference
+    fixed = int(np.argmax(root.amplitudes / [s.linear_amplitude
+                                              for s in view.saturation_objects]))
+    others_b = [k for k in range(m) if k != r]
+    others_phi = [k for k in range(m) if k != fixed]
+
+    def residual(x, b_r):
+        sigma, omega = x[0], x[1]
+        B = np.empty(m)
+        B[r] = b_r
+        B[others_b] = x[2:2 + len(others_b)]
+        phi = np.zeros(m)
+        phi[others_phi] = x[2 + len(others_b):]
+        Y = B * np.exp(1j * phi)
+        n = np.array([sat.describing_function(b) for sat, b in
+                      zip(view.saturation_objects, B, strict=True)])
+        G = view.frequency_matrices(s=[sigma + 1j * omega]).yu[0]
+        R = Y - G @ (n * Y)
+        return np.concatenate([R.real, R.imag])
+
+    start = np.concatenate([[0.0, root.omega], root.amplitudes[others_b],
+                            root.phases[others_phi]])
+    eps = 1e-4
+    sigmas = []
+    for sign in (1, -1):
+        solution, _, ok, _ = fsolve(residual, start,
+                                    args=(root.amplitudes[r] * (1 + sign * eps),),
+                                    full_output=True, xtol=1e-13)
+        assert ok == 1
+        sigmas.append(solution[0])
+    slope = (sigmas[0] - sigmas[1]) / (2 * eps * root.amplitudes[r])
+    np.testing.assert_allclose(slope, root.growth_rate, rtol=1e-4, atol=0)
