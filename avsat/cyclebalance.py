@@ -42,8 +42,10 @@ How the cycles are found
    loop's marginal mode, not a cycle, and is not reported.
 
 Completeness is that of the grid: two cycles in one cell can hide each
-other, and a cycle beyond ``amplitude_span`` linear amplitudes is not
-searched; ``divisions`` refines the grid (the tests check that refining
+other, and a cycle beyond ``amplitude_span`` linear amplitudes or below
+``1e-3 w_top`` is not searched (the frequency grid: at least 400 uniform
+points, 32 per ``pi / d`` of total delay d, and 64 geometric ones from
+``1e-3 w_top``); ``divisions`` refines the grid (the tests check that refining
 finds the same cycles).
 
 How good the first harmonic is
