@@ -112,18 +112,83 @@ def _newton(loop, x, amplitude, *, tol, max_iterations):
 
 def _iterate(loop, x, amplitude, count, *, settle=0.0):
     """``count`` periods forward; stop early once a period changes x by less
-    than `settle` times the first period's change. Returns (x, periods run)."""
+    than `settle` times the first period's change. Returns (x, periods run,
+    the largest max-norm change of x over one period; inf once x is not
+    finite)."""
     first = None
+    largest = 0.0
     for done in range(1, count + 1):
         new = loop.propagate(x, amplitude).final_state[:loop.n_states]
         change = float(np.max(np.abs(new - x)))
         x = new
         if not np.all(np.isfinite(x)):
-            break
+            return x, done, math.inf
+        largest = max(largest, change)
         first = change if first is None else first
         if change <= settle * first:
-            return x, done
-    return x, count
+            return x, done, largest
+    return x, count, largest
+
+
+def _can_still_settle(previous, latest, periods, remaining, factor):
+    """Whether a transient changes fast enough to settle within the budget.
+
+    `previous` and `latest` are the largest changes over one period in two
+    consecutive runs of a transient, the latest `periods` long. At the rate
+    of change between them, per period and in either direction, can that
+    change move by `factor` over the `remaining` periods? A transient that
+    settles on a harmonic orbit shrinks it geometrically, and one leaving
+    an unstable orbit grows it, both usually fast; one circling an
+    invariant torus, or settled on a subharmonic orbit or a less regular
+    set, keeps it about constant. False when either change is 0 or not finite.
+    """
+    if not (0 < previous < math.inf and 0 < latest < math.inf):
+        return False
+    rate = abs(math.log(latest / previous)) / periods
+    return rate * remaining >= math.log(factor)
+
+
+def _transient_shot(loop, x, amplitude, *, periods, max_periods, settle, options,
+                    accept):
+    """Newton from the end of a transient from x, lengthened while needed.
+
+    First `periods` periods (fewer once a period changes x by less than
+    `settle` times the first period's change), then Newton. While the orbit
+    Newton reaches does not pass ``accept(shot)`` (the caller's "stable or
+    marginal"), the transient is continued, doubling, up to `max_periods`
+    in all, and Newton runs again from its end: the orbit a long run
+    settles on may differ from the one Newton reaches from a short one.
+
+    The continuation stops early, handing the current Newton result over,
+    once the transient's largest change over a period has not moved by
+    enough, between the last two runs, to move by the factor ``1 / settle``
+    over the periods left (`_can_still_settle`). Why: such a transient is
+    neither settling on a harmonic orbit nor leaving one within the budget
+    (in practice it circles an unstable orbit on an invariant torus, as
+    around the lag's unstable windup orbits, or has settled on a
+    subharmonic orbit or a less regular set, as where a jerk limit
+    period-doubles the harmonic orbit), so more periods would only hand Newton another point of the same
+    set, and Newton from it reaches the same orbit: on the lagged and
+    jerk-limited maps of `avsat.reproduce` it did, at every point where the
+    continuation ran. Newton on the period map converges
+    to unstable orbits too, so the orbit is still found, with its
+    multipliers. A transient that does settle is continued as before, so
+    where the run from rest reaches a stable orbit the result is unchanged.
+    Returns the last `_Shot`.
+    """
+    x, done, previous = _iterate(loop, x, amplitude, periods, settle=settle)
+    shot = _newton(loop, x, amplitude, **options)
+    settling = True
+    while done < max_periods and settling and not accept(shot):
+        more = min(max(done, 1), max_periods - done)
+        x, _, latest = _iterate(loop, x, amplitude, more)
+        # The rate needs two runs of the transient (none before a first period).
+        settling = done == 0 or _can_still_settle(
+            previous, latest, more, max_periods - done - more, 1.0 / settle)
+        done += more
+        previous = latest
+        shot = _newton(loop, x, amplitude, **options)
+    return shot
 
 
 def _multipliers(monodromy):

@@ -43,7 +43,16 @@ Seeds
 (``x = 0`` at ``t = 0``), refined by Newton. If that orbit is not stable the
 transient is continued up to `max_transient_periods` and refined again, so
 the orbit labelled ``'rest'`` is, as far as a run of that length can tell,
-the one a simulation from rest settles on.
+the one a simulation from rest settles on. The continuation hands over to
+Newton early once the run has stopped settling: when its largest change
+over a period moves too slowly, between two stretches of the run, to move
+100-fold over the periods left (`orbit_search._transient_shot`). Such a
+run circles an unstable orbit on an invariant torus (with a 0.3 s lag the
+seed's windup orbit at 0.1 Hz, R = 40 m has ``|mu| = 1.0054``), or has
+settled on a subharmonic orbit or a less regular set (where a jerk limit
+period-doubles the harmonic orbit), and Newton from anywhere on it
+reaches the same orbit; a run that settles is continued as before
+(tested).
 ``'linear'``: the linear steady state ``x = Im(X(jw) R e^{jwt})`` (every
 state's phasor on the loop with unit saturations; ``p = Im(T(jw) R
 e^{jwt})``).
@@ -164,6 +173,7 @@ from .orbit_search import (
     _iterate,
     _multipliers,
     _newton,
+    _transient_shot,
     _verdict,
     monodromy,
 )
@@ -193,6 +203,9 @@ _SEED_NAMES = ("rest", "linear", "candidates")
 # Orbits whose initial states differ by less than this (relative to the size
 # of the states) are one orbit.
 _SAME_ORBIT = 1e-7
+# The run from rest counts as settled once a period changes the state by
+# less than this fraction of the first period's change.
+_REST_SETTLE = 1e-2
 
 
 # --------------------------------------------------------------------------
@@ -402,8 +415,9 @@ def periodic_orbits(
         Periods simulated from rest before Newton for the ``'rest'`` seed:
         at first up to `transient_periods` (fewer once the change over one
         period has dropped below 1/100 of the first period's), and, while
-        the orbit Newton reaches is neither stable nor marginal, doubling up
-        to `max_transient_periods` in all.
+        the orbit Newton reaches is neither stable nor marginal and the run
+        is still settling (see the module docstring), doubling up to
+        `max_transient_periods` in all.
     marginal_tolerance : float, optional
         ``||mu| - 1| <=`` this marks an orbit marginal.
 
@@ -484,15 +498,11 @@ def periodic_orbits(
     guesses = [seed for label, seed in seed_list if "candidate" in label]
     for label, seed in seed_list:
         if isinstance(seed, str):       # 'rest'
-            x, done = _iterate(loop, np.zeros(loop.n_states), amplitude,
-                               transient_periods, settle=1e-2)
-            shot = _newton(loop, x, amplitude, **options)
-            while done < max_transient_periods and not _is_stable(
-                    loop, shot, marginal_tolerance):
-                more = min(max(done, 1), max_transient_periods - done)
-                x = _iterate(loop, x, amplitude, more)[0]
-                done += more
-                shot = _newton(loop, x, amplitude, **options)
+            shot = _transient_shot(
+                loop, np.zeros(loop.n_states), amplitude,
+                periods=transient_periods, max_periods=max_transient_periods,
+                settle=_REST_SETTLE, options=options,
+                accept=lambda shot: _is_stable(loop, shot, marginal_tolerance))
             add(label, shot)
         else:
             shot = _newton(loop, seed, amplitude, **options)

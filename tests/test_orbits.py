@@ -246,6 +246,71 @@ def test_windup_orbit_is_neutral_and_never_settles():
     assert not simulated.converged.any()
 
 
+def test_lagged_windup_orbit_is_unstable_and_found_from_rest():
+    """The same point with a 0.3 s actuator lag: the windup orbit's complex
+    multipliers leave the unit circle (1.0054), and the run from rest circles
+    the orbit without settling. The rest seed hands over to Newton once the
+    run stops settling, and reaches the orbit that Newton reaches from the
+    end of the full 200-period run."""
+    model = CarFollowingModel(1, 2, 1, accel_limits=(-5, 5), velocity_limits=(-10, 10),
+                              actuator_lag=0.3)
+    omega, amplitude = HZ * 0.1, 40.0
+    (orbit,) = periodic_orbits(model, omega, amplitude)
+    assert "rest" in orbit.seeds
+    assert not orbit.stable and not orbit.marginal
+    moduli = np.abs(orbit.floquet_multipliers)
+    assert moduli[0] > 1 + 1e-3
+    assert_allclose(moduli[:2], 1.00539, rtol=0, atol=1e-5)
+    loop = PiecewiseLinearLoop(model, omega)
+    x, distances = np.zeros(3), []
+    for _ in range(200):
+        x = loop.propagate(x, amplitude).final_state[:3]
+        distances.append(np.max(np.abs(x - orbit.initial_state)))
+    assert min(distances[100:]) > 0.5      # circles the orbit, never reaches it
+    (late,) = periodic_orbits(model, omega, amplitude, seeds=x)
+    assert_allclose(late.initial_state, orbit.initial_state, rtol=0, atol=1e-9)
+    assert_allclose(_sorted(late.floquet_multipliers),
+                    _sorted(orbit.floquet_multipliers), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("lag, f_hz, amplitude", [
+    (0.0, 0.0575, 24.15625), (0.2, 0.07, 16.84375)])
+@pytest.mark.parametrize("transient_periods", [0, 1, 8])
+def test_rest_transient_that_settles_is_continued_to_its_orbit(lag, f_hz, amplitude,
+                                                              transient_periods):
+    """Points of the lag maps of `avsat.reproduce` where Newton from the state
+    after 8 periods from rest converges to no orbit: the transient is
+    continued (the hand-over to Newton does not cut it short, from any first
+    run length), and the orbit labelled 'rest' is stable and is where a
+    300-period run from rest settles."""
+    model = CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2), actuator_lag=lag)
+    omega = HZ * f_hz
+    assert periodic_orbits(model, omega, amplitude, seeds="rest",
+                           max_transient_periods=8) == []
+    (orbit,) = periodic_orbits(model, omega, amplitude, seeds="rest",
+                               transient_periods=transient_periods)
+    assert orbit.stable and orbit.seeds == ("rest",)
+    loop = PiecewiseLinearLoop(model, omega)
+    x = np.zeros(loop.n_states)
+    for _ in range(300):
+        x = loop.propagate(x, amplitude).final_state[:loop.n_states]
+    assert_allclose(x, orbit.initial_state, rtol=0, atol=1e-9)
+
+
+def test_transient_settles_within_the_budget_only_if_it_changes_fast_enough():
+    from avsat.orbit_search import _can_still_settle
+
+    # Shrinking by 0.9 a period for 8 periods: a factor 100 in 44 periods.
+    assert _can_still_settle(1.0, 0.9**8, 8, 44, 100.0)
+    assert not _can_still_settle(1.0, 0.9**8, 8, 43, 100.0)
+    # Growing as fast (leaving an unstable orbit) counts the same.
+    assert _can_still_settle(1.0, 0.9**-8, 8, 44, 100.0)
+    # About constant (circling a torus), or nothing to compare.
+    assert not _can_still_settle(0.2, 0.19, 16, 168, 100.0)
+    for previous, latest in ((0.0, 0.1), (0.1, 0.0), (math.inf, 0.1), (0.1, math.nan)):
+        assert not _can_still_settle(previous, latest, 8, 100, 100.0)
+
+
 # --------------------------------------------------------------------------
 # three candidates: IDF verdicts against Floquet multipliers
 
