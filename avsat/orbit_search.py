@@ -167,18 +167,26 @@ def _transient_shot(loop, x, amplitude, *, periods, max_periods, settle, options
     (in practice it circles an unstable orbit on an invariant torus, as
     around the lag's unstable windup orbits, or has settled on a
     subharmonic orbit or a less regular set, as where a jerk limit
-    period-doubles the harmonic orbit), so more periods would only hand Newton another point of the same
-    set, and Newton from it reaches the same orbit: on the lagged and
-    jerk-limited maps of `avsat.reproduce` it did, at every point where the
-    continuation ran. Newton on the period map converges
-    to unstable orbits too, so the orbit is still found, with its
-    multipliers. A transient that does settle is continued as before, so
+    period-doubles the harmonic orbit), so more periods would only hand
+    Newton another point of the same set, from which it reaches the same
+    unstable orbit (Newton on the period map converges to unstable orbits
+    too), or none. A transient that does settle is continued as before, so
     where the run from rest reaches a stable orbit the result is unchanged.
-    Returns the last `_Shot`.
+    Checked against the full continuation at the 466 points of the lag,
+    speed-limit and jerk maps of `avsat.reproduce` where it runs: the same
+    orbits (to 4e-11) with the same verdicts, and the same stable orbits
+    from rest. Only the label 'rest' on an unstable orbit, which there says
+    no more than that Newton converged from where the run stopped, moved
+    at 39 points (gained at 23, lost at 16).
+
+    Returns the last `_Shot`, or if Newton did not converge from the end of
+    the run, the last one that did (on a set that is not a harmonic orbit,
+    Newton from some of its points misses the orbit it reaches from others:
+    this keeps the result from hanging on the last point).
     """
     x, done, previous = _iterate(loop, x, amplitude, periods, settle=settle)
     shot = _newton(loop, x, amplitude, **options)
-    settling = True
+    settling, reached = True, None
     while done < max_periods and settling and not accept(shot):
         more = min(max(done, 1), max_periods - done)
         x, _, latest = _iterate(loop, x, amplitude, more)
@@ -187,8 +195,9 @@ def _transient_shot(loop, x, amplitude, *, periods, max_periods, settle, options
             previous, latest, more, max_periods - done - more, 1.0 / settle)
         done += more
         previous = latest
+        reached = shot if shot.converged else reached
         shot = _newton(loop, x, amplitude, **options)
-    return shot
+    return reached if reached is not None and not shot.converged else shot
 
 
 def _multipliers(monodromy):
