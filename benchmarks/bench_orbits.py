@@ -102,8 +102,8 @@ def three_state():
           f"{1e3 * worst['rest']:.1f} ms from rest; where the orbit from rest is "
           f"stable {1e3 * settled['default']:.1f} ms and {1e3 * settled['rest']:.1f} "
           "ms (target < 50 ms). Where it is not (the lag makes the windup orbit "
-          "at 0.1 Hz, 40 m unstable), the rest seed runs the transient up to "
-          "max_transient_periods.\n")
+          "at 0.1 Hz, 40 m unstable), the run from rest circles the orbit, and "
+          "its transient hands over to Newton once it stops settling.\n")
 
 
 def grid(model, n, workers):
