@@ -507,6 +507,17 @@ def growth_rates(
     return -np.linalg.solve(J, rhs[..., None])[:, 0, 0]
 
 
+def checked_omega_max(omega_max: float | None) -> float | None:
+    """`omega_max` as a float, or None; a ValueError unless finite and > 0."""
+    if omega_max is None:
+        return None
+    w_top = float(omega_max)
+    if not (math.isfinite(w_top) and w_top > 0):
+        raise ValueError(f"omega_max must be finite and > 0 [rad/s], got "
+                         f"{omega_max!r}")
+    return w_top
+
+
 def unforced_roots(
     view: LoopView,
     *,
@@ -556,12 +567,8 @@ def unforced_roots(
     """
     if view.m == 0:
         return []
-    if omega_max is not None:
-        w_top = float(omega_max)
-        if not (math.isfinite(w_top) and w_top > 0):
-            raise ValueError(f"omega_max must be finite and > 0 [rad/s], got "
-                             f"{omega_max!r}")
-    else:
+    w_top = checked_omega_max(omega_max)
+    if w_top is None:
         w_top = _top_frequency(view)
         if w_top is None:
             return []

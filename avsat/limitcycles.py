@@ -222,6 +222,7 @@ def limit_cycles(
     True
     """
     from .chainbalance import chain_view
+    from .cyclebalance import checked_omega_max
 
     if method not in ("auto", "chain", "general"):
         raise ValueError(f"method must be 'auto', 'chain' or 'general', got "
@@ -232,12 +233,8 @@ def limit_cycles(
                          "use method='auto' or 'general'")
     if view is None:
         return _general_cycles(model, omega_max)
-    if omega_max is not None:
-        w_top = float(omega_max)
-        if not (math.isfinite(w_top) and w_top > 0):
-            raise ValueError(f"omega_max must be finite and > 0 [rad/s], got "
-                             f"{omega_max!r}")
-    else:
+    w_top = checked_omega_max(omega_max)
+    if w_top is None:
         w_top = _unit_gain_frequency(view)
         if w_top is None:
             return []
