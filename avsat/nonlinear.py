@@ -71,7 +71,8 @@ def _half_gain(x):
 
     Clipping to [-1, 1] is exact: the formula gives +-1 at +-1. x may be inf.
     """
-    inside = np.clip(np.asarray(x, dtype=float), -1.0, 1.0)
+    # the two ufuncs: np.clip's Python wrapper costs more than the clipping
+    inside = np.minimum(np.maximum(np.asarray(x, dtype=float), -1.0), 1.0)
     return (2 / np.pi) * (np.arcsin(inside) + inside * np.sqrt(1 - inside**2))
 
 
@@ -248,16 +249,23 @@ def _shown(value):
 
 def _real_array(name, value):
     """`value` as a float array; a ValueError naming `name` if it is not real."""
-    message = (f"{name} must be real (a number or an array of numbers), "
-               f"got {_shown(value)}")
+    # A float array passes as it is: the solvers call the describing
+    # functions on their own arrays many times per point.
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        return value
     if isinstance(value, (str, bytes)):
-        raise ValueError(message)
+        raise ValueError(_not_real(name, value))
     try:
         if np.iscomplexobj(value):
-            raise ValueError(message)
+            raise ValueError(_not_real(name, value))
         return np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise ValueError(message) from None
+        raise ValueError(_not_real(name, value)) from None
+
+
+def _not_real(name, value):
+    return (f"{name} must be real (a number or an array of numbers), "
+            f"got {_shown(value)}")
 
 
 def _finite_array(name, value):
@@ -272,9 +280,10 @@ def _amplitude(A):
     """Validate an amplitude argument; return (array, was_scalar)."""
     # + 0.0 turns -0.0 into 0.0: the ratios limit / A must be +inf at A = 0.
     arr = _real_array("A", A) + 0.0
-    if np.any(np.isnan(arr)):
-        raise ValueError("cannot evaluate describing function for A = NaN")
-    if np.any(arr < 0):
+    # one pass for the valid case: NaN and negative values both fail A >= 0
+    if not (arr >= 0).all():
+        if np.isnan(arr).any():
+            raise ValueError("cannot evaluate describing function for A = NaN")
         # Same wording as python-control, whose tests match on it.
         raise ValueError("cannot evaluate describing function for A < 0")
     return arr, arr.ndim == 0
@@ -402,7 +411,8 @@ class Saturation(DescribingFunctionNonlinearity):
         # absent limit is never reached, so its ratio is +inf at every A,
         # A = inf included (the limit A -> inf of inf / A), not inf/inf = NaN.
         with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-            return tuple(np.where(math.isinf(limit), np.inf, limit / arr)
+            return tuple(np.full(arr.shape, np.inf) if math.isinf(limit)
+                         else limit / arr
                          for limit in (self._upper, -self._lower))
 
     def describing_function(
