@@ -42,7 +42,7 @@ import numpy as np
 
 from . import chainbalance as chainmod
 from .didf import PLAIN, describing_rule
-from .phasors import _check_bias_aware, _Fields, role_table
+from .phasors import _check_bias_aware, _Fields, field_outputs, role_table
 from .stability import MARGINAL_TOLERANCE, chain_verdicts, determinant_verdicts
 
 if TYPE_CHECKING:
@@ -380,7 +380,8 @@ def _flatten(roots):
 
 def _chain_candidates(view, omega, amplitude, n_scan, rule):
     """Chain path: roots, then gains and amplitudes of every saturation."""
-    chain = chainmod.ChainLoop(view, omega)
+    # with the outputs of the candidate fields, so that they reuse its matrices
+    chain = chainmod.ChainLoop(view, omega, outputs=field_outputs(view.loop, view))
     roots, unbounded, _ = chainmod.solve_chain(chain, amplitude, n_scan=n_scan,
                                                rule=rule)
     valid, rows, _ = _flatten(roots)
@@ -459,7 +460,9 @@ def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
     else:
         found = _linear_candidates(view, omega, amplitude)
     shape, valid, rows, gains, amplitudes, unbounded, extra = found
-    fields = _Fields(view, omega[rows], amplitude[rows], gains, amplitudes, rule)
+    matrices = (extra["chain"].G, extra["chain"].W) if kind == "chain" else None
+    fields = _Fields(view, omega[rows], amplitude[rows], gains, amplitudes, rule,
+                     matrices)
     if kind == "chain":
         verdicts = chain_verdicts(extra["chain"], fields, rule,
                                   marginal_tolerance=marginal_tolerance)

@@ -74,21 +74,39 @@ def role_table(
     return table
 
 
-class _Fields:
-    """Phasors and derived fields of M candidates given their gains."""
+def field_outputs(loop: SaturatedLoop, view: LoopView) -> tuple[str, ...]:
+    """The named outputs the candidate fields read: ``'p'`` and the role signals."""
+    roles = role_table(loop, view)
+    signals = ["p"] + [roles[r][0] for r in ("accel", "velocity")
+                       if roles[r][0] is not None]
+    return tuple(dict.fromkeys(signals))
 
-    def __init__(self, view, omega, amplitude, gains, amplitudes, rule):
+
+class _Fields:
+    """Phasors and derived fields of M candidates given their gains.
+
+    `matrices` is ``(G, W)`` already at each candidate's frequency, with the
+    outputs `field_outputs` (the chain path has them); else they are
+    computed here at the distinct frequencies.
+    """
+
+    def __init__(self, view, omega, amplitude, gains, amplitudes, rule,
+                 matrices=None):
         loop = view.loop
         self.view, self.rule = view, rule
         roles = role_table(loop, view)
-        signals = ["p"] + [roles[r][0] for r in ("accel", "velocity")
-                           if roles[r][0] is not None]
-        unique, inverse = np.unique(omega, return_inverse=True)
-        G = view.frequency_matrices(unique, outputs=tuple(dict.fromkeys(signals)))
-        W = view.leader_vector(G.s)[inverse]                       # (M, 3)
+        if matrices is None:
+            unique, inverse = np.unique(omega, return_inverse=True)
+            G = view.frequency_matrices(unique, outputs=field_outputs(loop, view))
+            W = view.leader_vector(G.s)[inverse]                   # (M, 3)
 
-        def pick(a):
-            return a[inverse]
+            def pick(a):
+                return a[inverse]
+        else:
+            G, W = matrices
+
+            def pick(a):
+                return a
 
         m = view.m
         yw = np.einsum("kij,kj->ki", pick(G.yw), W)
