@@ -73,6 +73,9 @@ _RANGE_MARGIN = 1e-6
 _TANGENT_TOLERANCE = 1e-12
 _DUPLICATE_TOLERANCE = 1e-9
 _ROOT_TOLERANCES = dict(xrtol=4 * np.finfo(float).eps, xatol=0.0)
+# A regime boundary of a chain member below this fraction of the scan's
+# lower end is not located (it cannot fall inside the scan).
+_BELOW_RANGE = 1 - 1e-9
 
 
 def _cache(view):
@@ -277,8 +280,12 @@ def chain_root_range(saturations, rule, forcing, c, scale):
     return lower, upper, delta
 
 
-def _member_breakpoints(saturations, rule, scale, upper):
-    """B_r at which each later chain member reaches each regime boundary."""
+def _member_breakpoints(saturations, rule, scale, lower, upper):
+    """B_r at which each later chain member reaches each regime boundary.
+
+    A boundary already passed below `lower` is NaN without a root find: the
+    scan keeps only those inside its range (`_scan_points`).
+    """
     points = []
     for k in range(1, len(saturations)):
         sat = saturations[k]
@@ -305,7 +312,11 @@ def _member_breakpoints(saturations, rule, scale, upper):
                 def member(b, *sc, head=head, limit=limit):
                     return chain_amplitudes(head, rule, b, sc)[0][-1] - limit
 
-                ok = member(hi, *sub_scale) > 0
+                # B_k is nondecreasing in B_r: past the limit just below
+                # `lower`, the boundary lies below the scan (the margin
+                # exceeds the root finder's tolerance many times over)
+                passed = member(lower[need] * _BELOW_RANGE, *sub_scale) > 0
+                ok = (member(hi, *sub_scale) > 0) & ~passed
                 sub = np.full(need.sum(), np.nan)
                 if ok.any():
                     res = elementwise.find_root(
@@ -330,7 +341,7 @@ def _scan_points(saturations, rule, scale, lower, upper, n_scan):
     steps = np.arange(-1, n_scan + 1) / (n_scan - 1)
     scan = lo[:, None] * (hi / lo)[:, None] ** steps[None, :]
     breaks = [np.full_like(lo, x) for x in rule.breakpoints(saturations[0])]
-    breaks += _member_breakpoints(saturations, rule, scale, upper)
+    breaks += _member_breakpoints(saturations, rule, scale, lo, upper)
     if breaks:
         extra = np.stack(breaks, axis=1)
         inside = (extra > lo[:, None]) & (extra < hi[:, None])

@@ -411,9 +411,11 @@ class Saturation(DescribingFunctionNonlinearity):
         # absent limit is never reached, so its ratio is +inf at every A,
         # A = inf included (the limit A -> inf of inf / A), not inf/inf = NaN.
         with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
-            return tuple(np.full(arr.shape, np.inf) if math.isinf(limit)
-                         else limit / arr
-                         for limit in (self._upper, -self._lower))
+            upper = np.full(arr.shape, np.inf) if math.isinf(self._upper) \
+                else self._upper / arr
+            lower = np.full(arr.shape, np.inf) if math.isinf(self._lower) \
+                else -self._lower / arr
+        return upper, lower
 
     def describing_function(
         self, A: npt.ArrayLike

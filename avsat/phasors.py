@@ -136,8 +136,9 @@ class _Fields:
         self.roles = roles
         sats = view.saturation_objects
         biases = np.zeros_like(self.input_amplitudes)
-        for i, sat in enumerate(sats):
-            _, biases[:, i] = rule.gain_and_bias(sat, self.input_amplitudes[:, i])
+        if rule is not PLAIN:                   # the plain rule's biases are 0
+            for i, sat in enumerate(sats):
+                _, biases[:, i] = rule.gain_and_bias(sat, self.input_amplitudes[:, i])
         self.input_biases = biases
         self.state_offsets = np.zeros(x1.shape)
         if rule is not PLAIN and m:

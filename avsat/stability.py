@@ -138,6 +138,8 @@ class _ChainParts:
 def _chain_z(theta, *arrays):
     """``1 + T_o = 1 / (1 - X)`` on the chain's locus (broadcasting).
 
+    The arrays are NumPy arrays or scalars (`_ChainParts.sub`).
+
     With ``X = x_w + f t / (1 - N c)`` (t the tapped outputs), this is
     ``(1 - N c) / ((1 - x_w)(1 - N c) - f t)``: one complex division.
     """
@@ -149,7 +151,7 @@ def _chain_z(theta, *arrays):
     rotation = np.exp(-2j * np.asarray(theta, dtype=float))
     cumulative = tapped = None
     for k in range(L):
-        swings = np.any(beta[k])
+        swings = beta[k].any()
         gain = alpha[k] + beta[k] * rotation if swings else alpha[k]
         if swings and k < L - 1 and np.any(beta[k + 1:]):
             # the next saturation sees the perturbation turned by angle N_inc:
@@ -157,20 +159,18 @@ def _chain_z(theta, *arrays):
             turn = np.conj(gain)
             rotation = rotation * (turn * turn) / (gain.real**2 + gain.imag**2)
         cumulative = gain if cumulative is None else cumulative * (links[k] * gain)
-        if np.any(taps[k]):
+        if taps[k].any():
             term = taps[k] * cumulative
             tapped = term if tapped is None else tapped + term
     balance = 1 - cumulative * links[0]
     through = forcing * tapped if tapped is not None else 0.0
-    if np.any(direct):
+    if direct.any():
         out = balance / ((1 - direct) * balance - through)
     else:
         out = balance / (balance - through)
     # a locus of linear gains only is one point: give it the theta shape
-    return out if np.shape(out) == np.broadcast_shapes(np.shape(out),
-                                                        np.shape(rotation)) \
-        else np.broadcast_to(out, np.broadcast_shapes(np.shape(out),
-                                                      np.shape(rotation)))
+    shape = np.broadcast_shapes(np.shape(out), np.shape(rotation))
+    return out if np.shape(out) == shape else np.broadcast_to(out, shape)
 
 
 def _chain_z_abs(theta, *arrays):
