@@ -471,8 +471,12 @@ def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
                                         marginal_tolerance=marginal_tolerance)
     out = {}
 
+    every = bool(valid.all())                # no padding (e.g. a scalar call)
+
     def spread(values, fill):
         values = np.asarray(values)
+        if every:
+            return values.reshape(shape + values.shape[1:]).copy()
         full = np.full(shape + values.shape[1:], fill, dtype=values.dtype
                        if values.dtype != object else object)
         full[valid] = values
@@ -532,8 +536,13 @@ def candidates_from_fields(omega, amplitude, fields):
     describing = fields.get("describing", "df")
     names = fields.get("saturation_names", ())
 
+    every = bool(valid.all())
+
     def column(name):
-        return np.asarray(fields[name])[valid].tolist()
+        values = np.asarray(fields[name])
+        if every:                     # no padding: boolean indexing is a reshape
+            return values.reshape((count, *values.shape[2:])).tolist()
+        return values[valid].tolist()
 
     def constant(value):
         return itertools.repeat(value, count)

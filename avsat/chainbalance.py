@@ -56,6 +56,7 @@ a grid go to one call of `scipy.optimize.elementwise.find_root`
 (Chandrupatla's method).
 """
 
+from collections.abc import Callable, Sequence
 from functools import partial
 
 import numpy as np
@@ -63,7 +64,7 @@ from scipy.optimize import elementwise
 
 from .didf import PLAIN
 
-__all__ = ["ChainLoop", "chain_view"]
+__all__ = ["ChainLoop", "chain_view", "indexed_arguments"]
 
 # Relative widening of the proven root range, so that roots never sit on its
 # ends; the relative size under which a local extremum of g counts as a
@@ -76,6 +77,27 @@ _ROOT_TOLERANCES = dict(xrtol=4 * np.finfo(float).eps, xatol=0.0)
 # A regime boundary of a chain member below this fraction of the scan's
 # lower end is not located (it cannot fall inside the scan).
 _BELOW_RANGE = 1 - 1e-9
+
+
+def indexed_arguments(
+    function: Callable[..., np.ndarray], arrays: Sequence[np.ndarray]
+) -> tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], tuple[np.ndarray]]:
+    """``(callback, args)`` for scipy's elementwise solvers: one index argument.
+
+    The solvers broadcast, copy and compress every argument, which for a
+    small call with many arguments costs more than the iterations. The
+    callback gets the index of the elements still running (scipy compresses
+    it like any argument) and reads their arguments from `arrays`; the values
+    passed to `function` are the same, so is the result.
+    """
+    n = np.shape(arrays[0])[0]
+
+    def callback(x, index):
+        if index.size == n:          # nothing compressed yet: index is arange(n)
+            return function(x, *arrays)
+        return function(x, *(a[index] for a in arrays))
+
+    return callback, (np.arange(n),)
 
 
 def _cache(view):
@@ -185,6 +207,10 @@ class ChainLoop:
 
     def take(self, index):
         """The same chain at ``omega[index]`` (no recomputation)."""
+        index = np.asarray(index)
+        if index.size == self.omega.size and \
+                np.array_equal(index, np.arange(index.size)):
+            return self                  # every point in order (a scalar call)
         out = ChainLoop.__new__(ChainLoop)
         out.view, out.order, out.saturations = self.view, self.order, self.saturations
         out.omega = self.omega[index]
@@ -406,7 +432,8 @@ class _Problem:
     def refine(self, rows, left, right):
         if rows.size == 0:
             return np.empty(0)
-        res = elementwise.find_root(self.residual, (left, right), args=self.args(rows),
+        callback, args = indexed_arguments(self.residual, self.args(rows))
+        res = elementwise.find_root(callback, (left, right), args=args,
                                     tolerances=_ROOT_TOLERANCES)
         return res.x
 
@@ -439,8 +466,8 @@ class _Problem:
         def objective(b, s, *args):
             return s * residual(b, *args)
 
-        res = elementwise.find_minimum(objective, (left, middle, right),
-                                       args=(sign, *self.args(rows)))
+        callback, args = indexed_arguments(objective, (sign, *self.args(rows)))
+        res = elementwise.find_minimum(callback, (left, middle, right), args=args)
         extreme, value = res.x, res.f_x
         touch = np.abs(value) <= _TANGENT_TOLERANCE * self.forcing[rows]
         cross = (value < 0) & ~touch

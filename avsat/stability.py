@@ -62,6 +62,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.optimize import elementwise
 
+from .chainbalance import _cache, indexed_arguments
 from .didf import PLAIN, describing_rule
 
 if TYPE_CHECKING:
@@ -330,16 +331,15 @@ def _closest_distance(parts, todo, theta, distance):
     k = np.argmin(distance, axis=1)
     step = theta[1] - theta[0]
     middle = theta[k]
+    callback, args = indexed_arguments(_chain_z_abs, parts.sub(todo))
     res = elementwise.find_minimum(
-        _chain_z_abs, (middle - step, middle, middle + step), args=parts.sub(todo))
+        callback, (middle - step, middle, middle + step), args=args)
     sampled = distance[np.arange(distance.shape[0]), k]
     refined = np.where(np.isfinite(res.f_x), res.f_x, sampled)
     return np.minimum(refined, sampled)
 
 
 def _loop_is_stable(loop):
-    from .chainbalance import _cache
-
     cache = _cache(loop.view)
     if "linear_stable" not in cache:
         cache["linear_stable"] = bool(linear_stability(loop).stable)
