@@ -64,7 +64,7 @@ from scipy.optimize import elementwise
 
 from .didf import PLAIN
 
-__all__ = ["ChainLoop", "chain_view", "indexed_arguments"]
+__all__ = ["ChainLoop", "chain_view"]
 
 # Relative widening of the proven root range, so that roots never sit on its
 # ends; the relative size under which a local extremum of g counts as a
