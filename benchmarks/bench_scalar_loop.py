@@ -11,7 +11,9 @@ saturations) on two point sets: the sensitivity grid's range of
 (0.02-0.12 Hz x R 1-40 m), 9 x 9 points each. CPU time per point
 (``time.process_time``) is reported, min and median over the batches, with
 the median of the per-pair ratios, and the largest relative difference of
-the roots B_a between the versions.
+the roots B_a between the versions. ``--grid`` adds the same comparison for
+the vectorised `frequency_response` on the 81 x 81 grid of
+`bench_balance.py` (one call per batch).
 """
 
 import argparse
@@ -45,6 +47,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("other", help="path of the checkout to compare with")
     parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--grid", action="store_true",
+                        help="also time frequency_response on the 81 x 81 grid")
     args = parser.parse_args()
     here = Path(__file__).resolve().parents[1]
     versions = {"this": load(here), "other": load(Path(args.other).resolve())}
@@ -81,6 +85,36 @@ def main():
         print(f"this / other: {this.min() / other.min():.3f} (min over min), "
               f"{np.median(this / other):.3f} (median of pairs); max relative "
               f"difference of B_a {worst:.1e}")
+    if args.grid:
+        grid_comparison(versions, args.repeats)
+
+
+def grid_comparison(versions, repeats):
+    """`frequency_response` (IDF) on the 81 x 81 grid, batches alternated."""
+    runs = {}
+    for name, modules in versions.items():
+        sys.modules.update(modules)
+        scenarios = modules["avsat.scenarios"]
+        model = scenarios.default_model(accel=True, velocity=True)
+        omega = 2 * np.pi * np.linspace(*scenarios.SENSITIVITY_FREQUENCY_HZ, 81)
+        amplitude = scenarios.ACCEL_BOUND * np.linspace(
+            *scenarios.SENSITIVITY_RATIO, 81)
+        response = modules["avsat"].frequency_response
+        response(model, omega, amplitude)                  # warm-up (caches)
+        runs[name] = (response, model, omega, amplitude, modules)
+    times = {name: [] for name in runs}
+    for _ in range(repeats):
+        for name, (response, model, omega, amplitude, modules) in runs.items():
+            sys.modules.update(modules)
+            start = time.process_time()
+            response(model, omega, amplitude)
+            times[name].append(time.process_time() - start)
+    this, other = np.array(times["this"]), np.array(times["other"])
+    print(f"\n## frequency_response (IDF), 81 x 81 grid, {repeats} batches each")
+    print(f"this:  min {this.min():.3f} s, median {np.median(this):.3f}")
+    print(f"other: min {other.min():.3f} s, median {np.median(other):.3f}")
+    print(f"this / other: {this.min() / other.min():.3f} (min over min), "
+          f"{np.median(this / other):.3f} (median of pairs)")
 
 
 if __name__ == "__main__":

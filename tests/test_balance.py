@@ -274,3 +274,45 @@ def test_candidates_are_sorted_by_amplitude_and_magnitude():
     assert np.all(np.diff([c.magnitude for c in cands]) > 0)
     with pytest.raises(AttributeError):
         cands[0].stable = False  # frozen
+
+
+def test_indexed_arguments_give_the_solvers_the_same_values():
+    """One index argument instead of many: the same roots, bit for bit."""
+    from scipy.optimize import elementwise
+
+    from avsat.chainbalance import indexed_arguments
+
+    def residual(x, target, scale):
+        return scale * x**3 - target
+
+    target = np.array([1.0, 8.0, 27.0, 2.0])
+    scale = np.array([1.0, 1.0, 1.0, 0.5])
+    callback, args = indexed_arguments(residual, (target, scale))
+    assert np.array_equal(callback(np.ones(4), *args), residual(np.ones(4), target,
+                                                                scale))
+    rows = np.array([1, 3])                    # as after scipy compresses them
+    assert np.array_equal(callback(np.ones(2), rows),
+                          residual(np.ones(2), target[rows], scale[rows]))
+    bracket = (np.zeros(4), np.full(4, 4.0))
+    direct = elementwise.find_root(residual, bracket, args=(target, scale))
+    indexed = elementwise.find_root(callback, bracket, args=args)
+    assert np.array_equal(indexed.x, direct.x)
+    np.testing.assert_allclose(indexed.x, [1.0, 2.0, 3.0, 4.0**(1 / 3)], rtol=1e-12)
+
+
+def test_scalar_calls_equal_the_grid_records_exactly():
+    """A point's scalar candidates are its grid records, field by field."""
+    from avsat.balance import candidate_lists
+
+    model = misjudged_model()
+    omega = 2 * np.pi * np.array([0.1, 0.1, 0.3])
+    amplitude = np.array([1.8, 0.0, 20.0])
+    grid, _ = candidate_lists(model, omega, amplitude)
+    for w, r, records in zip(omega, amplitude, grid, strict=True):
+        scalar = oscillation_candidates(model, w, r)
+        assert len(scalar) == len(records)
+        for one, other in zip(scalar, records, strict=True):
+            assert one == other
+            assert one.locus_distance == other.locus_distance
+            assert one.input_amplitudes == other.input_amplitudes
+            assert one.state_phasors == other.state_phasors
