@@ -42,7 +42,7 @@ import numpy as np
 
 from . import chainbalance as chainmod
 from .didf import PLAIN, describing_rule
-from .phasors import _check_bias_aware, _Fields, role_table
+from .phasors import _check_bias_aware, _Fields, field_outputs, role_table
 from .stability import MARGINAL_TOLERANCE, chain_verdicts, determinant_verdicts
 
 if TYPE_CHECKING:
@@ -380,7 +380,8 @@ def _flatten(roots):
 
 def _chain_candidates(view, omega, amplitude, n_scan, rule):
     """Chain path: roots, then gains and amplitudes of every saturation."""
-    chain = chainmod.ChainLoop(view, omega)
+    # with the outputs of the candidate fields, so that they reuse its matrices
+    chain = chainmod.ChainLoop(view, omega, outputs=field_outputs(view.loop, view))
     roots, unbounded, _ = chainmod.solve_chain(chain, amplitude, n_scan=n_scan,
                                                rule=rule)
     valid, rows, _ = _flatten(roots)
@@ -459,7 +460,9 @@ def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
     else:
         found = _linear_candidates(view, omega, amplitude)
     shape, valid, rows, gains, amplitudes, unbounded, extra = found
-    fields = _Fields(view, omega[rows], amplitude[rows], gains, amplitudes, rule)
+    matrices = (extra["chain"].G, extra["chain"].W) if kind == "chain" else None
+    fields = _Fields(view, omega[rows], amplitude[rows], gains, amplitudes, rule,
+                     matrices)
     if kind == "chain":
         verdicts = chain_verdicts(extra["chain"], fields, rule,
                                   marginal_tolerance=marginal_tolerance)
@@ -468,8 +471,12 @@ def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
                                         marginal_tolerance=marginal_tolerance)
     out = {}
 
+    every = bool(valid.all())                # no padding (e.g. a scalar call)
+
     def spread(values, fill):
         values = np.asarray(values)
+        if every:
+            return values.reshape(shape + values.shape[1:]).copy()
         full = np.full(shape + values.shape[1:], fill, dtype=values.dtype
                        if values.dtype != object else object)
         full[valid] = values
@@ -529,8 +536,13 @@ def candidates_from_fields(omega, amplitude, fields):
     describing = fields.get("describing", "df")
     names = fields.get("saturation_names", ())
 
+    every = bool(valid.all())
+
     def column(name):
-        return np.asarray(fields[name])[valid].tolist()
+        values = np.asarray(fields[name])
+        if every:                     # no padding: boolean indexing is a reshape
+            return values.reshape((count, *values.shape[2:])).tolist()
+        return values[valid].tolist()
 
     def constant(value):
         return itertools.repeat(value, count)

@@ -56,6 +56,7 @@ a grid go to one call of `scipy.optimize.elementwise.find_root`
 (Chandrupatla's method).
 """
 
+from collections.abc import Callable, Sequence
 from functools import partial
 
 import numpy as np
@@ -73,6 +74,30 @@ _RANGE_MARGIN = 1e-6
 _TANGENT_TOLERANCE = 1e-12
 _DUPLICATE_TOLERANCE = 1e-9
 _ROOT_TOLERANCES = dict(xrtol=4 * np.finfo(float).eps, xatol=0.0)
+# A regime boundary of a chain member below this fraction of the scan's
+# lower end is not located (it cannot fall inside the scan).
+_BELOW_RANGE = 1 - 1e-9
+
+
+def indexed_arguments(
+    function: Callable[..., np.ndarray], arrays: Sequence[np.ndarray]
+) -> tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], tuple[np.ndarray]]:
+    """``(callback, args)`` for scipy's elementwise solvers: one index argument.
+
+    The solvers broadcast, copy and compress every argument, which for a
+    small call with many arguments costs more than the iterations. The
+    callback gets the index of the elements still running (scipy compresses
+    it like any argument) and reads their arguments from `arrays`; the values
+    passed to `function` are the same, so is the result.
+    """
+    n = np.shape(arrays[0])[0]
+
+    def callback(x, index):
+        if index.size == n:          # nothing compressed yet: index is arange(n)
+            return function(x, *arrays)
+        return function(x, *(a[index] for a in arrays))
+
+    return callback, (np.arange(n),)
 
 
 def _cache(view):
@@ -182,6 +207,10 @@ class ChainLoop:
 
     def take(self, index):
         """The same chain at ``omega[index]`` (no recomputation)."""
+        index = np.asarray(index)
+        if index.size == self.omega.size and \
+                np.array_equal(index, np.arange(index.size)):
+            return self                  # every point in order (a scalar call)
         out = ChainLoop.__new__(ChainLoop)
         out.view, out.order, out.saturations = self.view, self.order, self.saturations
         out.omega = self.omega[index]
@@ -277,8 +306,12 @@ def chain_root_range(saturations, rule, forcing, c, scale):
     return lower, upper, delta
 
 
-def _member_breakpoints(saturations, rule, scale, upper):
-    """B_r at which each later chain member reaches each regime boundary."""
+def _member_breakpoints(saturations, rule, scale, lower, upper):
+    """B_r at which each later chain member reaches each regime boundary.
+
+    A boundary already passed below `lower` is NaN without a root find: the
+    scan keeps only those inside its range (`_scan_points`).
+    """
     points = []
     for k in range(1, len(saturations)):
         sat = saturations[k]
@@ -305,7 +338,11 @@ def _member_breakpoints(saturations, rule, scale, upper):
                 def member(b, *sc, head=head, limit=limit):
                     return chain_amplitudes(head, rule, b, sc)[0][-1] - limit
 
-                ok = member(hi, *sub_scale) > 0
+                # B_k is nondecreasing in B_r: past the limit just below
+                # `lower`, the boundary lies below the scan (the margin
+                # exceeds the root finder's tolerance many times over)
+                passed = member(lower[need] * _BELOW_RANGE, *sub_scale) > 0
+                ok = (member(hi, *sub_scale) > 0) & ~passed
                 sub = np.full(need.sum(), np.nan)
                 if ok.any():
                     res = elementwise.find_root(
@@ -330,7 +367,7 @@ def _scan_points(saturations, rule, scale, lower, upper, n_scan):
     steps = np.arange(-1, n_scan + 1) / (n_scan - 1)
     scan = lo[:, None] * (hi / lo)[:, None] ** steps[None, :]
     breaks = [np.full_like(lo, x) for x in rule.breakpoints(saturations[0])]
-    breaks += _member_breakpoints(saturations, rule, scale, upper)
+    breaks += _member_breakpoints(saturations, rule, scale, lo, upper)
     if breaks:
         extra = np.stack(breaks, axis=1)
         inside = (extra > lo[:, None]) & (extra < hi[:, None])
@@ -395,7 +432,8 @@ class _Problem:
     def refine(self, rows, left, right):
         if rows.size == 0:
             return np.empty(0)
-        res = elementwise.find_root(self.residual, (left, right), args=self.args(rows),
+        callback, args = indexed_arguments(self.residual, self.args(rows))
+        res = elementwise.find_root(callback, (left, right), args=args,
                                     tolerances=_ROOT_TOLERANCES)
         return res.x
 
@@ -428,8 +466,8 @@ class _Problem:
         def objective(b, s, *args):
             return s * residual(b, *args)
 
-        res = elementwise.find_minimum(objective, (left, middle, right),
-                                       args=(sign, *self.args(rows)))
+        callback, args = indexed_arguments(objective, (sign, *self.args(rows)))
+        res = elementwise.find_minimum(callback, (left, middle, right), args=args)
         extreme, value = res.x, res.f_x
         touch = np.abs(value) <= _TANGENT_TOLERANCE * self.forcing[rows]
         cross = (value < 0) & ~touch
