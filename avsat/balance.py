@@ -41,8 +41,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import chainbalance as chainmod
+from .dcbalance import coupled_biases, forced_zero_means
 from .didf import PLAIN, describing_rule
-from .phasors import _check_bias_aware, _Fields, role_table
+from .phasors import _Fields, role_table
 from .stability import MARGINAL_TOLERANCE, chain_verdicts, determinant_verdicts
 
 if TYPE_CHECKING:
@@ -449,8 +450,11 @@ def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
     omega = np.asarray(omega, dtype=float)
     amplitude = np.asarray(amplitude, dtype=float)
     kind, view = analysis_view(model)
-    if rule is not PLAIN:
-        _check_bias_aware(view)
+    if rule is not PLAIN and not forced_zero_means(view):
+        # the biases are coupled through the DC balance: every gain depends
+        # on every amplitude, which the chain's scan cannot follow
+        coupled_biases(model.view)          # refuses a loop it cannot solve
+        kind, view = "general", model.view
     if kind == "chain":
         found = _chain_candidates(view, omega, amplitude, int(n_scan), rule)
     elif kind == "general":

@@ -117,7 +117,8 @@ from .nonlinear import (
 if TYPE_CHECKING:
     import numpy.typing as npt
 
-__all__ = ["BIAS_AWARE", "DESCRIBING", "PLAIN", "describing_rule", "zero_mean_bias"]
+__all__ = ["BIAS_AWARE", "DESCRIBING", "PLAIN", "describing_rule",
+           "dual_input_partials", "zero_mean_bias"]
 
 #: Values of the ``describing=`` option.
 DESCRIBING = ("df", "bias_aware")
@@ -229,6 +230,59 @@ def _gain_at(sat, bias, A):
     lower, upper = sat.lower, sat.upper
     return _kernel_difference(lower, upper, *_clipped_ratios(lower, upper, bias, A),
                               A) / 2
+
+
+def dual_input_partials(
+    sat: Saturation, bias: npt.ArrayLike, A: npt.ArrayLike
+) -> tuple[npt.NDArray[np.float64], ...]:
+    """Dual-input DF at (bias, A) and its partial derivatives, vectorised.
+
+    For the input ``bias + A sin(wt)`` (any bias, ``A >= 0``; A = 0 is
+    taken as the limit A -> 0+) with ``x = (upper - bias)/A``,
+    ``y = (lower - bias)/A`` clipped to [-1, 1], ``c(s) = sqrt(1 - s^2)``
+    and the DF kernel ``f(s) = (2/pi)(asin s + s c(s))``::
+
+        N0 = mean of the output            dN0/db = (asin x - asin y) / pi
+                                           dN0/dA = (c(y) - c(x)) / pi
+        N1 = (f(x) - f(y)) / 2             dN1/db = (2/pi) (c(y) - c(x)) / A
+                                           dN1/dA = -(x c(x) - y c(y)) (2/pi) / A
+
+    (each difference in the cancellation-free forms of `avsat.nonlinear`).
+    At the zero-mean bias these are the pieces of
+    `BIAS_AWARE.gain_derivative`; `avsat.dcbalance` uses them off it.
+
+    Returns
+    -------
+    N0, N1, dN0_db, dN0_dA, dN1_db, dN1_dA : ndarray
+        Broadcast shape of `bias` and `A`.
+
+    Examples
+    --------
+    >>> from avsat import Saturation
+    >>> from avsat.didf import dual_input_partials
+    >>> sat = Saturation(-4, 1)
+    >>> N0, N1, *_ = dual_input_partials(sat, 0.5, 2.0)
+    >>> dc, gain = sat.dual_input_describing_function(0.5, 2.0)
+    >>> bool(abs(N0 - dc) < 1e-15), bool(abs(N1 - gain) < 1e-15)
+    (True, True)
+    """
+    bias, A = np.broadcast_arrays(np.asarray(bias, dtype=float),
+                                  np.asarray(A, dtype=float))
+    lower, upper = sat.lower, sat.upper
+    # the limit A -> 0+: the ratios saturate at +-1 (or sit at 0 on a limit)
+    amp = np.where(A > 0, A, np.finfo(float).tiny)
+    mean, fraction = _mean_and_fraction(lower, upper, bias, amp)
+    x, y = _clipped_ratios(lower, upper, bias, amp)
+    cx, cy, span = _cosines_and_span(lower, upper, x, y, amp)
+    total = cx + cy
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        # A (c(y) - c(x)) = span (x + y) / (cx + cy), without cancellation
+        swing = span * (x + y) / (total + (total == 0))
+        gain = _kernel_difference(lower, upper, x, y, amp) / 2
+        mean_amplitude = np.where(A > 0, swing / amp, 0.0) / np.pi
+        gain_bias = np.where(A > 0, (2 / np.pi) * swing / amp**2, 0.0)
+        gain_amplitude = np.where(A > 0, -(2 / np.pi) * (x * cx - y * cy) / amp, 0.0)
+    return mean, gain, fraction, mean_amplitude, gain_bias, gain_amplitude
 
 
 class _PlainRule:

@@ -57,6 +57,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .dcbalance import coupled_biases, forced_zero_means
 from .didf import PLAIN
 
 __all__ = ["FixedPoints", "fixed_points"]
@@ -138,6 +139,12 @@ class _Problem:
                   * amplitude[:, None])                              # (p, m)
         self.m = view.m
         self.lower = np.array([rule.bounds(sat)[0] for sat in self.sats])
+        # the biases coupled through the DC balance (`avsat.dcbalance`):
+        # Phi is a function of all the amplitudes, its Jacobian full
+        self.coupled = None
+        if rule is not PLAIN and self.m and not forced_zero_means(view):
+            self.coupled = coupled_biases(view)
+            self.lower = np.zeros(self.m)
 
     def phasors(self, gains, rows):
         """Y (..., m) for gains (..., m) at points rows (broadcast leading).
@@ -160,6 +167,8 @@ class _Problem:
         return Y, matrix
 
     def phi(self, amplitudes):
+        if self.coupled is not None:
+            return self.coupled.solve(amplitudes).gains
         out = np.empty_like(amplitudes)
         for i, sat in enumerate(self.sats):
             b = amplitudes[..., i]
@@ -181,11 +190,19 @@ class _Problem:
         """F = n - Phi(n), I - DPhi, and B at gains (r, m) of points rows (r,)."""
         Y, matrix = self.phasors(gains, rows)
         B = np.abs(Y)
-        F = gains - self.phi(B)
+        if self.coupled is not None:
+            solution = self.coupled.solve(B)
+            F = gains - solution.gains
+        else:
+            F = gains - self.phi(B)
         dY = np.linalg.solve(matrix, self.G[rows]) * Y[:, None, :]   # dY_i/dn_j
         with np.errstate(invalid="ignore", divide="ignore"):
             dB = np.where(B[:, :, None] > 0,
                           np.real(np.conj(Y)[:, :, None] * dY) / B[:, :, None], 0.0)
+        if self.coupled is not None:
+            with np.errstate(invalid="ignore"):
+                jacobian = np.eye(self.m) - solution.jacobian @ dB
+            return F, jacobian, B
         jacobian = np.eye(self.m) - self.slopes(B)[:, :, None] * dB
         return F, jacobian, B
 
@@ -290,12 +307,17 @@ def _newton(problem, rows, gains):
     x = gains.copy()
     best = np.full(rows.size, np.inf)
     best_x = x.copy()
+    # a start whose F or Jacobian is not finite never moves (below): it is
+    # evaluated once and then left out (with coupled biases, the gains that
+    # admit no DC balance make many of them)
+    stuck = np.zeros(rows.size, dtype=bool)
     for _ in range(_NEWTON_STEPS):
-        F, J, _ = problem.residual_and_jacobian(x, rows)
+        live = np.flatnonzero(~stuck)
+        F, J, _ = problem.residual_and_jacobian(x[live], rows[live])
         size = np.abs(F).max(axis=1)
-        better = size < best
-        best[better], best_x[better] = size[better], x[better]
-        if np.all(size <= _RESIDUAL_TOLERANCE):
+        better = size < best[live]
+        best[live[better]], best_x[live[better]] = size[better], x[live[better]]
+        if not stuck.any() and np.all(size <= _RESIDUAL_TOLERANCE):
             break
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
             finite = np.isfinite(J).all(axis=(1, 2)) & np.isfinite(F).all(axis=1)
@@ -305,9 +327,13 @@ def _newton(problem, rows, gains):
             except np.linalg.LinAlgError:
                 # a singular Jacobian somewhere in the batch: least squares
                 step = (np.linalg.pinv(J) @ F[..., None])[..., 0]
-        x = np.where(np.isfinite(step) & finite[:, None], x - step, x)
+        x[live] = np.where(np.isfinite(step) & finite[:, None], x[live] - step,
+                           x[live])
+        stuck[live[~finite]] = True
     F, J, B = problem.residual_and_jacobian(best_x, rows)
-    index = np.sign(np.linalg.det(J)).astype(int)
+    with np.errstate(invalid="ignore"):
+        det = np.linalg.det(J)
+    index = np.where(np.isfinite(det), np.sign(det), 0).astype(int)
     return best_x, np.abs(F).max(axis=1), index, B
 
 
@@ -365,7 +391,7 @@ def fixed_points(view, omega, amplitude, *, rule=PLAIN, divisions=8,
     amplitude = np.asarray(amplitude, dtype=float).ravel()
     n, m = omega.size, view.m
     problem = _Problem(view, omega, amplitude, rule)
-    lower = np.array([rule.bounds(sat)[0] for sat in view.saturation_objects])
+    lower = problem.lower
     # F_i = N_inf,i - Phi_i < 0 on the lower face (Phi_i > N_inf,i at any
     # finite amplitude), F_i = 1 + margin - Phi_i > 0 on the upper one
     lo, hi = lower, np.ones(m) + margin

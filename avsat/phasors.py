@@ -13,16 +13,20 @@ leader has zero mean; the delays are identities at DC). When this forces
 ``U0 = 0`` (`forced_zero_means`: integrators behind every saturation, as in
 the seed's loop), each saturation's input bias is the zero-mean bias of its
 rule at its amplitude, and ``x0`` lies in the null space of A with
-``C_y x0 = b``. For the seed's loop ``mean p = -b_a / k1``.
+``C_y x0 = b``. For the seed's loop ``mean p = -b_a / k1``. Otherwise (the
+jerk-limited loops) the biases, the output means ``U0 = T b`` and
+``x0 = X b`` solve the coupled DC system of `avsat.dcbalance`, and a signal's
+mean takes the ``U0`` terms too (`_Fields.signal_mean`).
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import chainbalance as chainmod
+from .dcbalance import coupled_biases, dc_structure, forced_zero_means
 from .didf import PLAIN
 
 if TYPE_CHECKING:
@@ -32,7 +36,7 @@ if TYPE_CHECKING:
     from .loopview import LoopView
     from .nonlinear import Saturation
 
-__all__ = ["bias_offsets", "forced_zero_means", "role_table"]
+__all__ = ["bias_offsets", "biased_regime", "forced_zero_means", "role_table"]
 
 
 def _undelayed(loop, signal):
@@ -117,14 +121,33 @@ class _Fields:
         self.delay_phasors = R * r1
         self.roles = roles
         sats = view.saturation_objects
+        # the coupled DC balance where the loop does not force every output
+        # mean to zero (`avsat.dcbalance`); the zero-mean rule elsewhere
+        self.coupled = (coupled_biases(view) if rule is not PLAIN and m
+                        and not forced_zero_means(view) else None)
+        self.output_means = np.zeros_like(self.input_amplitudes)
+        self.gain_jacobian = None
+        self.regimes = np.empty(self.input_amplitudes.shape, dtype=object)
+        if self.coupled is not None:
+            solution = self.coupled.solve(self.input_amplitudes)
+            biases = solution.biases
+            self.output_means = solution.output_means
+            self.gain_jacobian = solution.jacobian
+            self.bias_residual = solution.residual
+            self.state_offsets = biases @ self.coupled.X.T
+            for i, sat in enumerate(sats):
+                self.regimes[:, i] = biased_regime(sat, self.input_amplitudes[:, i],
+                                                   biases[:, i])
+            self.input_biases = biases
+            return
         biases = np.zeros_like(self.input_amplitudes)
         for i, sat in enumerate(sats):
             _, biases[:, i] = rule.gain_and_bias(sat, self.input_amplitudes[:, i])
         self.input_biases = biases
+        self.bias_residual = np.zeros(omega.size)
         self.state_offsets = np.zeros(x1.shape)
         if rule is not PLAIN and m:
             self.state_offsets = bias_offsets(view, biases)
-        self.regimes = np.empty(self.input_amplitudes.shape, dtype=object)
         for i, sat in enumerate(sats):
             self.regimes[:, i] = rule.regime(sat, self.input_amplitudes[:, i],
                                              biases[:, i])
@@ -154,11 +177,32 @@ class _Fields:
         return amplitude, phase, gain, regime, bias
 
     def signal_mean(self, signal):
-        """Mean of a named signal from the state offsets (saturation means 0)."""
+        """Mean of a named signal from the state and saturation-output means."""
         view = self.view
         c, d = view.signal_rows[signal]
         row = c + d[view.delay_slice] @ view.C_r if view.q else c
-        return self.state_offsets @ row + 0.0
+        if self.coupled is None:
+            # the saturation outputs' means are 0
+            return self.state_offsets @ row + 0.0
+        sat = view.saturation_slice
+        out_row = d[sat] + d[view.delay_slice] @ view.D_r[:, sat] if view.q else d[sat]
+        return self.state_offsets @ row + self.output_means @ out_row + 0.0
+
+
+def biased_regime(
+    sat: Saturation, A: npt.ArrayLike, bias: npt.ArrayLike
+) -> npt.NDArray[np.str_]:
+    """Which limits ``bias + A sin(wt)`` reaches (strictly), for any limits.
+
+    'linear', 'lower', 'upper' or 'both' (`avsat.didf.BIAS_AWARE.regime`
+    with the bias taken as given also for symmetric limits); '' where the
+    bias is NaN (no DC solution).
+    """
+    A, bias = np.broadcast_arrays(np.asarray(A, float), np.asarray(bias, float))
+    index = ((bias - A < sat.lower).astype(int)
+             + 2 * (bias + A > sat.upper).astype(int))
+    names = np.asarray(("linear", "lower", "upper", "both"), dtype=object)[index]
+    return np.where(np.isnan(bias), "", names)
 
 
 def bias_offsets(
@@ -202,54 +246,3 @@ def bias_offsets(
                 "of the DC matrix cannot produce them); method='didf' needs "
                 "independent input biases")
     return z @ basis.T + 0.0
-
-
-def dc_structure(view: LoopView) -> dict[str, Any]:
-    """The DC balance of a loop: ``A_bar``, ``B_bar``, null basis, bias rows."""
-    cache = chainmod._cache(view)
-    if "dc" in cache:
-        return cache["dc"]
-    sat, dly = view.saturation_slice, view.delay_slice
-    A, Bu = view.A.copy(), view.B[:, sat].copy()
-    Cy, Dyu = view.C_y.copy(), view.D_y[:, sat].copy()
-    if view.q:
-        # e0 = r0 = C_r x0 + D_ru U0 (no static path from e to r)
-        Be, Dye = view.B[:, dly], view.D_y[:, dly]
-        A, Bu = A + Be @ view.C_r, Bu + Be @ view.D_r[:, sat]
-        Cy, Dyu = Cy + Dye @ view.C_r, Dyu + Dye @ view.D_r[:, sat]
-    n = view.n_states
-    scale = max(1.0, np.abs(A).max(initial=0.0), np.abs(Bu).max(initial=0.0))
-    tol = 1e-10 * scale
-    if not np.any(A):
-        basis = np.eye(n)
-        rank_a = 0
-    else:
-        _, sv, vt = np.linalg.svd(A)
-        rank_a = int(np.sum(sv > tol))
-        basis = vt[rank_a:].T
-    rank_ab = (np.linalg.matrix_rank(np.hstack([A, Bu]), tol=tol)
-               if n else 0)
-    forced = rank_ab == rank_a + view.m
-    cache["dc"] = dict(A=A, Bu=Bu, null_basis=basis, bias_rows=Cy, forced=forced)
-    return cache["dc"]
-
-
-def forced_zero_means(view: LoopView) -> bool:
-    """Whether the loop forces every saturation output to have zero mean.
-
-    True when ``A_bar x0 + B_bar U0 = 0`` has no solution with ``U0 != 0``
-    (the columns of ``B_bar`` are independent modulo the range of
-    ``A_bar``): integrators behind every saturation, as in the seed's loop.
-    """
-    return view.m == 0 or dc_structure(view)["forced"]
-
-
-def _check_bias_aware(view):
-    if not forced_zero_means(view):
-        raise ValueError(
-            f"describing='bias_aware' (method='didf') needs a loop whose "
-            f"integrators force the mean of every saturation output to zero; in "
-            f"{view.loop.name!r} a nonzero mean of some of "
-            f"{', '.join(view.saturation_names)} is compatible with a periodic "
-            "steady state (A x0 + B_u U0 = 0 has solutions with U0 != 0), so "
-            "their biases are not fixed by the zero-mean rule")

@@ -490,12 +490,17 @@ def incremental_matrix(
     phases: npt.NDArray[np.float64],
     gains: npt.NDArray[np.float64],
     rule: _PlainRule = PLAIN,
+    gain_jacobian: npt.NDArray[np.float64] | None = None,
 ) -> npt.NDArray[np.float64]:
     """The real ``2m x 2m`` matrix ``I - K`` of the perturbation loop.
 
     ``K = G_yu(jw) N_inc`` acting on ``(Re dY, Im dY)``, where each
     saturation maps ``dY_i -> alpha_i dY_i + beta_i exp(2j phi_i) conj(dY_i)``
-    (module docstring).
+    (module docstring). With `gain_jacobian` ``J = dN/dB`` (coupled biases,
+    `avsat.dcbalance`) the amplitude of each input moves every gain: with
+    ``dB_j = Re(exp(-j phi_j) dY_j)``, ``dU_i = N_i dY_i + B_i exp(j phi_i)
+    sum_j J_ij dB_j``, which for a diagonal J is the map above
+    (``beta_i = B_i J_ii / 2``).
 
     Parameters
     ----------
@@ -504,6 +509,8 @@ def incremental_matrix(
     amplitudes, phases, gains : ndarray, shape (M, m)
         B_i, phi_i [rad] and N_i of the candidates.
     rule : describing rule
+    gain_jacobian : ndarray, shape (M, m, m), optional
+        ``dN_i/dB_j``; replaces the rule's diagonal ``dN_i/dB_i``.
 
     Returns
     -------
@@ -513,21 +520,33 @@ def incremental_matrix(
     m = view.m
     unique, inverse = np.unique(omega, return_inverse=True)
     G = view.frequency_matrices(unique).yu[inverse]                  # (M, m, m)
+    M = omega.size
+    real = np.block([[G.real, -G.imag], [G.imag, G.real]]) if M else \
+        np.zeros((0, 2 * m, 2 * m))
+    if gain_jacobian is not None:
+        cos, sin = np.cos(phases), np.sin(phases)
+        local = np.zeros((M, 2 * m, 2 * m))
+        diag = np.arange(m)
+        local[:, diag, diag] = gains
+        local[:, m + diag, m + diag] = gains
+        # (Re dU, Im dU) += B (cos, sin) J (cos, sin) . (Re dY, Im dY)
+        spread = np.concatenate([amplitudes * cos, amplitudes * sin], axis=1)
+        project = np.concatenate([cos, sin], axis=1)
+        jac2 = np.tile(gain_jacobian, (1, 2, 2))
+        local += spread[:, :, None] * jac2 * project[:, None, :]
+        return np.eye(2 * m) - real @ local
     swing = np.zeros_like(amplitudes)
     for i, sat in enumerate(view.saturation_objects):
         b = amplitudes[:, i]
         swing[:, i] = 0.5 * b * rule.gain_derivative(sat, b)
     alpha, beta = gains + swing, swing
     cos2, sin2 = np.cos(2 * phases), np.sin(2 * phases)
-    M = omega.size
     local = np.zeros((M, 2 * m, 2 * m))
     diag = np.arange(m)
     local[:, diag, diag] = alpha + beta * cos2
     local[:, diag, m + diag] = beta * sin2
     local[:, m + diag, diag] = beta * sin2
     local[:, m + diag, m + diag] = alpha - beta * cos2
-    real = np.block([[G.real, -G.imag], [G.imag, G.real]]) if M else \
-        np.zeros((0, 2 * m, 2 * m))
     return np.eye(2 * m) - real @ local
 
 
@@ -556,8 +575,10 @@ def determinant_verdicts(
         return dict(stable=stable, marginal=np.zeros(M, dtype=bool),
                     winding_number=np.zeros(M, dtype=int),
                     locus_distance=np.full(M, np.inf))
+    coupling = getattr(fields, "gain_jacobian", None)
     matrix = incremental_matrix(view, omega, fields.input_amplitudes,
-                                fields.input_phases, fields.gains, rule)
+                                fields.input_phases, fields.gains, rule,
+                                gain_jacobian=coupling)
     with np.errstate(invalid="ignore", over="ignore"):
         finite = np.isfinite(matrix).all(axis=(1, 2))
         safe = np.where(finite[:, None, None], matrix, np.eye(matrix.shape[1]))
@@ -565,11 +586,14 @@ def determinant_verdicts(
         sigma = np.linalg.svd(safe, compute_uv=False)[:, -1]
     stable = det > 0
     marginal = (sigma < marginal_tolerance) | ~finite
-    swing = np.zeros(fields.input_amplitudes.shape)
-    for i, sat in enumerate(view.saturation_objects):
-        b = fields.input_amplitudes[:, i]
-        swing[:, i] = rule.gain_derivative(sat, b)
-    linear = np.all(swing == 0, axis=1)
+    if coupling is not None:
+        linear = np.all(coupling == 0, axis=(1, 2))
+    else:
+        swing = np.zeros(fields.input_amplitudes.shape)
+        for i, sat in enumerate(view.saturation_objects):
+            b = fields.input_amplitudes[:, i]
+            swing[:, i] = rule.gain_derivative(sat, b)
+        linear = np.all(swing == 0, axis=1)
     if linear.any():
         stable = np.where(linear, _loop_is_stable(view.loop), stable)
     return dict(stable=stable, marginal=marginal,

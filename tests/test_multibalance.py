@@ -171,13 +171,14 @@ def test_general_loop_from_python_control_blocks_equals_the_model():
         np.testing.assert_allclose(a.complex, b.complex, rtol=1e-10, atol=0)
 
 
-def test_bias_aware_needs_forced_zero_means():
+def test_bias_aware_solves_loops_without_forced_zero_means():
+    # was refused before the coupled DC balance (`avsat.dcbalance`)
     loop = jerk_loop()
     assert not forced_zero_means(loop.view)
     assert forced_zero_means(CarFollowingModel(1, 2, 1, accel_limits=(-4, 1),
                                                actuator_lag=0.3).view)
-    with pytest.raises(ValueError, match="force the mean of every saturation output"):
-        oscillation_candidates(loop, 1.0, 5.0, describing="bias_aware")
+    cands = oscillation_candidates(loop, 1.0, 5.0, describing="bias_aware")
+    assert cands and all(np.isfinite(c.input_biases).all() for c in cands)
 
 
 def test_bias_aware_lag_loop_keeps_the_seed_offset():
