@@ -95,6 +95,7 @@ import numpy as np
 
 from . import chainbalance as chainmod
 from .didf import dual_input_partials, zero_mean_bias
+from .nonlinear import _mean_and_fraction
 
 if TYPE_CHECKING:
     import numpy.typing as npt
@@ -280,8 +281,17 @@ class CoupledBiases:
         return [np.stack([np.asarray(p[k], dtype=float) for p in parts], axis=1)
                 for k in range(6)]
 
+    def _means(self, b, B):
+        """N0 and dN0/db only (what Newton on g needs), shapes (P, m)."""
+        mean, fraction = np.empty_like(b), np.empty_like(b)
+        amp = np.where(B > 0, B, np.finfo(float).tiny)
+        for i, sat in enumerate(self.sats):
+            mean[:, i], fraction[:, i] = _mean_and_fraction(sat.lower, sat.upper,
+                                                            b[:, i], amp[:, i])
+        return mean, fraction
+
     def _residual(self, b, B):
-        mean, _, fraction, *_ = self._values(b, B)
+        mean, fraction = self._means(b, B)
         coupled = b @ self.T.T
         g = mean - coupled
         tol = _TOLERANCE * (self.scale + fraction * np.abs(b) + np.abs(coupled))

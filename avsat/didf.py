@@ -32,7 +32,10 @@ saturation is ``v~ = b_v + B_v sin(...) + ...`` with ``b_v`` fixed by
 ``b_a = zero_mean_bias(sat_a, B_a)`` and ``b_v = zero_mean_bias(sat_v,
 B_v)`` (on any loop whose integrators force every saturation output's mean
 to zero, `avsat.phasors` solves the DC balance for the state means in the
-same way). The controller's mean, ``mean a_cmd = -k1 mean p + k3 mean v
+same way). Where they do not (a jerk limit behind the acceleration
+saturation: ``mean sat_a = tau_a mean j_cmd``), the biases solve the coupled
+DC system ``N0(b, B) = T b`` of `avsat.dcbalance`, of which this rule is the
+case ``T = 0``. The controller's mean, ``mean a_cmd = -k1 mean p + k3 mean v
 (+ 0 from the leader)``, with ``mean v = 0`` gives the spacing offset
 ``mean p = -b_a / k1`` (the delay does not change means). The first
 harmonics pass each saturation with the gain at its bias, so the

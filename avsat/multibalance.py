@@ -47,6 +47,15 @@ How every root is found
    its box is flagged ``unbounded`` (no candidate; no bound is proven),
    as the chain path does when no amplitude bound exists.
 
+With the bias-aware rule on a loop whose integrators do not force every
+saturation output's mean to zero (`avsat.dcbalance`), ``Phi_i =
+N1_i(b_i(B), B_i)`` depends on all the amplitudes through the biases of the
+coupled DC balance, and ``DPhi = (dPhi/dB) dB/dn`` with the full matrix
+``dPhi/dB`` of `avsat.dcbalance.CoupledBiases.solve`. The gains lie in
+``(0, 1]`` wherever that balance is solvable, so the box's lower face is
+``n = 0``; where it is not, Phi is NaN (no candidate), and a root lost
+there fails the index check (``incomplete``).
+
 The cost per grid point is ``(K + 1)^m`` solves of an m x m complex system
 plus the Newton steps of the roots (measured in the README's benchmark
 section).
@@ -330,6 +339,10 @@ def _newton(problem, rows, gains):
         x[live] = np.where(np.isfinite(step) & finite[:, None], x[live] - step,
                            x[live])
         stuck[live[~finite]] = True
+        if problem.coupled is not None:
+            # each evaluation solves the DC balance: stop polishing converged
+            # roots (their best point is kept)
+            stuck[live[size <= _RESIDUAL_TOLERANCE]] = True
     F, J, B = problem.residual_and_jacobian(best_x, rows)
     with np.errstate(invalid="ignore"):
         det = np.linalg.det(J)

@@ -63,7 +63,7 @@ def _maps(ctx, model, omega, amplitude, *, didf=True):
         try:
             out["didf"] = frequency_response(model, omega, amplitude, method="didf",
                                              executor=ctx.executor)
-        except ValueError as err:   # the DC balance is not forced (jerk limit)
+        except ValueError as err:   # a DC balance that does not fix unique biases
             out["didf_undefined"] = str(err)
     out["exact"] = periodic_orbit_response(model, omega, amplitude,
                                            executor=ctx.executor)

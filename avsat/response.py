@@ -19,11 +19,16 @@ when the amplitude is a scalar.
 ``'didf'``
     The bias-aware harmonic balance (beyond the seed): the same solver and
     stability test as ``'idf'``, with each saturation's input carrying the
-    bias that gives its output zero mean, as the integrators require in a
-    periodic steady state (dual-input DF; derivation and stability rule in
-    `avsat.didf`). Candidates carry their biases. Equal to ``'idf'`` for
-    symmetric limits; closer to the exact orbits for asymmetric ones (the
-    validation table is in the README and ``tests/test_didf.py``).
+    bias that the DC balance of a periodic steady state gives it: the bias
+    that zeroes its output's mean where integrators force that mean to
+    zero (dual-input DF; derivation and stability rule in `avsat.didf`), and
+    on other loops (e.g. a jerk limit behind the acceleration saturation)
+    the solution of the coupled DC system in all the amplitudes
+    (`avsat.dcbalance`). Candidates carry their biases (``input_biases``,
+    one per saturation). Equal to ``'idf'`` where every bias is 0 (symmetric
+    limits on a forced loop); closer to the exact orbits for asymmetric ones
+    (the validation table is in the README, ``tests/test_didf.py`` and
+    ``tests/test_dcbalance.py``).
 ``'df_approx'``
     This project's reading of the seed's "DF approximation" baseline
     (zhou2023data; theory page, section "DF approximation"): the saturation
@@ -536,9 +541,11 @@ def frequency_response(
         - ``'idf'``: the harmonic balance with each saturation replaced by
           its describing function, every root, with the incremental-DF
           stability verdict (`avsat.oscillation_candidates`);
-        - ``'didf'``: the same with bias-aware DFs (each saturation's input
-          carries the bias that zeroes its output's mean), for asymmetric
-          limits; refused on a loop whose integrators do not fix that mean;
+        - ``'didf'``: the same with bias-aware DFs, for asymmetric limits:
+          each saturation's input carries the bias that the loop's DC balance
+          gives it (the one that zeroes its output's mean where integrators
+          force that mean to zero; on other loops, e.g. with a jerk limit, the
+          solution of the coupled DC system of `avsat.dcbalance`);
         - ``'linear'``: the transfer function ``T(j omega)``, every
           saturation a unit gain, delays exact;
         - ``'df_approx'``: this project's reading of the seed's
