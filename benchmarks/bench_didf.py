@@ -1,6 +1,6 @@
 """Benchmark: the bias-aware balance (method='didf') against 'idf' on a grid.
 
-Run with ``python benchmarks/bench_didf.py [--grid N]``.
+Run with ``python benchmarks/bench_didf.py [--grid N] [--jerk-grid M]``.
 
 1. `avsat.frequency_response` with ``method='idf'`` and ``method='didf'``
    side by side on the seed's sensitivity grid (0.1-0.5 Hz x R = 0-40 m,
@@ -14,6 +14,11 @@ Run with ``python benchmarks/bench_didf.py [--grid N]``.
 3. The whole 'didf' grid (`avsat.balance.candidate_lists`) with the
    bias-aware rule as shipped, and with a rule that takes the bias and gain
    from `Saturation.bias_aware_describing_function` instead.
+4. Jerk-limited loops, whose DC balance couples the biases
+   (`avsat.dcbalance`): 'idf' and 'didf' side by side on an M x M grid,
+   points flagged incomplete, the largest relative DC residual at the
+   candidates and the largest mean of the acceleration saturation's output
+   (0 for symmetric jerk limits, ``tau_a b_j`` otherwise).
 """
 
 import argparse
@@ -23,6 +28,7 @@ import numpy as np
 
 from avsat import CarFollowingModel, Saturation, frequency_response
 from avsat.balance import candidate_lists
+from avsat.dcbalance import coupled_biases
 from avsat.didf import BIAS_AWARE, PLAIN, zero_mean_bias
 from avsat.scenarios import default_model
 
@@ -49,6 +55,7 @@ def best_of(function, repeats=3):
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--grid", type=int, default=81)
+    parser.add_argument("--jerk-grid", type=int, default=21)
     args = parser.parse_args()
     n = args.grid
     omega = 2 * np.pi * np.linspace(0.1, 0.5, n)
@@ -104,6 +111,34 @@ def main():
     print(f"table + Newton (shipped):  {t_ship:7.3f} s")
     print(f"bracketing per call:       {t_slow:7.3f} s  (ratio {t_slow / t_ship:.1f}; "
           f"max |dF| {worst:.1e})")
+    coupled_loops(args.jerk_grid)
+
+
+def coupled_loops(n):
+    """Section 4: loops whose DC balance couples the biases (`avsat.dcbalance`)."""
+    omega = 2 * np.pi * np.linspace(0.1, 0.5, n)
+    amplitude = np.linspace(0.0, 40.0, n)
+    print(f"\n## 4. jerk-limited loops (kd=0.8, kv=1, tau=1.2, a in [-3, 2], "
+          f"tau_a = 0.5 s), grid {n} x {n}, best of 2: the coupled DC balance")
+    print(f"{'jerk limits':16s} {'idf [s]':>8s} {'didf [s]':>9s} {'ratio':>6s} "
+          f"{'incomplete':>10s} {'max DC residual':>15s} {'max |mean sat_a|':>16s}")
+    for limits in ((-2.0, 2.0), (-4.0, 1.5), (-1.5, 4.0)):
+        model = CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2),
+                                  actuator_lag=0.5, jerk_limits=limits)
+        t_idf, _ = best_of(lambda m=model: frequency_response(m, omega, amplitude),
+                           repeats=2)
+        t_didf, didf = best_of(lambda m=model: frequency_response(
+            m, omega, amplitude, method="didf"), repeats=2)
+        cands = [c for row in didf.candidates for point in row for c in point]
+        biases = np.array([c.input_biases for c in cands])
+        sizes = np.array([c.input_amplitudes for c in cands])
+        solution = coupled_biases(model.view).solve(sizes)
+        drift = np.abs(solution.biases - biases).max()
+        means = np.abs(solution.output_means[:, 0]).max()
+        print(f"{limits!s:16s} {t_idf:8.3f} {t_didf:9.3f} {t_didf / t_idf:6.2f} "
+              f"{int(didf.incomplete.sum()):10d} "
+              f"{solution.residual.max():15.1e} {means:16.3f}"
+              f"   (biases re-solved: max diff {drift:.1e})")
 
 
 if __name__ == "__main__":
