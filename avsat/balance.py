@@ -128,7 +128,10 @@ class OscillationCandidate(FirstHarmonic):
         of the biased sinusoids.
     accel_bias : float
         b_a, mean of ``a_cmd`` [m/s^2]: the bias that gives the saturated
-        acceleration zero mean. 0.0 for ``'df'``.
+        acceleration zero mean where the integrators force that mean to
+        zero; on other loops (a jerk limit behind it: mean ``tau_a b_j``)
+        the solution of the coupled DC balance (`avsat.dcbalance`). 0.0 for
+        ``'df'``.
     velocity_bias : float
         b_v, mean of ``v~`` [m/s]: the bias that gives the saturated speed
         zero mean. 0.0 for ``'df'``.
@@ -606,11 +609,13 @@ def oscillation_candidates(
         Points of the logarithmic scan of B_a (regime boundaries are added).
     describing : {'df', 'bias_aware'}, optional
         ``'df'`` (default): the seed's describing function. ``'bias_aware'``:
-        each saturation's input carries the bias that gives its output zero
-        mean, as the integrators demand in a periodic steady state; the
-        candidates then carry `accel_bias`, `velocity_bias` and
-        `position_offset` (`avsat.didf`, ``method='didf'`` of
-        `avsat.frequency_response`). Equal for symmetric limits.
+        each saturation's input carries the bias that the DC balance of a
+        periodic steady state demands (zero output mean where integrators
+        force it; the coupled DC system of `avsat.dcbalance` otherwise, e.g.
+        with a jerk limit); the candidates then carry `accel_bias`,
+        `velocity_bias`, `position_offset` and `input_biases` (`avsat.didf`,
+        ``method='didf'`` of `avsat.frequency_response`). Equal where every
+        bias is 0 (symmetric limits on a forced loop).
 
     Returns
     -------
