@@ -133,7 +133,6 @@ class _Fields:
             biases = solution.biases
             self.output_means = solution.output_means
             self.gain_jacobian = solution.jacobian
-            self.bias_residual = solution.residual
             self.state_offsets = biases @ self.coupled.X.T
             for i, sat in enumerate(sats):
                 self.regimes[:, i] = biased_regime(sat, self.input_amplitudes[:, i],
@@ -144,7 +143,6 @@ class _Fields:
         for i, sat in enumerate(sats):
             _, biases[:, i] = rule.gain_and_bias(sat, self.input_amplitudes[:, i])
         self.input_biases = biases
-        self.bias_residual = np.zeros(omega.size)
         self.state_offsets = np.zeros(x1.shape)
         if rule is not PLAIN and m:
             self.state_offsets = bias_offsets(view, biases)
