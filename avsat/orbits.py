@@ -212,8 +212,25 @@ def _asymmetric(model):
 
 def _describing_rules(model):
     """The DF rules to seed from: the plain DF, and for asymmetric limits the
-    bias-aware one (`avsat.didf`), whose states include the biases."""
-    return ("df", "bias_aware") if _asymmetric(model) else ("df",)
+    bias-aware one (`avsat.didf`), whose states include the biases.
+
+    Not on a loop whose biases are coupled through its DC balance
+    (`avsat.dcbalance`, e.g. a jerk limit): there the linear seed stands in
+    for the bias-aware candidates (`_compute_candidates`), which keeps the
+    orbit tables recorded before that balance existed. Seeding from them
+    finds more coexisting orbits (on the jerk row of
+    ``actuator_lag_and_jerk``, 180 points against 166): a change of recorded
+    results left for its own review.
+    """
+    return ("df", "bias_aware") if _asymmetric(model) and not _coupled(model) \
+        else ("df",)
+
+
+def _coupled(model):
+    """Whether bias-aware candidates are left out for coupled biases."""
+    from .dcbalance import forced_zero_means
+
+    return _asymmetric(model) and not forced_zero_means(model.view)
 
 
 # Seed labels by the candidate's describing rule.
@@ -253,7 +270,7 @@ def _compute_candidates(model, omega, amplitude):
 
     if not _balance_fits(model):
         return [], True
-    candidates, failed = [], False
+    candidates, failed = [], _coupled(model)
     for rule in _describing_rules(model):
         try:
             candidates += oscillation_candidates(model, omega, amplitude,
@@ -615,7 +632,10 @@ def match_candidates(
 def _orbit_chunk(omegas, amplitudes, model, options):
     # None: each point computes (or fails to compute) its own candidates.
     candidates = [None] * len(omegas)
-    if _uses_candidates(options.get("seeds", "candidates")) and _balance_fits(model):
+    # (coupled biases: per point, where the linear seed stands in for the
+    # bias-aware candidates, `_describing_rules`)
+    if _uses_candidates(options.get("seeds", "candidates")) and \
+            _balance_fits(model) and not _coupled(model):
         # One vectorised harmonic balance per describing rule for the chunk.
         from .balance import candidate_lists
 

@@ -196,9 +196,11 @@ def test_idf_cascade_on_a_jerk_limited_vehicle():
     # at 0.3 Hz the jerk limit holds both vehicles far below linear theory
     linear = platoon.amplitude_profile(w, 5.0, method="linear")
     assert np.all(profile.amplitude[:, 2] < 0.5 * linear.amplitude[:, 2])
-    # the bias-aware rule is undefined on this loop, and says why
-    with pytest.raises(ValueError, match=r"bias_aware.*zero-mean rule"):
-        platoon.amplitude_profile(w, 5.0, method="didf")
+    # the bias-aware rule solves this loop's coupled DC balance
+    # (`avsat.dcbalance`; refused before it)
+    didf = platoon.amplitude_profile(w, 5.0, method="didf")
+    assert np.all(np.isfinite(didf.amplitude))
+    assert np.all(didf.amplitude[:, 2] < 0.5 * linear.amplitude[:, 2])
 
 
 def test_df_approx_guard_is_frequency_responses_rule():
