@@ -63,8 +63,11 @@ bias-aware candidate (``describing='bias_aware'``, `avsat.didf`), whose
 state includes the biases, labelled ``'didf candidate i'``: these are often
 much nearer the orbit, and at some points reach orbits that no plain-DF seed
 reaches (tested). Symmetric limits seed from the plain DF only (the two
-agree there). Orbits reached from several seeds are merged; each orbit lists
-the seeds that reached it.
+agree there). On a loop whose biases are coupled through its DC balance
+(`avsat.dcbalance`, e.g. a jerk limit) the ``'linear'`` seed stands in for
+the bias-aware candidates, as before that balance existed
+(`_describing_rules`). Orbits reached from several seeds are merged; each
+orbit lists the seeds that reached it.
 
 Stability
 ---------
