@@ -41,8 +41,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import chainbalance as chainmod
+from .dcbalance import coupled_biases, forced_zero_means
 from .didf import PLAIN, describing_rule
-from .phasors import _check_bias_aware, _Fields, field_outputs, role_table
+from .phasors import _Fields, field_outputs, role_table
 from .stability import MARGINAL_TOLERANCE, chain_verdicts, determinant_verdicts
 
 if TYPE_CHECKING:
@@ -127,7 +128,10 @@ class OscillationCandidate(FirstHarmonic):
         of the biased sinusoids.
     accel_bias : float
         b_a, mean of ``a_cmd`` [m/s^2]: the bias that gives the saturated
-        acceleration zero mean. 0.0 for ``'df'``.
+        acceleration zero mean where the integrators force that mean to
+        zero; on other loops (a jerk limit behind it: mean ``tau_a b_j``)
+        the solution of the coupled DC balance (`avsat.dcbalance`). 0.0 for
+        ``'df'``.
     velocity_bias : float
         b_v, mean of ``v~`` [m/s]: the bias that gives the saturated speed
         zero mean. 0.0 for ``'df'``.
@@ -450,8 +454,11 @@ def candidate_grid(model, omega, amplitude, *, n_scan=N_SCAN,
     omega = np.asarray(omega, dtype=float)
     amplitude = np.asarray(amplitude, dtype=float)
     kind, view = analysis_view(model)
-    if rule is not PLAIN:
-        _check_bias_aware(view)
+    if rule is not PLAIN and not forced_zero_means(view):
+        # the biases are coupled through the DC balance: every gain depends
+        # on every amplitude, which the chain's scan cannot follow
+        coupled_biases(model.view)          # refuses a loop it cannot solve
+        kind, view = "general", model.view
     if kind == "chain":
         found = _chain_candidates(view, omega, amplitude, int(n_scan), rule)
     elif kind == "general":
@@ -614,11 +621,13 @@ def oscillation_candidates(
         Points of the logarithmic scan of B_a (regime boundaries are added).
     describing : {'df', 'bias_aware'}, optional
         ``'df'`` (default): the seed's describing function. ``'bias_aware'``:
-        each saturation's input carries the bias that gives its output zero
-        mean, as the integrators demand in a periodic steady state; the
-        candidates then carry `accel_bias`, `velocity_bias` and
-        `position_offset` (`avsat.didf`, ``method='didf'`` of
-        `avsat.frequency_response`). Equal for symmetric limits.
+        each saturation's input carries the bias that the DC balance of a
+        periodic steady state demands (zero output mean where integrators
+        force it; the coupled DC system of `avsat.dcbalance` otherwise, e.g.
+        with a jerk limit); the candidates then carry `accel_bias`,
+        `velocity_bias`, `position_offset` and `input_biases` (`avsat.didf`,
+        ``method='didf'`` of `avsat.frequency_response`). Equal where every
+        bias is 0 (symmetric limits on a forced loop).
 
     Returns
     -------
