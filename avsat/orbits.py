@@ -228,22 +228,20 @@ def _asymmetric(model):
 
 def _describing_rules(model):
     """The DF rules to seed from: the plain DF, and for asymmetric limits the
-    bias-aware one (`avsat.didf`), whose states include the biases.
-
-    Not on a loop whose biases are coupled through its DC balance
-    (`avsat.dcbalance`, e.g. a jerk limit): there the linear seed stands in
-    for the bias-aware candidates (`_compute_candidates`), which keeps the
-    orbit tables recorded before that balance existed. Seeding from them
-    finds more coexisting orbits (on the jerk row of
-    ``actuator_lag_and_jerk``, 180 points against 166): a change of recorded
-    results left for its own review.
-    """
-    return ("df", "bias_aware") if _asymmetric(model) and not _coupled(model) \
-        else ("df",)
+    bias-aware one (`avsat.didf`), whose states include the biases."""
+    return ("df", "bias_aware") if _asymmetric(model) else ("df",)
 
 
 def _coupled(model):
-    """Whether bias-aware candidates are left out for coupled biases."""
+    """Whether the loop's biases are coupled through its DC balance
+    (`avsat.dcbalance`, e.g. a jerk limit with asymmetric limits).
+
+    There the linear seed is kept beside the bias-aware candidates: before
+    the coupled balance existed it stood in for them, and seeds only add
+    orbits, so every orbit found then is still sought (on the jerk row of
+    ``actuator_lag_and_jerk`` the candidates add coexisting orbits at 14
+    points).
+    """
     from .dcbalance import forced_zero_means
 
     return _asymmetric(model) and not forced_zero_means(model.view)
@@ -645,8 +643,8 @@ def match_candidates(
 def _orbit_chunk(omegas, amplitudes, model, options):
     # None: each point computes (or fails to compute) its own candidates.
     candidates = [None] * len(omegas)
-    # (coupled biases: per point, where the linear seed stands in for the
-    # bias-aware candidates, `_describing_rules`)
+    # (coupled biases: per point, where the linear seed joins the
+    # candidates, `_coupled`)
     if _uses_candidates(options.get("seeds", "candidates")) and \
             _balance_fits(model) and not _coupled(model):
         # One vectorised harmonic balance per describing rule for the chunk.
