@@ -19,15 +19,22 @@ of the last few delays (a ring buffer) and returns the delay output
   them (`KINK_SLOTS` of each per case), and no stencil reaches across one:
   a one-sided cubic is used instead, on the side of a reference point (the
   middle of the piece being integrated). A kink always wins; a bend is
-  avoided only where its one-sided stencil holds no kink.
+  avoided only where its one-sided stencil holds no kink;
+* in a chain of delays (a delay input that depends on another delay's
+  output without dynamics) r also *jumps* where the jump at ``t = 0`` of
+  an earlier delay's input arrives at its output. These jumps are known
+  from the start (sums of the lags along the chain); no stencil reaches
+  across one either (`across_jumps`: the rule at ``t = 0`` on the far side,
+  a one-sided cubic before it).
 
-The integrator splits the step in which a kink, a bend or the jump arrives
+The integrator splits the step in which a kink, a bend or a jump arrives
 at the delay output there (`arrivals`, `onset`), so RK4 keeps its order.
 """
 
 import numpy as np
 
-__all__ = ["DELAY_STEPS", "KINK_SLOTS", "DelayLine", "lagrange_weights", "one_sided"]
+__all__ = ["DELAY_STEPS", "KINK_SLOTS", "DelayLine", "across_jumps", "lagrange_weights",
+           "one_sided"]
 
 #: Largest step over the delay: no interpolation, one-sided ones at kinks
 #: included, may reach ahead of the step being taken.
@@ -64,6 +71,50 @@ def one_sided(position, value, history, n_steps, fetch):
     return np.where(position < 0, before, np.where(position < 1, first, value))
 
 
+def across_jumps(position, reference, value, jumps, fetch):
+    """Delay output near jumps of r at known positions (in steps), one side each.
+
+    A jump of r at P (its grid values from P on are after it) is treated as
+    the jump at t = 0 (`one_sided`) on its far side: in ``[P, ceil(P) + 1)``
+    the quadratic through grid points ``ceil(P)`` to ``ceil(P) + 2``, which
+    for an integer P is the rule at 0. Before P, where the cubic stencil
+    holds a point at or after P, the cubic through the four grid points
+    before P, ``ceil(P) - 4`` to ``ceil(P) - 1``. `reference` picks the side;
+    elsewhere `value` is unchanged.
+
+    Parameters
+    ----------
+    position, reference, value : ndarray
+        Position and side of each read [steps], its usual interpolant; the
+        cases along the first axis.
+    jumps : ndarray, shape (n_cases, n_jumps)
+        Jump positions of r [steps]; NaN for none.
+    fetch : callable
+        ``fetch(index)``: r at grid points `index` (shaped like `position`).
+    """
+    shape = (jumps.shape[0],) + (1,) * (np.ndim(position) - 1)
+    base = np.floor(position)
+    for column in range(jumps.shape[1]):
+        jump = jumps[:, column].reshape(shape)
+        after = reference >= jump
+        pre = ~after & (base + 2 >= jump)
+        post = after & (base - 1 < jump)
+        if not (pre.any() or post.any()):
+            continue
+        jump = np.where(np.isnan(jump), 0.0, jump)
+        first = np.ceil(jump).astype(np.int64)
+        x = np.minimum(position, jump) - (first - 4)
+        before = (-(x - 1) * (x - 2) * (x - 3) / 6 * fetch(first - 4)
+                  + x * (x - 2) * (x - 3) / 2 * fetch(first - 3)
+                  - x * (x - 1) * (x - 3) / 2 * fetch(first - 2)
+                  + x * (x - 1) * (x - 2) / 6 * fetch(first - 1))
+        x = np.maximum(position, jump) - first
+        later = (fetch(first) * (x - 1) * (x - 2) / 2 - fetch(first + 1) * x * (x - 2)
+                 + fetch(first + 2) * x * (x - 1) / 2)
+        value = np.where(pre, before, np.where(post, later, value))
+    return value
+
+
 class DelayLine:
     """The history of one delay input for a batch of cases, and its interpolation.
 
@@ -90,6 +141,9 @@ class DelayLine:
     kinks, bends : ndarray, shape (n_cases, KINK_SLOTS)
         Positions (in steps from t = 0) of the remembered kinks and bends of
         r; NaN for a free slot.
+    jumps : ndarray, shape (n_cases, n_jumps)
+        Positions of the jumps of r after t = 0 (a chain of delays,
+        `add_jumps`); none by default, NaN once passed.
     """
 
     def __init__(self, seconds, step, n_steps, history, phase_table, name):
@@ -118,6 +172,7 @@ class DelayLine:
         size = self.lag.size
         self.kinks = np.full((size, KINK_SLOTS), np.nan)
         self.bends = np.full((size, KINK_SLOTS), np.nan)
+        self.jumps = np.empty((size, 0))
         self.ring = int(np.max(np.ceil(self.lag))) + DELAY_STEPS + 1
         self.rows = np.arange(size)
         self.buffer = np.empty((size, self.ring))
@@ -157,11 +212,18 @@ class DelayLine:
             return
         table[self.rows, np.argmax(free, axis=1)] = positions
 
+    def add_jumps(self, positions):
+        """Store a jump of r at `positions` [steps], one per case."""
+        self.jumps = np.concatenate([self.jumps, np.asarray(positions)[:, None]],
+                                    axis=1)
+
     def forget(self, k):
-        """Drop kinks and bends whose delayed copy is past every stencil."""
+        """Drop kinks, bends and jumps whose delayed copy is past every stencil."""
         horizon = (k - self.lag - DELAY_STEPS - 2)[:, None]
         self.kinks[self.kinks < horizon] = np.nan
         self.bends[self.bends < horizon] = np.nan
+        if self.jumps.shape[1]:
+            self.jumps[self.jumps < horizon] = np.nan
 
     # -- arrivals in step k --------------------------------------------------------
     def onset(self, k):
@@ -170,9 +232,11 @@ class DelayLine:
                 & (self.onset_theta < 1 - MIN_PIECE))
 
     def arrivals(self, k):
-        """Where in step k (fraction) each kink and bend arrives; 1 for none."""
-        arrivals = (np.concatenate([self.kinks, self.bends], axis=1)
-                    + (self.lag - k)[:, None])
+        """Where in step k (fraction) each kink, bend and jump arrives; 1 for none."""
+        tables = [self.kinks, self.bends]
+        if self.jumps.shape[1]:
+            tables.append(self.jumps)
+        arrivals = np.concatenate(tables, axis=1) + (self.lag - k)[:, None]
         return np.where((arrivals > MIN_PIECE) & (arrivals < 1 - MIN_PIECE),
                         arrivals, 1.0)
 
@@ -218,6 +282,16 @@ class DelayLine:
             value = value + weight * self.buffer[rows, (start + node) % self.ring]
         return hit, value, origin
 
+    def _across_jumps(self, rows, position, reference, value):
+        """`across_jumps` on this line's buffer (unchanged without jumps)."""
+        if not self.jumps.shape[1]:
+            return value
+
+        def fetch(node):
+            return self.buffer[rows, node % self.ring]
+
+        return across_jumps(position, reference, value, self.jumps[rows], fetch)
+
     def _across_kinks(self, rows, position, reference, value):
         """Interpolate r without reaching across its kinks and bends."""
         kinks = self.kinks[rows]
@@ -237,6 +311,7 @@ class DelayLine:
         value = self._interpolate(self.rows, k + self.base[index], self.weights[index])
         position = k + index / 2 - self.lag
         value = self._across_kinks(self.rows, position, position, value)
+        value = self._across_jumps(self.rows, position, position, value)
         return self._near_start(self.rows, position, value)
 
     def at_grid(self, rows, k):
@@ -244,6 +319,7 @@ class DelayLine:
         value = self._interpolate(rows, k + self.base[0][rows], self.weights[0][rows])
         position = k - self.lag[rows]
         value = self._across_kinks(rows, position, position, value)
+        value = self._across_jumps(rows, position, position, value)
         return self._near_start(rows, position, value)
 
     def at(self, rows, k, theta, reference=None):
@@ -263,6 +339,7 @@ class DelayLine:
         value = self._interpolate(rows, base.astype(np.int64),
                                   lagrange_weights(position - base))
         value = self._across_kinks(rows, position, reference, value)
+        value = self._across_jumps(rows, position, reference, value)
         return self._near_start(rows, position, value)
 
     def output(self, times, grid):
@@ -288,6 +365,8 @@ class DelayLine:
         total = 0.0
         for node in range(4):
             total = total + weights[..., node] * fetch(base + node - 1)
+        if self.jumps.shape[1]:
+            total = across_jumps(position, position, total, self.jumps, fetch)
         return one_sided(position, total, self.history[:, None], self.n_steps, fetch)
 
     def select(self, keep):
@@ -297,6 +376,7 @@ class DelayLine:
         self.onset_theta = self.onset_theta[keep]
         self.history = self.history[keep]
         self.kinks, self.bends = self.kinks[keep], self.bends[keep]
+        self.jumps = self.jumps[keep]
         self.base = [base[keep] for base in self.base]
         self.weights = [w[keep] for w in self.weights]
         self.buffer = self.buffer[keep]

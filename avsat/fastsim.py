@@ -42,14 +42,27 @@ Exact delays
       input through the loop's dynamics as a kink (degree 1) or a bend
       (degree 2);
     * a kink arriving at a delay output reaches each delay input as a bend
-      (degree 1; a static path from a delay output to a delay input is a
-      neutral loop, refused by the view).
+      (degree 1);
+    * in a chain of delays (a delay input that depends on another delay's
+      output statically, degree 0, e.g. a sensor delay, a static controller
+      and an actuation delay) a jump, kink or bend arriving at the earlier
+      delay's output enters the later delay's input as it is, and travels
+      on (`_arrive`); the start-up jump thus becomes jumps of the later
+      inputs at sums of the lags (`avsat.delayline.across_jumps`). A cycle
+      of such paths is a neutral loop, refused by the view.
 
-    The step in which a jump, a kink or a bend arrives at a delay output is
-    split there, like a switching time. A switch that reaches a delay input
-    through one integration (a bend, degree 1) is tracked only with
-    ``switch_bends=True``: the seed's fast backend did not track it (its
-    acceleration switches), so the default keeps the seed's results; the
+    No evaluation order among the delay lines is needed: each output is read
+    from its input's history at least `DELAY_STEPS` steps back, so a later
+    delay's input at a grid point is the earlier delay's output there, read
+    from that history. The step in which a jump, a kink or a bend arrives at
+    a delay output is split there, like a switching time, when that output
+    moves the states (`LoopPlan.moves_states`; not the first delay of a
+    chain, whose events reach the states only through the later delay).
+
+    A switch that reaches a delay input through one integration (a bend,
+    degree 1) is tracked only with ``switch_bends=True``: the seed's fast
+    backend did not track it (its acceleration switches), so the default
+    keeps the seed's results; the
     untracked bend costs an O(h^3) local error at its arrival (measured on
     the seed's loop with a 0.3 s delay, see the tests).
 
@@ -70,7 +83,7 @@ from .delayline import (
     MIN_PIECE,
     DelayLine,
 )
-from .loopplan import Stage, plan_for
+from .loopplan import UNTRACKED, Stage, plan_for
 
 __all__ = ["BatchIntegrator", "default_max_step", "hermite", "phase_table",
            "rk4_states", "steps_per_period"]
@@ -79,6 +92,10 @@ __all__ = ["BatchIntegrator", "default_max_step", "hermite", "phase_table",
 DEFAULT_STEPS_PER_PERIOD = 256
 #: Default largest step, as a fraction of the fastest linear time constant.
 DEFAULT_STEP_FRACTION = 0.2
+#: Orders of the events of a delay input: a jump, a kink (of its first
+#: derivative), a bend (of its second); higher orders are not tracked.
+JUMP, KINK, BEND = 0, 1, 2
+_KINDS = {KINK: "kink", BEND: "bend"}
 
 __all__ += ["DELAY_STEPS", "KINK_SLOTS"]
 
@@ -351,7 +368,7 @@ class BatchIntegrator:
         return x
 
     def _events(self, switch_bends):
-        """Which events put kinks and bends into which delay inputs."""
+        """Which events put jumps, kinks and bends into which delay inputs."""
         plan, q = self.plan, len(self.lines)
         # Per switch (its saturation), the delay inputs it kinks (and bends).
         self._switch_kinks, self._switch_bends = [], []
@@ -360,20 +377,40 @@ class BatchIntegrator:
             self._switch_kinks.append([j for j in range(q) if degrees[j] == 0])
             self._switch_bends.append([j for j in range(q) if degrees[j] == 1]
                                       if switch_bends else [])
-        # Per delay line, the delay inputs its arriving kinks bend.
-        self._arrival_bends = [[i for i in range(q)
-                                if plan.relative_degree(("e", j), i) == 1]
-                               for j in range(q)]
+        # Per delay output j, the delay inputs it reaches and how smoothly.
+        self._reaches = [[(i, plan.relative_degree(("e", j), i)) for i in range(q)
+                          if plan.relative_degree(("e", j), i) < UNTRACKED]
+                         for j in range(q)]
+        # Only the steps in which an event arrives at a delay output that
+        # moves the states need splitting (not at the first delay of a chain).
+        self._splits_lines = [plan.moves_states(("e", j)) for j in range(q)]
         # The jump of each delay input at t = 0, one delay later at its output.
         for j, line in enumerate(self.lines):
-            for i, other in enumerate(self.lines):
-                degree = plan.relative_degree(("e", j), i)
-                if degree == 1:
-                    other.remember_all("kink", line.lag)
-                    for target in self._arrival_bends[i]:
-                        self.lines[target].remember_all("bend", line.lag + other.lag)
-                elif degree == 2:
-                    other.remember_all("bend", line.lag)
+            self._arrive(j, JUMP, None, line.lag)
+
+    def _arrive(self, j, order, rows, positions):
+        """An event of delay input j (`order`: JUMP, KINK, BEND) reaches its output.
+
+        At `positions` (steps; per case of `rows`, every case for None) it
+        enters each delay input that the output reaches, smoothed by the
+        relative degree of the path. No order falls on the way and a chain
+        has no cycle, so this ends.
+        """
+        for i, degree in self._reaches[j]:
+            if order + degree <= BEND:
+                self._put(i, order + degree, rows, positions)
+
+    def _put(self, i, order, rows, positions):
+        """Delay input i has an event of `order` at `positions`: remember, pass on."""
+        line = self.lines[i]
+        if order == JUMP:          # from the start-up jump only: every case
+            line.add_jumps(positions)
+        elif rows is None:
+            line.remember_all(_KINDS[order], positions)
+        else:
+            line.remember(_KINDS[order], rows, positions)
+        lag = line.lag if rows is None else line.lag[rows]
+        self._arrive(i, order, rows, positions + lag)
 
     @property
     def size(self):
@@ -495,13 +532,17 @@ class BatchIntegrator:
         else:
             crossed, hit = (), np.zeros(self.size, dtype=bool)
         onsets, arrivals = [], []
-        for line in self.lines:
-            onset = line.onset(k)
-            onsets.append(onset)
+        for line, splits in zip(self.lines, self._splits_lines, strict=True):
             line.forget(k)
-            arrival = line.arrivals(k)
+            if splits:
+                onset = line.onset(k)
+                arrival = line.arrivals(k)
+                hit = hit | onset | (arrival < 1).any(axis=1)
+            else:
+                onset = np.zeros(self.size, dtype=bool)
+                arrival = np.ones((self.size, 0))
+            onsets.append(onset)
             arrivals.append(arrival)
-            hit = hit | onset | (arrival < 1).any(axis=1)
         # Most steps switch nothing: count_nonzero is the cheapest test.
         if not np.count_nonzero(hit):
             return
@@ -562,12 +603,9 @@ class BatchIntegrator:
         if not rows.size:
             return
         for j in self._switch_kinks[column]:
-            self.lines[j].remember("kink", rows, positions)
-            for target in self._arrival_bends[j]:
-                self.lines[target].remember("bend", rows,
-                                            positions + self.lines[j].lag[rows])
+            self._put(j, KINK, rows, positions)
         for j in self._switch_bends[column]:
-            self.lines[j].remember("bend", rows, positions)
+            self._put(j, BEND, rows, positions)
 
     def _inner_inputs(self, rows, k, h, leader, first, last, x0, needed):
         """Saturation inputs at theta = 1/3 then 2/3 of step k, from the dense output.
@@ -684,6 +722,7 @@ class _EvaluatePlan:
         self.uses_leader = self.general.uses_leader
         self.input_state = self.general.input_state
         self.relative_degree = self.general.relative_degree
+        self.moves_states = self.general.moves_states
 
     def evaluate(self, x, leader, delayed):
         view = self.model.view

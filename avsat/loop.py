@@ -26,7 +26,11 @@ A loop that cannot be used is refused with a `ValueError` that names the
 block and the signal: a block that is not LTI or not one of avsat's, a
 discrete-time block, a signal that no block produces or that two blocks
 produce, no ``p``, or an algebraic loop (a signal that depends on itself
-through blocks with direct feedthrough).
+through blocks with direct feedthrough). Delays may follow each other
+through static blocks (a sensor delay, a static controller, an actuation
+delay); a *cycle* of delays through static paths, where a delay input
+depends on its own value one round of delays earlier (a neutral delay
+loop), is refused when the view is built, naming the delay blocks.
 """
 
 from __future__ import annotations
@@ -469,6 +473,9 @@ class SaturatedLoop:
     def _interconnect(self, *, saturated, pade_order, name):
         if name is not None and not isinstance(name, str):
             raise ValueError(f"name must be a string or None, got {name!r}")
+        # the view refuses a neutral delay loop (a cycle of delays through
+        # static paths), which Padé blocks would turn into an algebraic loop
+        _ = self.view
         systems = self._subsystems(saturated=saturated, pade_order=pade_order)
         states = [label for sys in systems for label in sys.state_labels]
         return ct.interconnect(

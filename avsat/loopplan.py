@@ -284,7 +284,7 @@ class LoopPlan:
             self._derived.setdefault(name, ("r", k))
         for k, name in enumerate(("p_lead", "v_lead", "a_lead")):
             self._derived.setdefault(name, ("leader", k))
-        self._degrees = _relative_degrees(view)
+        self._degrees, self._moves_states = _relative_degrees(view)
         self._core = _compiled_core(self)
         #: Largest eigenvalue magnitude over the loop's modes [1/s], set by
         #: `avsat.fastsim.default_max_step` at first use.
@@ -354,18 +354,31 @@ class LoopPlan:
         -------
         int
             0 when the delay input depends on the source statically
-            (through gains and saturations), 1 through one state, 2 through
+            (through gains and saturations; for a delay output, a chain of
+            delays), 1 through one state, 2 through
             two; `UNTRACKED` (3) for more or for no path. A kink of the
             source (a saturation switch) is a kink of the delay input at
             degree 0, a jump of its second derivative (a *bend*) at degree
             1; a jump of the source (a delay output at the arrival of the
-            jump at t = 0) is a kink at degree 1 and a bend at degree 2. The
+            jump at t = 0) is a jump at degree 0, a kink at degree 1 and a
+            bend at degree 2. The
             paths are structural (a saturation counted as passing its input),
             so a path cancelled numerically still counts.
         """
+        return int(self._degrees[delay, self._column(source)])
+
+    def moves_states(self, source):
+        """Whether ``x'`` depends on a source (as in `relative_degree`) statically.
+
+        A delay output that feeds only other delay inputs (the first delay of
+        a chain through a static block) does not: its kinks and jumps reach
+        the states only through the later delays.
+        """
+        return bool(self._moves_states[self._column(source)])
+
+    def _column(self, source):
         kind, index = source
-        column = N_LEADER + index + (self.m if kind == "e" else 0)
-        return int(self._degrees[delay, column])
+        return N_LEADER + index + (self.m if kind == "e" else 0)
 
 
 def _relative_degrees(view):
@@ -407,4 +420,4 @@ def _relative_degrees(view):
             hit = (reach @ dx_source.astype(np.int64)) > 0
             reach = ((reach @ dx_state.astype(np.int64)) > 0).astype(np.int64)
         degrees = np.where(hit & (degrees == UNTRACKED), degree, degrees)
-    return degrees
+    return degrees, dx_source.any(axis=0)

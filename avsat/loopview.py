@@ -77,6 +77,13 @@ class LoopView:
     A, B : ndarray
     C_y, D_y, C_r, D_r : ndarray
         Rows of the saturation inputs and of the delay inputs.
+    delay_graph : ndarray of bool, shape (q, q)
+        ``[i, j]`` when delay input i depends on delay output j without
+        dynamics (a chain of delays through gains and saturations).
+    delay_order : tuple of int
+        The delays in topological order of `delay_graph`; a cycle (a
+        neutral delay loop) is refused with a `ValueError` naming its
+        blocks.
     signal_rows : dict
         ``name -> (c, d)`` for every signal of the loop.
     roles : dict
@@ -183,11 +190,8 @@ class LoopView:
         self.C_r, self.D_r = self._rows(self.delay_inputs)
         self.m = len(saturations)
         self.q = len(delays)
-        if self.q and _static_delay_path(self):
-            raise ValueError(
-                "a delay's input depends statically on a delay's output (a "
-                "neutral delay loop); put an integrator or a strictly proper "
-                "block between them")
+        self.delay_graph = _static_delay_graph(self)
+        self.delay_order = _delay_order(self)
         self.roles = _roles(self)
 
     def _rows(self, names):
@@ -428,7 +432,9 @@ class LoopView:
             (plus ``Be e`` with the delays open); ``K`` (m, n), ``J`` (m, 3),
             ``k`` (m,): the saturation outputs ``u = K x + J w + k`` (plus
             ``Je e``); ``Cy``, ``Dyw``, ``dy`` (and ``Dye``): their inputs;
-            ``Ce``, ``De``, ``ke``: the delay outputs when closed.
+            ``Ce``, ``De``, ``ke``: the delay outputs when closed; with the
+            delays open, ``Dre`` (q, q): the delay inputs' static dependence
+            on the delay outputs (nonzero for a chain of delays).
         """
         mode = tuple(int(v) for v in mode)
         if len(mode) != self.m or any(v not in (-1, 0, 1) for v in mode):
@@ -454,16 +460,22 @@ class LoopView:
         b = self.B[:, sat] @ k
         out = dict(mode=mode, A=A, Bw=Bw, b=b, K=K, J=J, k=k)
         if q and delays_as_identity:
-            # e = r = Cr x + Drw w + Dru u; r does not depend on e (no
-            # neutral loop, checked when the view was built)
+            # e = r = Cr x + Drw w + Dru u + Dre e
             Ce = self.C_r + self.D_r[:, sat] @ K
             De = self.D_r[:, lead] + self.D_r[:, sat] @ J
             ke = self.D_r[:, sat] @ k
+            Dre = self.D_r[:, dly] + self.D_r[:, sat] @ Je
+            if np.any(Dre):
+                # a chain of delays through static paths: Dre is nilpotent
+                # (no cycle, checked when the view was built)
+                closing = np.linalg.inv(np.eye(q) - Dre)
+                Ce, De, ke = closing @ Ce, closing @ De, closing @ ke
             out.update(A=A + Be @ Ce, Bw=Bw + Be @ De, b=b + Be @ ke,
                        K=K + Je @ Ce, J=J + Je @ De, k=k + Je @ ke,
                        Ce=Ce, De=De, ke=ke)
         elif q:
-            out.update(Be=Be, Je=Je)
+            out.update(Be=Be, Je=Je,
+                       Dre=self.D_r[:, dly] + self.D_r[:, sat] @ Je)
         Cy, Dyw, dy = self._rows_in_mode(out, self.C_y, self.D_y)
         out.update(Cy=Cy, Dyw=Dyw, dy=dy)
         if q and not delays_as_identity:
@@ -643,8 +655,8 @@ def _roles(view):
     return roles
 
 
-def _static_delay_path(view):
-    """Whether some delay input depends on a delay output without dynamics."""
+def _static_delay_graph(view):
+    """``[i, j]``: delay input i depends on delay output j without dynamics."""
     m, lead = view.m, N_LEADER
     reach = view.D_y[:, lead + m:] != 0                          # (m, q): e -> y
     Dyu = view.D_y[:, lead:lead + m] != 0
@@ -652,4 +664,44 @@ def _static_delay_path(view):
         reach = reach | ((Dyu.astype(int) @ reach.astype(int)) > 0)
     direct = view.D_r[:, lead + m:] != 0                         # e -> r
     through = (view.D_r[:, lead:lead + m] != 0).astype(int) @ reach.astype(int) > 0
-    return bool(np.any(direct) or np.any(through))
+    return direct | through
+
+
+def _delay_order(view):
+    """The delays in topological order of `delay_graph`, or a ValueError.
+
+    An acyclic chain (a sensor delay, a static controller, an actuation
+    delay) is an ordinary loop: each delay output is its input one delay
+    ago. A cycle of static paths makes a delay input depend on its own
+    value one round of delays earlier, a neutral loop, and is refused with
+    the blocks of the cycle.
+    """
+    graph, q = view.delay_graph, view.q
+    order, done = [], set()
+    while len(order) < q:
+        ready = [i for i in range(q) if i not in done
+                 and all(j in done for j in np.flatnonzero(graph[i]))]
+        if not ready:
+            raise ValueError(_cycle_message(view, done))
+        order.append(ready[0])
+        done.add(ready[0])
+    return tuple(order)
+
+
+def _cycle_message(view, done):
+    """Name the delay blocks of one static cycle among the delays not in `done`."""
+    graph = view.delay_graph
+    node = next(i for i in range(view.q) if i not in done)
+    path = []
+    while node not in path:
+        path.append(node)
+        # every delay left has a predecessor left (else it would be ready)
+        node = next(int(j) for j in np.flatnonzero(graph[node]) if j not in done)
+    cycle = path[path.index(node):][::-1]
+    start = cycle.index(min(cycle))          # from the first in block order
+    cycle = cycle[start:] + cycle[:start]
+    names = " -> ".join(repr(view.delay_names[i]) for i in [*cycle, cycle[0]])
+    return (f"a neutral delay loop through the delay blocks {names}: each one's "
+            "input depends statically (through gains and saturations, without "
+            "dynamics) on the previous one's output; put an integrator or a "
+            "strictly proper block in the cycle")

@@ -8,6 +8,12 @@ delays kept open). Its characteristic function is
 
 a polynomial without delays (then the roots are the eigenvalues of
 ``view.linear_matrices()[0]``) and a retarded quasi-polynomial with them.
+In a chain of delays (a delay input that depends on another delay's output
+without dynamics, ``r = C_r' x + D_re e``) ``diag(exp(-s d_k))`` becomes
+``(I - diag(exp(-s d_k)) D_re)^-1 diag(exp(-s d_k))``: a finite sum of
+products of delays, since the chain has no cycle (`LoopView.delay_order`),
+so chi stays retarded; ``||A(jw)||`` is bounded with
+``sum_k ||D_re||^k`` as a factor on the delay term.
 
 Argument principle
 ------------------
@@ -16,7 +22,8 @@ half-plane is ``Z = n/2 - Delta/pi``, Delta the change of ``arg chi(jw)`` for
 w from 0 to infinity (the big semicircle adds ``n pi`` since
 ``chi(s) / s^n -> 1`` there, ``|exp(-s d)| <= 1``; the lower half of the
 axis mirrors the upper). The tail is bounded: on the axis ``|exp(-jwd)| =
-1``, so ``||A(jw)|| <= mu = ||A0|| + ||Be|| ||C_r'||`` (spectral norms) and
+1``, so ``||A(jw)|| <= mu = ||A0|| + ||Be|| ||C_r'||`` (spectral norms; times
+the chain's factor above) and
 
     |chi(jw) / (jw)^n - 1| = |det(I - A/(jw)) - 1| <= (1 + mu/w)^n - 1 < 1/2
 
@@ -99,20 +106,49 @@ class LinearStability:
 
 
 def _delay_channel(view):
-    """``(A0, Be, Cr)`` of the linear mode with the delays kept open."""
+    """``(A0, Be, Cr, Dre)`` of the linear mode with the delays kept open.
+
+    ``Dre`` is None unless a delay input depends on a delay output without
+    dynamics (a chain of delays).
+    """
     mode = view.mode_system((0,) * view.m, delays_as_identity=False)
     sat = view.saturation_slice
     Cr = view.C_r + view.D_r[:, sat] @ mode["K"]
-    return mode["A"], mode["Be"], Cr
+    Dre = mode["Dre"] if np.any(mode["Dre"]) else None
+    return mode["A"], mode["Be"], Cr, Dre
 
 
-def _chi(A0, Be, Cr, delays, s):
-    """chi(s) = det(sI - A0 - Be diag(exp(-s d)) Cr) for a 1-D array s."""
+def _chi(A0, Be, Cr, delays, s, Dre=None):
+    """chi(s) = det(sI - A0 - Be E(s) Cr) for a 1-D array s.
+
+    ``E(s) = diag(exp(-s d))``; for a chain of delays (``Dre``, the delay
+    inputs' static dependence on the delay outputs) ``E(s) = (I - diag(exp(-s
+    d)) Dre)^-1 diag(exp(-s d))``, which the chain's order makes a finite sum
+    of delay products: the quasi-polynomial stays retarded.
+    """
     n = A0.shape[0]
     delay = np.exp(-s[:, None] * delays[None, :])                    # (k, q)
-    matrix = (s[:, None, None] * np.eye(n) - A0
-              - np.einsum("iq,kq,qj->kij", Be, delay, Cr))
+    if Dre is None:
+        feedback = np.einsum("iq,kq,qj->kij", Be, delay, Cr)
+    else:
+        q = delays.size
+        closing = np.linalg.solve(np.eye(q) - delay[:, :, None] * Dre,
+                                  delay[:, :, None] * Cr[None, :, :])  # (k, q, n)
+        feedback = np.einsum("iq,kqj->kij", Be, closing)
+    matrix = s[:, None, None] * np.eye(n) - A0 - feedback
     return np.linalg.det(matrix)
+
+
+def _chain_norm(Dre):
+    """A bound on ``||(I - diag(exp(-jwd)) Dre)^-1||`` on the imaginary axis.
+
+    Dre is nilpotent (no cycle of delays), so the inverse is the sum of the
+    first q powers, each bounded by ``||Dre||^k``.
+    """
+    if Dre is None:
+        return 1.0
+    norm = np.linalg.norm(Dre, 2)
+    return float(sum(norm**k for k in range(Dre.shape[0])))
 
 
 def linear_stability(loop: SaturatedLoop) -> LinearStability:
@@ -156,13 +192,14 @@ def linear_stability(loop: SaturatedLoop) -> LinearStability:
         unstable = int(np.sum(roots.real > _AXIS_TOLERANCE * scale))
         return LinearStability(unstable == 0 and not marginal, unstable, marginal,
                                abscissa, "eigenvalues of the linear mode")
-    A0, Be, Cr = _delay_channel(view)
+    A0, Be, Cr, Dre = _delay_channel(view)
     delays = view.delays
-    mu = (np.linalg.norm(A0, 2) + np.linalg.norm(Be, 2) * np.linalg.norm(Cr, 2))
+    mu = (np.linalg.norm(A0, 2)
+          + np.linalg.norm(Be, 2) * np.linalg.norm(Cr, 2) * _chain_norm(Dre))
     top = max(mu, 1e-3) / (1.5 ** (1 / n) - 1)
     count = int(min(_MAX_POINTS, max(512, 8 * top * delays.max() / np.pi)))
     omega = np.linspace(0.0, top, count + 1)
-    chi = _chi(A0, Be, Cr, delays, 1j * omega)
+    chi = _chi(A0, Be, Cr, delays, 1j * omega, Dre)
     for _ in range(_MAX_ROUNDS):
         step = np.angle(chi[1:] / chi[:-1])
         coarse = np.flatnonzero(np.abs(step) > _MAX_STEP)
@@ -170,7 +207,7 @@ def linear_stability(loop: SaturatedLoop) -> LinearStability:
             break
         middle = 0.5 * (omega[coarse] + omega[coarse + 1])
         omega = np.insert(omega, coarse + 1, middle)
-        chi = np.insert(chi, coarse + 1, _chi(A0, Be, Cr, delays, 1j * middle))
+        chi = np.insert(chi, coarse + 1, _chi(A0, Be, Cr, delays, 1j * middle, Dre))
     size = (np.abs(omega) + mu) ** n
     if np.min(np.abs(chi) / size) <= _AXIS_TOLERANCE:
         return LinearStability(False, 0, True, math.nan,
@@ -225,7 +262,7 @@ def delay_margin(model: SaturatedLoop) -> float:
     """
     loop = _one_delay_loop(model)
     view = loop.view
-    A0, Be, Cr = _delay_channel(view)
+    A0, Be, Cr, _ = _delay_channel(view)     # one delay: no chain
     closed = A0 + Be @ Cr
     if np.linalg.eigvals(closed).real.max() >= 0:
         return 0.0

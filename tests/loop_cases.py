@@ -50,3 +50,65 @@ def two_delay_loop(sensor=0.25, speed=0.4, accel_limits=(-2, 2),
         avsat.DelayBlock(sensor, "p", "p_meas", name="sensor_delay"),
         avsat.DelayBlock(speed, "v", "v_meas", name="speed_delay"),
     ])
+
+
+def _seed_controller(p="p", v="v"):
+    kd, kv, gap = 1.0, 2.0, 1.0
+    return ct.ss([], [], [], [[kd, kv, -kd, -kv - kd * gap]],
+                 inputs=["p_lead", "v_lead", p, v], outputs=["a_cmd"],
+                 name="controller")
+
+
+def _seed_plant(command, accel_limits, velocity_limits, gain):
+    """Acceleration limit on ``gain * a`` (the scaled command), then 1/gain."""
+    low, high = accel_limits
+    return [
+        avsat.SaturationBlock(avsat.Saturation(gain * low, gain * high), command,
+                              "a_scaled_sat", name="sat_a"),
+        ct.ss([], [], [], [[1 / gain]], inputs=["a_scaled_sat"], outputs=["a"],
+              name="unscale"),
+        ct.tf([1], [1, 0], inputs="a", outputs="v_tilde", name="speed"),
+        avsat.SaturationBlock(avsat.Saturation(*velocity_limits), "v_tilde", "v",
+                              name="sat_v"),
+        ct.tf([1], [1, 0], inputs="v", outputs="p", name="position"),
+    ]
+
+
+def chained_delay_loop(first=0.1, second=0.15, gain=2.0, accel_limits=(-2, 2),
+                       velocity_limits=(-8, 8)):
+    """The seed's command delayed by `first`, scaled by a static `gain`, then
+    delayed by `second`: two delays in series through a static block."""
+    return avsat.SaturatedLoop([
+        _seed_controller(),
+        avsat.DelayBlock(first, "a_cmd", "a_cmd_first", name="first_delay"),
+        ct.ss([], [], [], [[gain]], inputs=["a_cmd_first"], outputs=["a_scaled"],
+              name="gain"),
+        avsat.DelayBlock(second, "a_scaled", "a_late", name="second_delay"),
+        *_seed_plant("a_late", accel_limits, velocity_limits, gain),
+    ])
+
+
+def summed_delay_loop(first=0.1, second=0.15, gain=2.0, accel_limits=(-2, 2),
+                      velocity_limits=(-8, 8)):
+    """`chained_delay_loop` with one delay of the summed length, the gain
+    moved before it."""
+    return avsat.SaturatedLoop([
+        _seed_controller(),
+        ct.ss([], [], [], [[gain]], inputs=["a_cmd"], outputs=["a_scaled"],
+              name="gain"),
+        avsat.DelayBlock(first + second, "a_scaled", "a_late", name="delay"),
+        *_seed_plant("a_late", accel_limits, velocity_limits, gain),
+    ])
+
+
+def sensor_and_actuation_delay_loop(sensor=0.2, actuation=0.3, accel_limits=(-2, 2),
+                                    velocity_limits=(-8, 8)):
+    """A position measured `sensor` s late, the static controller on it, and
+    its command acting `actuation` s late: p -> delay -> controller -> delay
+    -> saturation."""
+    return avsat.SaturatedLoop([
+        avsat.DelayBlock(sensor, "p", "p_meas", name="sensor_delay"),
+        _seed_controller(p="p_meas"),
+        avsat.DelayBlock(actuation, "a_cmd", "a_cmd_late", name="actuation_delay"),
+        *_seed_plant("a_cmd_late", accel_limits, velocity_limits, 1.0),
+    ])
