@@ -2,7 +2,12 @@
 
 import numpy as np
 import pytest
-from loop_cases import two_delay_loop
+from loop_cases import (
+    chained_delay_loop,
+    sensor_and_actuation_delay_loop,
+    summed_delay_loop,
+    two_delay_loop,
+)
 from numpy.testing import assert_allclose, assert_array_equal
 from scipy.integrate import solve_ivp
 
@@ -453,3 +458,88 @@ def test_switch_bends_are_tracked_on_request():
     assert tracked.splits > plain.splits
     assert (np.max(np.abs(on - reference)) / scale
             < 0.5 * np.max(np.abs(off - reference)) / scale)
+
+
+# -- delays in series ----------------------------------------------------------------
+
+
+def test_chain_of_delays_carries_the_start_up_jump():
+    """The first delay's output reaches the second delay's input statically:
+    its start-up jump (at lag 1) is a jump of the second input, which moves
+    the states only when it arrives, at lag 1 + lag 2; the first delay's own
+    arrivals split no step (its output moves no state)."""
+    run = BatchIntegrator(chained_delay_loop(), [1.0], [10.0], 1024)
+    first, second = run.lines
+    plan = plan_for(run.view)
+    assert plan.relative_degree(("e", 0), 1) == 0
+    assert not plan.moves_states(("e", 0)) and plan.moves_states(("e", 1))
+    assert_array_equal(second.jumps[:, 0], first.lag)
+    assert first.jumps.shape[1] == 0
+    # that jump's arrival kinks the first input (through v_tilde), and the
+    # kink reaches the second input as it is, one first delay later
+    d1, d2 = first.lag[0], second.lag[0]
+    assert np.any(np.abs(first.kinks[0] - (d1 + d2)) < 1e-12)
+    assert np.any(np.abs(second.kinks[0] - (2 * d1 + d2)) < 1e-12)
+
+
+@pytest.mark.parametrize("frequency", [0.1, 0.2])
+def test_chain_of_delays_simulates_as_their_sum(frequency):
+    """Two delays with a static gain between them against one delay of the
+    summed length with the gain moved before it, from rest, step by step.
+
+    The two runs differ only by the delay lines: the chain interpolates the
+    first delay's output at the grid points (cubic, O(h^4)) and stores it as
+    the second delay's input, which is interpolated again at the stages.
+    With every kink and bend tracked (``switch_bends=True``) they agree to
+    2.0e-9 of the largest state (measured over four periods from rest, R =
+    10 m: 0.1 Hz at 512 steps per period, 1.3e-10 at 1024, fourth order;
+    0.2 Hz at 256, 2.2e-9, and 3.7e-10 at 512). With the default, the bend
+    that an acceleration switch puts into the command through v_tilde is
+    not tracked (the seed's setting): the chain interpolates across it
+    twice, the single delay once, and at 0.1 Hz they differ by 9.9e-7
+    (2.4e-7 at 1024 steps: second order, the untracked bend's)."""
+    chain, summed = chained_delay_loop(), summed_delay_loop()
+    omega, amplitude = HZ * frequency, 10.0
+    # the chain's shorter first delay sets the step of both
+    n = int(steps_per_period(chain, [omega])[0])
+    ours = BatchIntegrator(chain, [omega], [amplitude], n, switch_bends=True)
+    theirs = BatchIntegrator(summed, [omega], [amplitude], n, switch_bends=True)
+    worst = scale = 0.0
+    for _ in range(4 * n):
+        ours.advance()
+        theirs.advance()
+        worst = max(worst, float(np.max(np.abs(ours.x - theirs.x))))
+        scale = max(scale, float(np.max(np.abs(theirs.x))))
+    assert theirs.splits > 8                       # the limits were reached
+    assert worst <= 1e-8 * scale
+
+
+def test_chain_of_delays_settles_as_their_sum():
+    """The default fast backend's steady state, chain against sum (measured
+    6e-10 at 0.2 and 0.3 Hz, R = 10 m, where the limits are reached)."""
+    chain, summed = chained_delay_loop(), summed_delay_loop()
+    w = HZ * np.array([0.2, 0.3])
+    ours = simulated_frequency_response(chain, w, 10.0, rtol=1e-9)
+    theirs = simulated_frequency_response(summed, w, 10.0, rtol=1e-9)
+    assert ours.converged.all() and np.all(ours.thd > 1e-2)
+    assert_allclose(ours.complex, theirs.complex, rtol=1e-8, atol=0)
+    assert np.all(np.abs(ours.complex - chain.linear_frequency_response(w)) > 0.1)
+
+
+def test_sensor_and_actuation_delays_against_pade():
+    """p -> delay -> static controller -> delay -> saturation: the exact delay
+    lines against the Padé blocks of nonlinear_system() (order 6) on the
+    control backend, started on the fast steady state, to the tolerance of
+    the other delay loops (1e-4 in |F|, 1e-3 rad)."""
+    loop = sensor_and_actuation_delay_loop()
+    omega = HZ * 0.2
+    fast = simulated_frequency_response(loop, omega, 6.0, rtol=1e-8)
+    assert fast.converged.all() and np.all(fast.thd > 1e-3)
+    slow = simulated_frequency_response(
+        loop, omega, 6.0, backend="control", rtol=1e-6,
+        initial_state=fast.final_state, delay_history=fast.final_delay_history,
+        pade_order=6, solver_options={"method": "RK45", "rtol": 1e-9, "atol": 1e-9,
+                                      "input_points_per_period": 2048})
+    assert slow.converged.all()
+    assert_allclose(fast.magnitude, slow.magnitude, rtol=1e-4, atol=0)
+    assert np.all(np.abs(np.angle(fast.complex / slow.complex)) <= 1e-3)

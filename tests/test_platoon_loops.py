@@ -5,6 +5,7 @@ python-control, the DF cascade on general vehicles, construction errors."""
 import control as ct
 import numpy as np
 import pytest
+from loop_cases import chained_delay_loop, sensor_and_actuation_delay_loop
 from numpy.testing import assert_allclose
 
 import avsat
@@ -281,3 +282,42 @@ def test_platoon_simulations_are_budgeted_and_checked():
     for bad in (-1.0, float("nan"), float("inf"), "1"):
         with pytest.raises(ValueError, match="tolerance"):
             profile.string_stability(tolerance=bad)
+
+
+# --------------------------------------------------------------------------
+# delays in series
+
+
+def test_platoon_of_delay_chains():
+    """Vehicles whose delays follow each other through static blocks, and a
+    feed-forward follower with an actuation delay behind a car whose ``a``
+    is its own delayed command without a lag: the string's delays then form
+    a chain across vehicles as well. In the linear regime the simulation
+    settles on the exact linear product; saturated, every vehicle settles,
+    and a one-vehicle string is the single-vehicle backend bit for bit."""
+    chained = chained_delay_loop()
+    models = [sensor_and_actuation_delay_loop(), chained,
+              CarFollowingModel(0.8, 1.0, 1.2, accel_limits=(-3, 2),
+                                feedforward_gain=0.3, actuation_delay=0.2)]
+    platoon = Platoon(models)
+    view = platoon.string_loop.view
+    names = view.delay_names
+    graph = view.delay_graph
+    # vehicle 2's second delay feeds vehicle 3's delay statically (through
+    # its a and vehicle 3's feed-forward)
+    assert graph.sum() == 3
+    third = names.index("delay[3]")
+    assert [names[j] for j in np.flatnonzero(graph[third])] == ["second_delay[2]"]
+    w = HZ * np.array([0.1, 0.25])
+    linear = platoon.amplitude_profile(w, 0.2, method="simulation", rtol=1e-7)
+    assert linear.converged.all()
+    assert_allclose(linear.response, platoon.linear_frequency_response(w),
+                    rtol=1e-5, atol=0)
+    saturated = platoon.amplitude_profile(w, 8.0, method="simulation")
+    assert saturated.converged.all() and np.all(saturated.thd > 1e-3)
+    single = simulated_frequency_response(chained, w, 5.0, steps_per_period=64,
+                                          max_periods=80)
+    profile = Platoon([chained]).amplitude_profile(w, 5.0, method="simulation",
+                                                   steps_per_period=64,
+                                                   max_periods=80)
+    assert np.array_equal(profile.response[0], single.complex, equal_nan=True)
