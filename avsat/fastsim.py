@@ -62,9 +62,9 @@ Exact delays
     A switch that reaches a delay input through one integration (a bend,
     degree 1) is tracked only with ``switch_bends=True``: the seed's fast
     backend did not track it (its acceleration switches), so the default
-    keeps the seed's results; the
-    untracked bend costs an O(h^3) local error at its arrival (measured on
-    the seed's loop with a 0.3 s delay, see the tests).
+    keeps the seed's results; the untracked bend costs an O(h^3) local error
+    at its arrival (measured on the seed's loop with a 0.3 s delay, see the
+    tests; in a chain it is interpolated once per delay line).
 
 Step size
     `steps_per_period`: ``N = max(256, T / max_step, 5 T / d_min)`` rounded
