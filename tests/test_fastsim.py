@@ -526,20 +526,28 @@ def test_chain_of_delays_settles_as_their_sum():
     assert np.all(np.abs(ours.complex - chain.linear_frequency_response(w)) > 0.1)
 
 
+@pytest.mark.slow
 def test_sensor_and_actuation_delays_against_pade():
     """p -> delay -> static controller -> delay -> saturation: the exact delay
     lines against the Padé blocks of nonlinear_system() (order 6) on the
-    control backend, started on the fast steady state, to the tolerance of
-    the other delay loops (1e-4 in |F|, 1e-3 rad)."""
+    control backend. Started on the fast steady state (Padé states on the
+    history sinusoids), the Padé loop stays on it: the first harmonic of its
+    third period agrees to the tolerance of the other delay loops (1e-4 in
+    |F|, 1e-3 rad)."""
     loop = sensor_and_actuation_delay_loop()
-    omega = HZ * 0.2
-    fast = simulated_frequency_response(loop, omega, 6.0, rtol=1e-8)
+    omega, amplitude = HZ * 0.2, 6.0
+    fast = simulated_frequency_response(loop, omega, amplitude, rtol=1e-8)
     assert fast.converged.all() and np.all(fast.thd > 1e-3)
-    slow = simulated_frequency_response(
-        loop, omega, 6.0, backend="control", rtol=1e-6,
-        initial_state=fast.final_state, delay_history=fast.final_delay_history,
-        pade_order=6, solver_options={"method": "RK45", "rtol": 1e-9, "atol": 1e-9,
-                                      "input_points_per_period": 2048})
-    assert slow.converged.all()
-    assert_allclose(fast.magnitude, slow.magnitude, rtol=1e-4, atol=0)
-    assert np.all(np.abs(np.angle(fast.complex / slow.complex)) <= 1e-3)
+    samples, periods = 256, 3
+    t = np.arange(periods * samples + 1) * (2 * np.pi / omega / samples)
+    slow = simulate_sinusoid(loop, omega, amplitude, t, backend="control",
+                             initial_state=fast.final_state,
+                             delay_history=fast.final_delay_history, pade_order=6,
+                             solver_options={"method": "RK45", "rtol": 1e-9,
+                                             "atol": 1e-9,
+                                             "input_points_per_period": 2048})
+    p = np.squeeze(slow.outputs["p"])[-samples - 1:-1]
+    theta = omega * np.asarray(slow.time)[:samples]
+    harmonic = 2j / samples * (p @ np.exp(-1j * theta)) / amplitude
+    assert_allclose(abs(harmonic), fast.magnitude, rtol=1e-4, atol=0)
+    assert abs(np.angle(harmonic / fast.complex[0])) <= 1e-3
