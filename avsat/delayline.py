@@ -183,6 +183,44 @@ class DelayLine:
         j = (2 * index) % (2 * self.n_steps)
         self.buffer[:, index % self.ring] = (history.imag[:, None] * cos[j]
                                              + history.real[:, None] * sin[j])
+        self._stage_tables()
+        self._stale_gap()
+
+    def _stage_tables(self):
+        """Per-stage tables that `stage` reads every step (they depend on the lag)."""
+        # `stage` runs at every Runge-Kutta stage on small arrays, where the
+        # per-call overhead of numpy dominates: its four stencil nodes are
+        # gathered in one `take` from the flat buffer (row offsets added
+        # here once), and `_near_start` is skipped by comparing the stage
+        # time with the longest lag alone.
+        self._stencils = [base[:, None] + np.arange(-1, 3) for base in self.base]
+        self._row_offsets = (np.arange(self.lag.size) * self.ring)[:, None]
+        self._longest_lag = float(self.lag.max()) if self.lag.size else 0.0
+        self._ones = None
+
+    def _stale_gap(self):
+        """Mark the event-free stretch (`_quiet`) stale: a table gained an entry."""
+        self._gap = (np.inf, -np.inf)
+
+    def _quiet(self, time, margin):
+        """No kink, bend or jump of any case arrives within `margin` steps of `time`.
+
+        `time` is in steps from t = 0 at the delay output; an event at
+        position P of r arrives there at ``P + lag``. The gap between the
+        arrivals on either side of `time` is cached: entries are only added
+        by `remember`, `remember_all` and `add_jumps` (which make it stale),
+        and `forget` and `select` only remove some, which keeps it valid.
+        """
+        low, high = self._gap
+        if not low <= time < high:
+            arrivals = np.concatenate([self.kinks, self.bends, self.jumps], axis=1)
+            arrivals = arrivals + self.lag[:, None]
+            before = arrivals[arrivals <= time]
+            after = arrivals[arrivals > time]
+            low = float(before.max()) if before.size else -np.inf
+            high = float(after.min()) if after.size else np.inf
+            self._gap = (low, high)
+        return low + margin <= time <= high - margin
 
     # -- writing ------------------------------------------------------------------
     def write(self, k, values, rows=None):
@@ -198,6 +236,7 @@ class DelayLine:
         A full table drops its oldest entry.
         """
         table = self.kinks if kind == "kink" else self.bends
+        self._stale_gap()
         for row, position in zip(rows, positions, strict=True):
             slots = table[row]
             free = np.flatnonzero(np.isnan(slots))
@@ -206,6 +245,7 @@ class DelayLine:
     def remember_all(self, kind, positions):
         """Store one kink or bend per case (`positions`) in its first free slot."""
         table = self.kinks if kind == "kink" else self.bends
+        self._stale_gap()
         free = np.isnan(table)
         if not free.any(axis=1).all():
             self.remember(kind, self.rows, positions)
@@ -216,6 +256,8 @@ class DelayLine:
         """Store a jump of r at `positions` [steps], one per case."""
         self.jumps = np.concatenate([self.jumps, np.asarray(positions)[:, None]],
                                     axis=1)
+        self._stale_gap()
+        self._ones = None
 
     def forget(self, k):
         """Drop kinks, bends and jumps whose delayed copy is past every stencil."""
@@ -232,7 +274,17 @@ class DelayLine:
                 & (self.onset_theta < 1 - MIN_PIECE))
 
     def arrivals(self, k):
-        """Where in step k (fraction) each kink, bend and jump arrives; 1 for none."""
+        """Where in step k (fraction) each kink, bend and jump arrives; 1 for none.
+
+        The result is read-only.
+        """
+        # Most steps have no arrival: then the answer is the same ones.
+        if self._quiet(k + 0.5, 1.5):
+            if self._ones is None:
+                width = self.kinks.shape[1] + self.bends.shape[1] + self.jumps.shape[1]
+                self._ones = np.ones((self.lag.size, width))
+                self._ones.flags.writeable = False
+            return self._ones
         tables = [self.kinks, self.bends]
         if self.jumps.shape[1]:
             tables.append(self.jumps)
@@ -308,11 +360,23 @@ class DelayLine:
 
     def stage(self, index, k):
         """The delay output of every case at stage `index` (0, 1/2, 1) of step k."""
-        value = self._interpolate(self.rows, k + self.base[index], self.weights[index])
-        position = k + index / 2 - self.lag
-        value = self._across_kinks(self.rows, position, position, value)
-        value = self._across_jumps(self.rows, position, position, value)
-        return self._near_start(self.rows, position, value)
+        nodes = self.buffer.reshape(-1).take(
+            self._row_offsets + (k + self._stencils[index]) % self.ring)
+        terms = self.weights[index] * nodes
+        # The sum in `_interpolate`'s order, so that the value is the same.
+        value = 0.0 + terms[:, 0] + terms[:, 1] + terms[:, 2] + terms[:, 3]
+        time = k + index / 2
+        # A kink, bend or jump changes the value only within 2 steps of the
+        # position (`_one_sided_cubic`, `across_jumps`); 3 leaves room for
+        # the rounding of ``P + lag``.
+        if not self._quiet(time, 3.0):
+            position = time - self.lag
+            value = self._across_kinks(self.rows, position, position, value)
+            value = self._across_jumps(self.rows, position, position, value)
+        # The smallest position is that of the longest lag (rounding is monotone).
+        if time - self._longest_lag < 1:
+            value = self._near_start(self.rows, time - self.lag, value)
+        return value
 
     def at_grid(self, rows, k):
         """The delay output of some cases at grid point k."""
@@ -381,3 +445,4 @@ class DelayLine:
         self.weights = [w[keep] for w in self.weights]
         self.buffer = self.buffer[keep]
         self.rows = np.arange(keep.size)
+        self._stage_tables()
