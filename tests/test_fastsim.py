@@ -12,6 +12,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 from scipy.integrate import solve_ivp
 
 from avsat import CarFollowingModel
+from avsat.delayline import MIN_PIECE
 from avsat.fastsim import (
     DELAY_STEPS,
     BatchIntegrator,
@@ -270,6 +271,36 @@ def test_jump_at_zero_puts_kinks_and_bends_into_every_delay_input():
                                                                 speed.lag[0]}
     assert np.isfinite(sensor.bends[0]).sum() >= 2
     assert UNTRACKED == 3
+
+
+@pytest.mark.parametrize("loop", [
+    default_model(actuation_delay=0.3),
+    two_delay_loop(),
+    chained_delay_loop(),
+], ids=["seed delay", "two delays", "chain of delays"])
+def test_delay_stages_skip_only_what_changes_nothing(loop):
+    # `DelayLine.stage` and `arrivals` skip the kink, bend, jump and start
+    # tests where a cached gap says none applies; `at_grid` always runs them.
+    run = BatchIntegrator(loop, [1.0, 1.3], [8.0, 4.0], 512)
+    rows = np.arange(run.size)
+    one_sided = 0
+    for _ in range(2 * 512):
+        k = run.step_index
+        run.sample()
+        for line in run.lines:
+            stage = line.stage(0, k)
+            assert_array_equal(stage, line.at_grid(rows, k))
+            smooth = line._interpolate(rows, k + line.base[0], line.weights[0])
+            one_sided += np.count_nonzero(stage != smooth)
+            tables = np.concatenate([line.kinks, line.bends, line.jumps], axis=1)
+            arrival = tables + (line.lag - k)[:, None]
+            expected = np.where((arrival > MIN_PIECE) & (arrival < 1 - MIN_PIECE),
+                                arrival, 1.0)
+            assert_array_equal(line.arrivals(k), expected)
+        run.advance()
+    # the runs do reach across kinks (and the start), so the tests above bite
+    assert one_sided > 0
+    assert run.splits > 0
 
 
 def test_overridden_evaluate_is_the_plan():
