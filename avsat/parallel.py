@@ -1,10 +1,17 @@
 """Fan grid computations out over any `concurrent.futures.Executor`.
 
 Every grid computation in avsat takes ``executor=``. The grid's points are
-split into contiguous chunks, each chunk is computed by a top-level (hence
-picklable) function, and the results are put back in order. Each point's
-result depends only on that point, never on which chunk it fell in, so a run
-with an executor is identical, bit for bit, to the serial run.
+split into chunks, each chunk is computed by a top-level (hence picklable)
+function, and the results are put back in order. Each point's result
+depends only on that point, never on which chunk it fell in, so a run with
+an executor is identical, bit for bit, to the serial run.
+
+Chunks are contiguous by default. With ``interleave=True`` chunk c of k
+takes the points c, c + k, c + 2k, ...: every chunk then samples the whole
+grid, so where the cost of a point follows its place on the grid (the
+simulated maps: the points that take longest to settle sit together, at
+low frequency and large amplitude) the chunks cost about the same, and
+none is left running alone at the end. The simulators use it by default.
 
 A `concurrent.futures.ProcessPoolExecutor` uses the cores of one machine. For
 a cluster, pass ``dask.distributed.Client(...).get_executor()`` (install the
@@ -26,7 +33,7 @@ if TYPE_CHECKING:
 
     from .progress import CountingExecutor
 
-__all__ = ["executor_workers", "map_chunks", "split_chunks"]
+__all__ = ["executor_workers", "interleaved_chunks", "map_chunks", "split_chunks"]
 
 
 def executor_workers(executor: Executor | CountingExecutor | object) -> int:
@@ -112,6 +119,26 @@ def split_chunks(
             for start in range(0, n_items, chunk_size)]
 
 
+def interleaved_chunks(
+    n_items: int,
+    *,
+    executor: Executor | CountingExecutor | None = None,
+    chunk_size: int | None = None,
+) -> list[slice]:
+    """Strided slices that deal ``range(n_items)`` out to the chunks in turn.
+
+    As many chunks as `split_chunks` would make, with the same sizes to
+    within one point; chunk c of k is ``slice(c, n_items, k)``.
+
+    Examples
+    --------
+    >>> interleaved_chunks(10, chunk_size=4)
+    [slice(0, 10, 3), slice(1, 10, 3), slice(2, 10, 3)]
+    """
+    count = len(split_chunks(n_items, executor=executor, chunk_size=chunk_size))
+    return [slice(start, n_items, count) for start in range(count)]
+
+
 def map_chunks(
     function: Callable[..., Sequence[Any]],
     arrays: Sequence[npt.ArrayLike],
@@ -119,6 +146,7 @@ def map_chunks(
     executor: Executor | CountingExecutor | None = None,
     chunk_size: int | None = None,
     args: tuple[Any, ...] = (),
+    interleave: bool = False,
 ) -> list[Any]:
     """Apply ``function(*chunk_arrays, *args)`` to chunks of aligned 1-D arrays.
 
@@ -136,6 +164,10 @@ def map_chunks(
         Points per chunk; see `split_chunks`.
     args : tuple, optional
         Extra arguments passed to every call (e.g. the model).
+    interleave : bool, optional
+        Deal the points out in turn (`interleaved_chunks`) instead of in
+        contiguous runs (`split_chunks`); the results are in grid order
+        either way.
 
     Returns
     -------
@@ -156,14 +188,15 @@ def map_chunks(
     n_items = len(arrays[0]) if arrays else 0
     if any(len(a) != n_items for a in arrays):
         raise ValueError("arrays must all have the same length")
-    slices = split_chunks(n_items, executor=executor, chunk_size=chunk_size)
+    chunks = interleaved_chunks if interleave else split_chunks
+    slices = chunks(n_items, executor=executor, chunk_size=chunk_size)
     if executor is None:
         parts = [function(*(a[s] for a in arrays), *args) for s in slices]
     else:
         futures = [executor.submit(function, *(a[s] for a in arrays), *args)
                    for s in slices]
         parts = [future.result() for future in futures]
-    results = []
-    for part in parts:
-        results.extend(list(part))
+    results: list[Any] = [None] * n_items
+    for part, where in zip(parts, slices, strict=True):
+        results[where] = list(part)
     return results

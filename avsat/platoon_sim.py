@@ -65,6 +65,7 @@ import numpy as np
 
 from . import steady_state as ss
 from .budget import SimulationWork, check_steps, simulation_work
+from .early_stop import EarlyVerdicts
 from .fastsim import BatchIntegrator, hermite, steps_per_period
 from .parallel import executor_workers, map_chunks
 from .platoon_string import StringLoop
@@ -260,7 +261,9 @@ class _VehicleWatch:
 
 
 def _settings(models, *, rtol=DEFAULT_RTOL, max_periods=DEFAULT_MAX_PERIODS,
-              max_order=4, steps_per_period=None, max_step=None):
+              max_order=4, steps_per_period=None, max_step=None, early_stop=True):
+    if not isinstance(early_stop, (bool, np.bool_)):
+        raise TypeError(f"early_stop must be True or False, got {early_stop!r}")
     rtol = float(rtol)
     if not 0 < rtol < 1:
         raise ValueError(f"rtol must be in (0, 1), got {rtol!r}")
@@ -281,7 +284,8 @@ def _settings(models, *, rtol=DEFAULT_RTOL, max_periods=DEFAULT_MAX_PERIODS,
             raise ValueError(f"max_step must be finite and > 0 [s], got {max_step!r}")
     return {"rtol": rtol, "max_periods": int(max_periods), "max_order": int(max_order),
             "steps_per_period": None if steps_per_period is None
-            else int(steps_per_period), "max_step": max_step}
+            else int(steps_per_period), "max_step": max_step,
+            "early_stop": bool(early_stop)}
 
 
 def _check_budget(platoon, omega, periods, settings, max_steps, what):
@@ -336,6 +340,10 @@ def _steady_states(string, omega, amplitude, settings):
                                           monitored=watch.monitored(omega[rows]))
                     for watch in watches]
         sums = [ss.PeriodSums(rows.size, count, watch.names) for watch in watches]
+        verdicts = (EarlyVerdicts(string.loop, rows.size, rtol=settings["rtol"],
+                                  max_periods=settings["max_periods"],
+                                  max_order=settings["max_order"])
+                    if settings["early_stop"] else None)
         for period in range(settings["max_periods"]):
             size = rows.size
             for vehicle_sums in sums:
@@ -354,6 +362,8 @@ def _steady_states(string, omega, amplitude, settings):
             for monitor, summary in zip(monitors, summaries, strict=True):
                 monitor.update(summary)
             status = np.stack([monitor.status for monitor in monitors])
+            if verdicts is not None:
+                status = _neutral_string(verdicts, monitors, status, run)
             decided = (np.all(status != ss.RUNNING, axis=0)
                        | np.any(status == ss.DIVERGED, axis=0))
             if period == settings["max_periods"] - 1:
@@ -386,7 +396,27 @@ def _steady_states(string, omega, amplitude, settings):
             run.select(keep)
             for monitor in monitors:
                 monitor.select(keep)
+            if verdicts is not None:
+                verdicts.select(keep)
     return out
+
+
+def _neutral_string(verdicts, monitors, status, run):
+    """Mark the vehicles still running in a neutral string (`avsat.early_stop`).
+
+    The string is one loop: its exact orbit is checked once per case, with
+    the largest change over the vehicles still running.
+    """
+    running = status == ss.RUNNING
+    changes = np.stack([monitor.last_change for monitor in monitors])
+    change = np.max(np.where(running, changes, -np.inf), axis=0)
+    neutral = verdicts.update(monitors[0].periods, running.any(axis=0), change,
+                              run.omega, run.amplitude, run.x)
+    if not neutral.any():
+        return status
+    for monitor in monitors:
+        monitor.status[neutral & (monitor.status == ss.RUNNING)] = ss.NEUTRAL
+    return np.stack([monitor.status for monitor in monitors])
 
 
 def _steady_state_chunk(omega, amplitude, string, settings):
@@ -428,6 +458,15 @@ def simulated_profile(
         Period budget (default 400).
     max_order : int, optional
         Largest subharmonic order recognised (default 4).
+    early_stop : bool, optional
+        Stop a frequency early where the string is proved unable to settle
+        (default True): held by a neutral exact orbit of the whole string,
+        its vehicles still running end ``'neutral'`` within 100 periods
+        (`avsat.early_stop`; never on a string with delays). A frequency at
+        which the whole string settles gives the same result either way; at
+        one stopped early, the vehicles that had settled report their
+        harmonics over the period of the stop, as a string that runs its
+        budget reports them over its last.
     steps_per_period : int, optional
         Least RK4 steps per period (default 256).
     max_step : float, optional
@@ -442,7 +481,7 @@ def simulated_profile(
     PlatoonResponse
         ``method='simulation'``. Values are NaN where a vehicle did not reach
         a periodic steady state (``converged`` False; ``kind`` says what
-        happened: 'subharmonic', 'not settled' or 'diverged'). Extra arrays
+        happened: 'subharmonic', 'not settled', 'diverged' or 'neutral'). Extra arrays
         (n_vehicles, n_omega): ``kind``, ``subharmonic_order``, ``thd``,
         ``dc_offset`` (mean of p [m]), ``peak_amplitude`` (half the
         peak-to-peak of p over the last period [m]), ``change``;
@@ -451,7 +490,7 @@ def simulated_profile(
     from .platoon_response import PlatoonResponse
 
     unknown = set(options) - {"rtol", "max_periods", "max_order", "steps_per_period",
-                              "max_step", "max_steps"}
+                              "max_step", "max_steps", "early_stop"}
     if unknown:
         raise TypeError(f"amplitude_profile(method='simulation') got unexpected "
                         f"keyword(s) {sorted(unknown)}")
@@ -466,7 +505,8 @@ def simulated_profile(
         # case (per-step overhead), so more chunks would repeat that cost.
         chunk_size = max(1, -(-omega.size // executor_workers(executor)))
     points = map_chunks(_steady_state_chunk, [omega, leader], executor=executor,
-                        chunk_size=chunk_size, args=(platoon.string_loop, settings))
+                        chunk_size=chunk_size, args=(platoon.string_loop, settings),
+                        interleave=True)
     columns = {key: np.stack([point[i] for point in points], axis=1)
                for i, key in enumerate(_RESULT_KEYS)}
     status = columns["status"]

@@ -451,20 +451,22 @@ def _run_cases(model, omega, amplitude, state, history, settings, *, executor,
     with ProgressBar(n, "avsat: simulated", enabled=progress) as bar:
         if executor is None:
             points = map_chunks(_steady_state_chunk, arrays, chunk_size=chunk_size,
-                                args=(model, settings, bar if progress else None))
+                                args=(model, settings, bar if progress else None),
+                                interleave=True)
         else:
             if chunk_size is None and settings["backend"] == "fast":
-                # One batch per worker: a batch costs about the same per step
-                # whatever its size, until it is large.
+                # One batch per worker: a batch costs less per case the larger
+                # it is, and dealt out in turn the batches cost about the same.
                 chunk_size = max(1, -(-n // executor_workers(executor)))
             pool = CountingExecutor(executor, bar) if progress else executor
             points = map_chunks(_steady_state_chunk, arrays, executor=pool,
-                                chunk_size=chunk_size, args=(model, settings))
+                                chunk_size=chunk_size, args=(model, settings),
+                                interleave=True)
     return _unpack(points, model.view.n_states, model.view.q)
 
 
 def _settings(model, backend, *, rtol, max_periods, max_order, steps_per_period_,
-              max_step, solver_options, pade_order):
+              max_step, solver_options, pade_order, early_stop=False):
     settings = _options(model, backend, steps_per_period_=steps_per_period_,
                         max_step=max_step, solver_options=solver_options,
                         pade_order=pade_order)
@@ -475,7 +477,10 @@ def _settings(model, backend, *, rtol, max_periods, max_order, steps_per_period_
         raise ValueError(f"max_periods must be an integer >= 8, got {max_periods!r}")
     if not (isinstance(max_order, (int, np.integer)) and max_order >= 1):
         raise ValueError(f"max_order must be an integer >= 1, got {max_order!r}")
-    settings.update(rtol=rtol, max_periods=int(max_periods), max_order=int(max_order))
+    if not isinstance(early_stop, (bool, np.bool_)):
+        raise TypeError(f"early_stop must be True or False, got {early_stop!r}")
+    settings.update(rtol=rtol, max_periods=int(max_periods), max_order=int(max_order),
+                    early_stop=bool(early_stop))
     return settings
 
 
@@ -508,6 +513,7 @@ def simulated_frequency_response(
     rtol: float = 1e-5,
     max_periods: int = DEFAULT_MAX_PERIODS,
     max_order: int = 4,
+    early_stop: bool = True,
     steps_per_period: int | None = None,
     max_step: float | None = None,
     solver_options: dict[str, Any] | None = None,
@@ -556,6 +562,14 @@ def simulated_frequency_response(
         Period budget per point (default 400).
     max_order : int, optional
         Largest subharmonic order recognised (default 4).
+    early_stop : bool, optional
+        Stop a run early where it is proved unable to settle (default
+        True): where the run is held by a neutral exact orbit (a windup
+        orbit, largest Floquet multiplier within 1e-3 of modulus 1) it ends
+        with kind ``'neutral'`` within 100 periods instead of running its
+        whole budget. Every run that settles gives the same result either
+        way; see `avsat.early_stop` (a loop with delays is never stopped
+        early). False runs every unsettled point to `max_periods`.
     steps_per_period, max_step, solver_options, pade_order
         Integration settings; see `simulate_sinusoid`. For the control
         backend `steps_per_period` is the number of output samples per period
@@ -565,9 +579,10 @@ def simulated_frequency_response(
         equals the serial one bit for bit.
     chunk_size : int, optional
         Points per chunk. Default with an executor: one chunk per worker for
-        the fast backend (a batch costs about the same per step whatever its
-        size, until it is large), about four per worker for the control
-        backend.
+        the fast backend (a batch costs less per case the larger it is),
+        about four per worker for the control backend. The points are dealt
+        out to the chunks in turn (``interleave=True`` of `map_chunks`), so
+        each chunk samples the whole grid and they cost about the same.
     progress : bool, optional
         A tqdm bar of the cases done, on stderr (`avsat.progress`); off by
         default.
@@ -584,7 +599,10 @@ def simulated_frequency_response(
     NonlinearFrequencyResponse
         ``method='simulation'``, shaped ``(n_amplitude, n_omega)`` (squeezed
         for a scalar amplitude), with ``converged`` and the extra arrays
-        ``kind`` (str: 'periodic', 'subharmonic', 'not settled', 'diverged'),
+        ``kind`` (str: 'periodic', 'subharmonic', 'not settled', 'diverged',
+        'neutral'), ``verdict_multiplier`` (complex; for 'neutral', the
+        Floquet multiplier of largest modulus of the exact orbit behind the
+        verdict; NaN otherwise),
         ``subharmonic_order`` (1 periodic, m for m-periodic, 0 otherwise),
         ``thd`` (total harmonic distortion of p), ``periods`` (periods
         simulated), ``dc_offset`` (mean of p [m]), ``change`` (last
@@ -618,19 +636,23 @@ def simulated_frequency_response(
     >>> bool(np.all((resp.periods >= 8) & (resp.periods <= 100)))
     True
 
-    At 0.1 Hz the same leader gives no periodic steady state (the exact
-    orbits there are neutral, see `avsat.orbits`), and no number:
+    At 0.1 Hz the same leader gives no periodic steady state, and no number:
+    the exact orbit that holds the run is neutral (see `avsat.orbits`), which
+    stops it early (`avsat.early_stop`); without that it runs its budget:
 
+    >>> resp = simulated_frequency_response(model, 2 * np.pi * 0.1, 20.0)
+    >>> resp.kind.tolist(), resp.complex.tolist(), resp.periods.tolist()
+    (['neutral'], [(nan+0j)], [25])
     >>> resp = simulated_frequency_response(model, 2 * np.pi * 0.1, 20.0,
-    ...                                     max_periods=40)
-    >>> resp.kind.tolist(), resp.complex.tolist()
-    (['not settled'], [(nan+0j)])
+    ...                                     max_periods=40, early_stop=False)
+    >>> resp.kind.tolist(), resp.periods.tolist()
+    (['not settled'], [40])
     """
     w, r, shape = _grid(omega, amplitude)
     settings = _settings(model, _backend(backend), rtol=rtol, max_periods=max_periods,
                          max_order=max_order, steps_per_period_=steps_per_period,
                          max_step=max_step, solver_options=solver_options,
-                         pade_order=pade_order)
+                         pade_order=pade_order, early_stop=early_stop)
     grid_w = np.broadcast_to(w, shape).ravel()
     grid_r = np.broadcast_to(r[..., None] if r.ndim else r, shape).ravel()
     resolve_budget(max_steps, 0, "max_steps")
@@ -677,6 +699,7 @@ def simulated_frequency_response(
         "final_delay_history": results["delay_history"][rest].reshape(
             (*shape, model.view.q)),
         "final_accel_history": results["accel_history"][rest].reshape(shape),
+        "verdict_multiplier": results["multiplier"][rest].reshape(shape),
     }
     candidates = multivalued = None
     if want_candidates:
@@ -735,6 +758,7 @@ def frequency_sweep(
     rtol: float = 1e-5,
     max_periods: int = DEFAULT_MAX_PERIODS,
     max_order: int = 4,
+    early_stop: bool = True,
     steps_per_period: int | None = None,
     max_step: float | None = None,
     solver_options: dict[str, Any] | None = None,
@@ -768,8 +792,8 @@ def frequency_sweep(
     initial_state : None, 'rest' or array_like
         States at the first frequency visited (``model.view.state_labels``
         along the last axis; default rest).
-    rtol, max_periods, max_order, backend, steps_per_period, max_step, \
-solver_options, pade_order, progress
+    rtol, max_periods, max_order, early_stop, backend, steps_per_period, \
+max_step, solver_options, pade_order, progress
         As for `simulated_frequency_response`.
     executor : concurrent.futures.Executor, optional
         Fan the amplitudes out in chunks (`avsat.parallel.map_chunks`), each
@@ -808,7 +832,7 @@ solver_options, pade_order, progress
     settings = _settings(model, _backend(backend), rtol=rtol, max_periods=max_periods,
                          max_order=max_order, steps_per_period_=steps_per_period,
                          max_step=max_step, solver_options=solver_options,
-                         pade_order=pade_order)
+                         pade_order=pade_order, early_stop=early_stop)
     amplitudes = np.atleast_1d(r)
     check_steps(simulation_work(model, np.repeat(w, amplitudes.size),
                                 settings["max_periods"], backend=settings["backend"],
@@ -830,7 +854,7 @@ solver_options, pade_order, progress
                     if progress else executor)
             rows = map_chunks(_sweep_chunk, arrays, executor=pool,
                               chunk_size=chunk_size,
-                              args=(model, w, direction, settings))
+                              args=(model, w, direction, settings), interleave=True)
     stack = {key: np.stack([row[key] for row in rows]) for key in rows[0]}
     status = stack["status"]
     converged = status == ss.PERIODIC
@@ -844,6 +868,7 @@ solver_options, pade_order, progress
         kind=shaped(np.asarray(ss.KINDS, dtype=object)[status].astype(str)),
         subharmonic_order=shaped(stack["order"]), thd=shaped(stack["thd"]),
         periods=shaped(stack["periods"]), dc_offset=shaped(stack["dc_offset"]),
-        change=shaped(stack["change"]))
+        change=shaped(stack["change"]),
+        verdict_multiplier=shaped(stack["multiplier"]))
     resp.direction = direction
     return resp

@@ -23,6 +23,7 @@ import control as ct
 import numpy as np
 
 from . import steady_state as ss
+from .early_stop import EarlyVerdicts
 from .fastsim import BatchIntegrator, hermite, steps_per_period
 
 __all__ = ["Watch", "control_steady_states", "control_trajectories",
@@ -136,14 +137,16 @@ def empty_results(n, n_states=0, n_delays=0, max_order=1):
             "dc_offset": np.full(n, np.nan), "change": np.full(n, np.inf),
             "state_end": np.full((n, n_states), np.nan),
             "delay_history": np.full((n, n_delays), np.nan, dtype=complex),
-            "accel_history": np.full(n, np.nan, dtype=complex)}
+            "accel_history": np.full(n, np.nan, dtype=complex),
+            "multiplier": np.full(n, np.nan, dtype=complex)}
 
 
-def _store(results, rows, monitor, summary, amplitude, state, picked, watch):
+def _store(results, rows, monitor, summary, amplitude, state, picked, watch,
+           verdicts):
     """Write the decided cases `picked` (indices into the batch) at `rows`.
 
     `state` is the batch's state at the end of the last period, (n_states,
-    n_batch).
+    n_batch); `verdicts` the batch's `EarlyVerdicts` or None.
     """
     index = rows[picked]
     response, thd = ss.response_from_sums(
@@ -158,6 +161,8 @@ def _store(results, rows, monitor, summary, amplitude, state, picked, watch):
     results["periods"][index] = monitor.periods
     results["change"][index] = monitor.change[picked]
     results["state_end"][index] = state[:, picked].T
+    if verdicts is not None:
+        results["multiplier"][index] = verdicts.multiplier[picked]
     q = results["delay_history"].shape[1]
     if q:
         results["delay_history"][index] = np.stack(
@@ -247,6 +252,7 @@ def fast_steady_states(loop, omega, amplitude, state, history, settings, progres
                                         max_order=settings["max_order"],
                                         monitored=watch.monitored(omega[rows]))
         sums = ss.PeriodSums(rows.size, count, watch.names)
+        verdicts = _verdicts(loop, rows.size, settings)
         for period in range(settings["max_periods"]):
             sums.reset(rows.size)
             for j in range(count):
@@ -254,13 +260,15 @@ def fast_steady_states(loop, omega, amplitude, state, history, settings, progres
                 run.advance()
             summary = sums.summary()
             decided = monitor.update(summary)
+            if verdicts is not None:
+                decided |= verdicts.mark(monitor, run.omega, run.amplitude, run.x)
             if period == settings["max_periods"] - 1:
                 monitor.give_up()
                 decided = np.ones(rows.size, dtype=bool)
             if decided.any():
                 picked = np.flatnonzero(decided)
                 _store(results, rows, monitor, summary, run.amplitude, run.x, picked,
-                       watch)
+                       watch, verdicts)
                 if progress is not None:
                     progress(picked.size)
                 keep = ~decided
@@ -269,7 +277,18 @@ def fast_steady_states(loop, omega, amplitude, state, history, settings, progres
                     break
                 run.select(keep)
                 monitor.select(keep)
+                if verdicts is not None:
+                    verdicts.select(keep)
     return results
+
+
+def _verdicts(loop, size, settings):
+    """The batch's `EarlyVerdicts` with ``early_stop``, else None."""
+    if not settings.get("early_stop", False):
+        return None
+    return EarlyVerdicts(loop, size, rtol=settings["rtol"],
+                         max_periods=settings["max_periods"],
+                         max_order=settings["max_order"])
 
 
 # --------------------------------------------------------------------------
@@ -377,6 +396,7 @@ def control_steady_states(loop, omega, amplitude, state, history, settings, prog
                                         max_order=settings["max_order"],
                                         monitored=watch.monitored(omega[i:i + 1]))
         sums = ss.PeriodSums(1, samples, watch.names)
+        verdicts = _verdicts(loop, 1, settings)
         full_state, done = None, 0
         while True:
             window = min(CONTROL_WINDOW_PERIODS, settings["max_periods"] - done)
@@ -399,13 +419,16 @@ def control_steady_states(loop, omega, amplitude, state, history, settings, prog
                 summary = sums.summary()
                 decided = monitor.update(summary)
                 done += 1
+                end = x[control.state_rows, (k + 1) * samples]
+                if verdicts is not None:
+                    decided |= verdicts.mark(monitor, omega[i:i + 1],
+                                               amplitude[i:i + 1], end[:, None])
                 if done == settings["max_periods"] and not decided[0]:
                     monitor.give_up()
                     decided[0] = True
                 if decided[0]:
-                    end = x[control.state_rows, (k + 1) * samples]
                     _store(results, np.array([i]), monitor, summary, np.array([r]),
-                           end[:, None], np.array([0]), watch)
+                           end[:, None], np.array([0]), watch, verdicts)
                     break
             if decided[0]:
                 break

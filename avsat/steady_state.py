@@ -31,7 +31,8 @@ drift below ``rtol / 1000`` per period is accepted as settled). A case is
 with lag m, over all m phases of the cycle, while consecutive periods still
 differ by more than ``100 rtol``. A case is *diverged* when its harmonics
 stop being finite or exceed ``1e8 R``. Otherwise it is still running, and
-once the period budget is spent, *not settled*.
+once the period budget is spent, *not settled*; or, proved earlier by
+`avsat.early_stop` from its exact periodic orbit, *neutral*.
 """
 
 from __future__ import annotations
@@ -47,9 +48,10 @@ if TYPE_CHECKING:
 
 __all__ = ["KINDS", "PeriodSums", "SteadyStateMonitor", "response_from_sums"]
 
-RUNNING, PERIODIC, SUBHARMONIC, NOT_SETTLED, DIVERGED = range(5)
-#: Names of the response kinds, indexed by the codes of `SteadyStateMonitor`.
-KINDS = ("running", "periodic", "subharmonic", "not settled", "diverged")
+RUNNING, PERIODIC, SUBHARMONIC, NOT_SETTLED, DIVERGED, NEUTRAL = range(6)
+#: Names of the response kinds, indexed by the codes of `SteadyStateMonitor`
+#: ('neutral' is set by `avsat.early_stop`, never by the monitor itself).
+KINDS = ("running", "periodic", "subharmonic", "not settled", "diverged", "neutral")
 
 #: Largest contraction per period that the extrapolation trusts.
 _RHO_MAX = 1 - 1e-3
@@ -212,11 +214,15 @@ class SteadyStateMonitor:
     ----------
     status : ndarray of int
         Per case: 0 running, 1 periodic, 2 subharmonic, 3 not settled,
-        4 diverged (names in `KINDS`).
+        4 diverged, 5 neutral (names in `KINDS`; 5 is set by
+        `avsat.early_stop.EarlyVerdicts`).
     order : ndarray of int
         1 for periodic, m for subharmonic of order m, 0 otherwise.
     change : ndarray
         Latest extrapolated relative change at lag 1 (inf until known).
+    last_change : ndarray
+        Relative change of the latest window against the one before it
+        (inf until there are two).
     periods : int
         Windows seen.
     """
@@ -245,12 +251,14 @@ class SteadyStateMonitor:
         self.status = np.zeros(n, dtype=np.int8)
         self.order = np.zeros(n, dtype=np.int64)
         self.change = np.full(n, np.inf)
+        self.last_change = np.full(n, np.inf)
 
     def select(self, keep: npt.NDArray[np.bool_] | npt.NDArray[np.intp]) -> None:
         """Keep only the cases in `keep` (index array or mask)."""
         self.omega, self.amplitude = self.omega[keep], self.amplitude[keep]
         self.status, self.order = self.status[keep], self.order[keep]
         self.change = self.change[keep]
+        self.last_change = self.last_change[keep]
         self.monitored = [(name, ratio[keep]) for name, ratio in self.monitored]
         self._history = [{key: value[keep] for key, value in item.items()}
                          for item in self._history]
@@ -309,10 +317,10 @@ class SteadyStateMonitor:
         self.status[now] = PERIODIC
         self.order[now] = 1
         running &= ~now
+        if len(self._history) > 1:
+            self.last_change = self._difference(self._history[-1], self._history[-2])
         if running.any():
-            last_change = self._difference(self._history[-1], self._history[-2]) if len(
-                self._history) > 1 else np.full(self.omega.size, np.inf)
-            distinct = last_change > _SUBHARMONIC_MARGIN * self.rtol
+            distinct = self.last_change > _SUBHARMONIC_MARGIN * self.rtol
             for lag in range(2, self.max_order + 1):
                 passes, _ = self._settled(lag)
                 now = running & passes & distinct

@@ -3,26 +3,48 @@
 The map is `avsat.simulate.simulated_frequency_response` (fast backend, every
 point simulated from rest to its periodic steady state: rtol 1e-5, at most 400
 periods) of the seed's default model with both saturations, on the seed's
-sensitivity range 0.1-0.5 Hz x R/a_bound in (0, 8] (R up to 40 m). It runs
-serially, then on a `ProcessPoolExecutor(2)`, and, if dask is installed, on a
-`dask.distributed.LocalCluster` of 2 worker processes; the script checks that
-the three results are identical. python-control's own route (backend
-'control', `control.input_output_response` point by point) is timed on a few
-points and extrapolated to the grid.
+sensitivity range 0.1-0.5 Hz x R/a_bound in (0, 8] (R up to 40 m); with
+``--loop lagged`` of the same controller with a 0.3 s actuator lag (three
+states). Sections:
 
-A second section times a platoon sweep (scenario (b), ten trucks, 49
-frequencies, simulated) serially and on 2 processes.
+1. Serially with early verdicts (``early_stop=True``, the default) and
+   without (``early_stop=False``, every unsettled point runs 400 periods);
+   the script checks that every point either gets the same kind, F and
+   periods in both runs, or a 'neutral' verdict where the full run did not
+   settle (a false verdict is one on a point that settles), and reports
+   the periods the verdicts took and the peak resident memory.
+2. On a `ProcessPoolExecutor(2)` (default chunks: one per worker, the points
+   dealt out in turn) and, if dask is installed, on a
+   `dask.distributed.LocalCluster` of 2 worker processes; both must equal
+   the serial result.
+3. python-control's own route (backend 'control', `control.input_output_response`
+   point by point), timed on a few points and extrapolated to the grid.
+4. Against a hand-written `scipy.integrate.solve_ivp` simulation of the
+   seed's loop (RK45, rtol = atol = 1e-8, max_step T/50, 40 periods from
+   rest) on a 10 x 10 grid (0.1-0.5 Hz x R in [2.5, 20] m), per case, with
+   both errors against a reference (solve_ivp, rtol = atol = 1e-11, max_step
+   T/400) at the end of the 40 periods.
+5. A platoon sweep (scenario (b), ten trucks, 49 frequencies, simulated)
+   serially and on 2 processes (seed loop only).
 
-Usage: ``python benchmarks/bench_scale.py [--size N] [--control-points K]``
+All times are CPU seconds of this process (``time.process_time``) for the
+serial runs and wall-clock seconds for the parallel ones, whose ratio is the
+speed-up.
+
+Usage: ``python benchmarks/bench_scale.py [--loop seed|lagged] [--size N]
+[--control-points K] [--skip-platoon]``
 """
 
 import argparse
 import os
+import resource
 import time
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
+from scipy.integrate import solve_ivp
 
+from avsat import CarFollowingModel, simulate_sinusoid
 from avsat.scenarios import ACCEL_BOUND, default_model, string_unstable_platoon
 from avsat.simulate import simulated_frequency_response
 
@@ -34,42 +56,75 @@ def _same(a, b):
                for n in arrays)
 
 
-def _timed(function):
-    start = time.perf_counter()
+def _timed(function, clock=time.perf_counter):
+    start = clock()
     result = function()
-    return result, time.perf_counter() - start
+    return result, clock() - start
 
 
-def simulated_map(size, control_points):
-    model = default_model(accel=True, velocity=True)
+def _loop_model(loop):
+    if loop == "lagged":
+        return CarFollowingModel(1, 2, 1, accel_limits=(-5, 5),
+                                 velocity_limits=(-10, 10), actuator_lag=0.3)
+    return default_model(accel=True, velocity=True)
+
+
+def _verdicts_checked(early, full):
+    """Counts of a map with early verdicts against the same map without."""
+    neutral = early.kind == "neutral"
+    false = int(np.sum(neutral & (full.kind != "not settled")))
+    other = ~neutral
+    same = (np.array_equal(early.kind[other], full.kind[other])
+            and np.array_equal(early.complex[other], full.complex[other],
+                               equal_nan=True)
+            and np.array_equal(early.periods[other], full.periods[other]))
+    return neutral, false, same
+
+
+def simulated_map(loop, size, control_points):
+    model = _loop_model(loop)
     omega = 2 * np.pi * np.linspace(0.1, 0.5, size)
     amplitude = ACCEL_BOUND * np.linspace(0, 8, size + 1)[1:]
     print(f"# bench_scale: {model!r}")
     print(f"# {size} x {size} simulated map: 0.1-0.5 Hz x R in (0, 40] m, fast "
           f"backend, rtol 1e-5, max 400 periods; cpu_count={os.cpu_count()}")
-    print(f"\n## 1. simulated_frequency_response on {size * size} points")
-    serial, t_serial = _timed(lambda: simulated_frequency_response(model, omega,
-                                                                   amplitude))
+    print(f"\n## 1. simulated_frequency_response on {size * size} points, serial "
+          "(CPU time)")
+    serial, t_serial = _timed(lambda: simulated_frequency_response(
+        model, omega, amplitude), clock=time.process_time)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    full, t_full = _timed(lambda: simulated_frequency_response(
+        model, omega, amplitude, early_stop=False), clock=time.process_time)
     periods = serial.periods
-    print(f"serial:                                         {t_serial:7.1f} s  "
-          f"({1e3 * t_serial / serial.complex.size:.2f} ms/point)")
-    print(f"points converged {serial.converged.mean():.2%}; periods simulated: mean "
-          f"{periods.mean():.1f}, max {periods.max()}; kinds: "
-          + ", ".join(f"{k} {int(np.sum(serial.kind == k))}"
-                      for k in np.unique(serial.kind)))
-    half = -(-size * size // 2)
-    eighth = -(-size * size // 8)
+    print(f"early_stop=True (default):  {t_serial:7.1f} s  "
+          f"({1e3 * t_serial / serial.complex.size:.2f} ms/point); peak resident "
+          f"memory of the process after it {peak:.0f} MB")
+    print(f"early_stop=False:           {t_full:7.1f} s  ratio {t_full / t_serial:.2f}")
+    for name, resp in (("early_stop=True ", serial), ("early_stop=False", full)):
+        print(f"{name}: kinds " + ", ".join(
+            f"{k} {int(np.sum(resp.kind == k))}" for k in np.unique(resp.kind))
+            + f"; periods mean {resp.periods.mean():.1f}, max {resp.periods.max()}")
+    neutral, false, same = _verdicts_checked(serial, full)
+    if neutral.any():
+        print(f"verdicts: {int(neutral.sum())} neutral, within "
+              f"{periods[neutral].max()} periods (counts by period: " + ", ".join(
+                  f"{p}: {int(c)}" for p, c in zip(*np.unique(periods[neutral],
+                                                              return_counts=True),
+                                                    strict=True)) + ")")
+    unsettled = int(np.sum(full.kind == "not settled"))
+    print(f"of the {unsettled} points the full run leaves not settled, "
+          f"{int(np.sum(neutral))} got a verdict; false verdicts (on points that "
+          f"settle within 400 periods): {false}; every other point identical "
+          f"(kind, F, periods): {same}")
+    print("\n## 2. the same map on 2 processes (wall time)")
+    _, t_wall = _timed(lambda: simulated_frequency_response(model, omega, amplitude))
+    print(f"serial, wall time:                               {t_wall:7.1f} s")
     with ProcessPoolExecutor(2) as pool:
         pooled, t_pool = _timed(lambda: simulated_frequency_response(
             model, omega, amplitude, executor=pool))
-        print(f"ProcessPoolExecutor(2), default (one chunk per worker): "
-              f"{t_pool:7.1f} s  ratio serial/pool {t_serial / t_pool:.2f}  "
-              f"(identical result: {_same(serial, pooled)})")
-        pooled, t_pool = _timed(lambda: simulated_frequency_response(
-            model, omega, amplitude, executor=pool, chunk_size=eighth))
-        print(f"ProcessPoolExecutor(2), 8 chunks of {eighth}:            "
-              f"{t_pool:7.1f} s  ratio serial/pool {t_serial / t_pool:.2f}  "
-              f"(identical result: {_same(serial, pooled)})")
+    print(f"ProcessPoolExecutor(2), default chunks:         {t_pool:7.1f} s  ratio "
+          f"serial/pool {t_wall / t_pool:.2f}  (identical result: "
+          f"{_same(serial, pooled)})")
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
@@ -79,10 +134,10 @@ def simulated_map(size, control_points):
                           dashboard_address=":0") as cluster, Client(cluster) as client:
             executor = client.get_executor()
             on_dask, t_dask = _timed(lambda: simulated_frequency_response(
-                model, omega, amplitude, executor=executor, chunk_size=half))
-        print(f"dask LocalCluster(2 procs), 2 chunks of {half}:  "
-              f"{t_dask:7.1f} s  ratio serial/dask {t_serial / t_dask:.2f}  "
-              f"(identical result: {_same(serial, on_dask)})")
+                model, omega, amplitude, executor=executor))
+        print(f"dask LocalCluster(2 procs), default chunks:     {t_dask:7.1f} s  ratio "
+              f"serial/dask {t_wall / t_dask:.2f}  (identical result: "
+              f"{_same(serial, on_dask)})")
     # python-control, point by point, on points spread over the grid
     rng = np.random.default_rng(0)
     rows = rng.integers(0, size, control_points)
@@ -98,47 +153,112 @@ def simulated_map(size, control_points):
             agree.append(abs(value - fast) / abs(fast))
     t_control = (time.perf_counter() - start) / control_points
     grid_control = t_control * size * size
-    print(f"\n## 2. python-control route (backend='control', input_output_response), "
+    print(f"\n## 3. python-control route (backend='control', input_output_response), "
           f"{control_points} points, <= 60 periods each")
     print(f"per point {t_control:.2f} s; extrapolated to the grid "
           f"{grid_control / 3600:.1f} h; ratio to the serial fast map "
-          f"{grid_control / t_serial:.0f}")
+          f"{grid_control / t_wall:.0f}")
     if agree:
         print(f"relative difference of F where both converged: max {max(agree):.1e} "
               f"({len(agree)} points)")
 
 
+def _seed_right_hand_side(omega, amplitude, kd=1.0, kv=2.0, time_gap=1.0,
+                          accel=5.0, speed=10.0):
+    """The seed's loop, written out by hand as a user would."""
+    def rhs(t, x):
+        v_tilde, p = x
+        p_lead = amplitude * np.sin(omega * t)
+        v_lead = amplitude * omega * np.cos(omega * t)
+        command = kd * (p_lead - p) + kv * v_lead + (-kv - kd * time_gap) * min(
+            max(v_tilde, -speed), speed)
+        return [min(max(command, -accel), accel), min(max(v_tilde, -speed), speed)]
+    return rhs
+
+
+def against_solve_ivp(size=10, periods=40):
+    model = default_model(accel=True, velocity=True)
+    omega = 2 * np.pi * np.linspace(0.1, 0.5, size)
+    amplitude = np.linspace(2.5, 20.0, size)
+    grid_w, grid_r = (a.ravel() for a in np.meshgrid(omega, amplitude))
+    print(f"\n## 4. against a hand-written solve_ivp: {grid_w.size} cases, "
+          f"{periods} periods from rest (CPU time per case)")
+
+    def by_hand(rtol, steps):
+        ends = []
+        for w, r in zip(grid_w, grid_r, strict=True):
+            period = 2 * np.pi / w
+            sol = solve_ivp(_seed_right_hand_side(w, r), (0, periods * period),
+                            [0.0, 0.0], method="RK45", rtol=rtol, atol=rtol,
+                            max_step=period / steps)
+            ends.append(sol.y[:, -1])
+        return np.array(ends)
+
+    reference = by_hand(1e-11, 400)
+    hand, t_hand = _timed(lambda: by_hand(1e-8, 50), clock=time.process_time)
+
+    def fast():
+        ends = np.empty((grid_w.size, 2))
+        for w in omega:
+            at = grid_w == w
+            run = simulate_sinusoid(model, w, grid_r[at],
+                                    [0.0, periods * 2 * np.pi / w])
+            ends[at] = run.states[:, :, -1].T
+        return ends
+    ours, t_ours = _timed(fast, clock=time.process_time)
+    scale = np.maximum(np.abs(reference), 1.0)
+    print(f"solve_ivp (RK45, rtol = atol = 1e-8, max_step T/50): "
+          f"{t_hand / grid_w.size * 1e3:6.1f} ms/case, max error "
+          f"{np.max(np.abs(hand - reference) / scale):.1e}")
+    print(f"avsat fast backend (simulate_sinusoid, per frequency): "
+          f"{t_ours / grid_w.size * 1e3:6.1f} ms/case, max error "
+          f"{np.max(np.abs(ours - reference) / scale):.1e}; "
+          f"ratio {t_hand / t_ours:.1f}")
+
+
 def platoon_sweep():
     platoon, omega, amplitude = string_unstable_platoon()
     options = dict(method="simulation", steps_per_period=64, rtol=1e-4, max_periods=100)
-    print(f"\n## 3. platoon sweep: scenario (b), {platoon.n_vehicles} trucks, "
+    print(f"\n## 5. platoon sweep: scenario (b), {platoon.n_vehicles} trucks, "
           f"{omega.size} frequencies, simulated (64 steps/period, rtol 1e-4, "
           "<= 100 periods)")
     serial, t_serial = _timed(lambda: platoon.amplitude_profile(omega, amplitude,
                                                                 **options))
-    print(f"serial:                 {t_serial:7.1f} s  (converged: "
-          f"{serial.converged.mean():.1%} of vehicle-frequency pairs)")
+    full, t_full = _timed(lambda: platoon.amplitude_profile(
+        omega, amplitude, early_stop=False, **options))
+    kinds = ", ".join(f"{k} {int(np.sum(serial.kind == k))}"
+                      for k in np.unique(serial.kind))
+    print(f"serial:                 {t_serial:7.1f} s  (vehicle-frequency pairs: "
+          f"{kinds})")
+    settled = np.all(full.kind == "periodic", axis=0)
+    same = np.array_equal(serial.amplitude[:, settled], full.amplitude[:, settled])
+    print(f"early_stop=False:       {t_full:7.1f} s  (frequencies where every vehicle "
+          f"settles: {int(settled.sum())}, identical there: {same})")
     with ProcessPoolExecutor(2) as pool:
         pooled, t_pool = _timed(lambda: platoon.amplitude_profile(
             omega, amplitude, executor=pool, **options))
     same = np.array_equal(serial.amplitude, pooled.amplitude, equal_nan=True)
     print(f"ProcessPoolExecutor(2): {t_pool:7.1f} s  ratio serial/pool "
-          f"{t_serial / t_pool:.2f}  (one chunk per worker; identical result: {same})")
+          f"{t_serial / t_pool:.2f}  (one chunk per worker, dealt out in turn; "
+          f"identical result: {same})")
     _, t_cascade = _timed(lambda: platoon.amplitude_profile(omega, amplitude))
     print(f"IDF cascade, serial:    {t_cascade:7.2f} s")
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--loop", choices=("seed", "lagged"), default="seed")
     parser.add_argument("--size", type=int, default=200)
     parser.add_argument("--control-points", type=int, default=4)
     parser.add_argument("--skip-platoon", action="store_true")
     args = parser.parse_args()
     if args.size < 2 or args.control_points < 1:
         parser.error("need --size >= 2 and --control-points >= 1")
-    simulated_map(args.size, args.control_points)
-    if not args.skip_platoon:
-        platoon_sweep()
+    simulated_map(args.loop, args.size, args.control_points)
+    if args.loop == "seed":
+        against_solve_ivp()
+        if not args.skip_platoon:
+            platoon_sweep()
     return 0
 
 

@@ -323,10 +323,14 @@ def test_misjudged_example_not_settled_over_the_default_budget():
     neither decay nor grow.)
     """
     model, amplitude = misjudged_model(), misjudged_amplitude()
-    resp = simulated_frequency_response(model, HZ * 0.02, amplitude)
+    resp = simulated_frequency_response(model, HZ * 0.02, amplitude, early_stop=False)
     assert resp.kind[0] == "not settled" and resp.periods[0] == 400
     assert not resp.converged[0] and np.isnan(resp.complex[0])
     assert resp.change[0] > 1.0          # still moving by O(1) per period
+    # The default stops it early, on that neutral orbit (avsat.early_stop).
+    early = simulated_frequency_response(model, HZ * 0.02, amplitude)
+    assert early.kind[0] == "neutral" and early.periods[0] <= 100
+    assert abs(abs(early.verdict_multiplier[0]) - 1) <= 1e-3
 
 
 @pytest.mark.slow

@@ -1,0 +1,105 @@
+"""Early verdicts of steady-state runs (avsat.early_stop): proved, never guessed.
+
+A run held by a neutral exact orbit stops within 100 periods with kind
+'neutral'; every run that settles gives the same result, bit for bit, with
+and without early verdicts; loops with delays are never stopped early.
+"""
+
+import numpy as np
+import pytest
+
+from avsat import CarFollowingModel, periodic_orbits
+from avsat import steady_state as ss
+from avsat.early_stop import LAST_CHECK, NEUTRAL_TOLERANCE, EarlyVerdicts
+from avsat.scenarios import default_model
+from avsat.simulate import frequency_sweep, simulated_frequency_response
+
+BOTH = default_model(accel=True, velocity=True)
+#: 0.1 Hz and 0.105 Hz wind up at 20 and 30 m; 0.3 Hz settles everywhere.
+OMEGA = 2 * np.pi * np.array([0.1, 0.105, 0.3])
+AMPLITUDE = np.array([5.0, 20.0, 30.0])
+ARRAYS = ("thd", "periods", "dc_offset", "change", "final_state",
+          "final_accel_history", "subharmonic_order")
+
+
+@pytest.fixture(scope="module")
+def both_ways():
+    early = simulated_frequency_response(BOTH, OMEGA, AMPLITUDE)
+    full = simulated_frequency_response(BOTH, OMEGA, AMPLITUDE, early_stop=False)
+    return early, full
+
+
+def test_windup_points_get_a_neutral_verdict_within_100_periods(both_ways):
+    early, full = both_ways
+    neutral = early.kind == "neutral"
+    assert neutral.sum() >= 3
+    assert np.all(full.kind[neutral] == "not settled")
+    assert np.all(full.periods[neutral] == 400)
+    assert np.all(early.periods[neutral] <= LAST_CHECK)
+    assert np.all(np.isnan(early.complex[neutral]))
+    assert not early.converged[neutral].any()
+    assert np.all(np.abs(np.abs(early.verdict_multiplier[neutral]) - 1)
+                  <= NEUTRAL_TOLERANCE)
+    assert np.all(np.isnan(early.verdict_multiplier[~neutral]))
+
+
+def test_every_other_point_is_identical_with_and_without_early_verdicts(both_ways):
+    early, full = both_ways
+    other = early.kind != "neutral"
+    assert other.sum() >= 4
+    assert np.array_equal(early.kind[other], full.kind[other])
+    assert np.array_equal(early.complex[other], full.complex[other], equal_nan=True)
+    for name in ARRAYS:
+        assert np.array_equal(getattr(early, name)[other], getattr(full, name)[other],
+                              equal_nan=True), name
+
+
+def test_the_verdict_matches_the_exact_orbit_of_the_point():
+    resp = simulated_frequency_response(BOTH, OMEGA[0], 20.0)
+    assert resp.kind.tolist() == ["neutral"]
+    orbits = periodic_orbits(BOTH, OMEGA[0], 20.0)
+    assert orbits
+    moduli = [orbit.max_multiplier for orbit in orbits]
+    assert min(abs(m - 1) for m in moduli) <= NEUTRAL_TOLERANCE
+
+
+def test_the_control_backend_gives_the_same_verdict():
+    fast = simulated_frequency_response(BOTH, OMEGA[0], 20.0)
+    control = simulated_frequency_response(BOTH, OMEGA[0], 20.0, backend="control")
+    assert control.kind.tolist() == fast.kind.tolist() == ["neutral"]
+    assert control.periods.max() <= LAST_CHECK
+
+
+def test_a_frequency_sweep_stops_early_too():
+    sweep = frequency_sweep(BOTH, OMEGA[:2], 20.0)
+    assert sweep.kind.tolist() == ["neutral", "neutral"]
+    assert np.all(sweep.periods <= LAST_CHECK)
+    assert np.all(np.abs(np.abs(sweep.verdict_multiplier) - 1) <= NEUTRAL_TOLERANCE)
+
+
+def test_a_loop_with_a_delay_is_never_stopped_early():
+    delayed = CarFollowingModel(1, 2, 1, accel_limits=(-5, 5),
+                                velocity_limits=(-10, 10), actuation_delay=0.2)
+    assert not EarlyVerdicts(delayed, 1, rtol=1e-5, max_periods=400).active
+    early = simulated_frequency_response(delayed, OMEGA[0], 20.0, max_periods=40)
+    full = simulated_frequency_response(delayed, OMEGA[0], 20.0, max_periods=40,
+                                        early_stop=False)
+    assert early.kind.tolist() == full.kind.tolist()
+    assert np.array_equal(early.final_state, full.final_state)
+
+
+def test_a_contracting_run_is_not_examined():
+    monitor = ss.SteadyStateMonitor(np.array([1.0]), np.array([1.0]), rtol=1e-5)
+    verdicts = EarlyVerdicts(BOTH, 1, rtol=1e-5, max_periods=400)
+    state = np.zeros((2, 1))
+    for period in range(1, 26):
+        monitor.periods = period
+        monitor.last_change = np.array([0.9 ** period])
+        marked = verdicts.mark(monitor, np.array([1.0]), np.array([1.0]), state)
+        assert not marked.any()
+    assert verdicts.examined == 0
+
+
+def test_early_stop_must_be_a_bool():
+    with pytest.raises(TypeError, match="early_stop must be True or False"):
+        simulated_frequency_response(BOTH, OMEGA[2], 5.0, early_stop="yes")
