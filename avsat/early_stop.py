@@ -15,7 +15,8 @@ settle, slowly). Every `CHECK_EVERY` periods up to `LAST_CHECK`, a running
 case is examined when
 
 1. *it is not contracting*: its relative change per period (the monitor's
-   lag-1 change) has not halved over the last `WINDOW` periods, so it is
+   lag-1 change) is above `rtol` and has not halved over the last `WINDOW`
+   periods, so it is
    contracting by a factor above ``0.5 ** (1 / WINDOW)`` per period, if at
    all; cheap, and only a filter: the verdict needs the next two points;
 2. *an exact orbit holds it*: Newton's method on the exact period map
@@ -41,8 +42,14 @@ case is examined when
 A case passing all three is *neutral*: kind ``'neutral'`` (code
 `avsat.steady_state.NEUTRAL`), no F (as for any run that did not settle),
 the periods it ran, and the multiplier behind the verdict. A case
-that fails 2 or 3 runs on as before, and is examined again at the next
-check while it stays stuck; after `LAST_CHECK` it runs to its budget. A run
+that fails 2 or 3 runs on as before. It is examined again at a later check
+while it stays stuck, at most `MAX_EXAMINATIONS` times in all, and never
+again once Newton has found it near an attracting orbit (largest
+multiplier modulus below ``1 - NEUTRAL_TOLERANCE``): such a run settles,
+or contracts too slowly to, and either way gets no early verdict. After
+`LAST_CHECK` a case runs to its budget. These limits only bound the cost
+(a Newton solve on a ten-vehicle string costs a tenth of a second): they
+can withhold a verdict, never give one. A run
 that does settle is never touched: a case's trajectory never depends on
 the other cases of its batch, so every settled point gives the same value,
 kind and periods under either setting (checked over a 200 x 200 map in
@@ -73,7 +80,8 @@ if TYPE_CHECKING:
 
     from .loop import SaturatedLoop
 
-__all__ = ["CHECK_EVERY", "LAST_CHECK", "NEUTRAL_TOLERANCE", "ORBIT_RADIUS",
+__all__ = ["CHECK_EVERY", "LAST_CHECK", "MAX_EXAMINATIONS", "NEUTRAL_TOLERANCE",
+           "ORBIT_RADIUS",
            "SUBHARMONIC_ANGLE", "WINDOW", "EarlyVerdicts"]
 
 #: Multipliers within this of modulus 1 make an orbit neutral.
@@ -89,8 +97,13 @@ ORBIT_RADIUS = 0.5
 #: A multiplier within this angle [rad] of a k-th root of unity (2 <= k <=
 #: max_order) may lead to a subharmonic lock: no verdict there.
 SUBHARMONIC_ANGLE = 0.1
-#: Newton's settings on the period map (those of `avsat.periodic_orbits`).
-_NEWTON = {"tol": 1e-11, "max_iterations": 40}
+#: Newton's settings on the period map: the tolerance of
+#: `avsat.periodic_orbits`, fewer iterations (from within `ORBIT_RADIUS` of a
+#: neutral orbit of the seed's map Newton converges in at most 5; a run far
+#: from any orbit should not cost 40).
+_NEWTON = {"tol": 1e-11, "max_iterations": 10}
+#: Newton solves per case at most.
+MAX_EXAMINATIONS = 2
 
 
 class EarlyVerdicts:
@@ -143,6 +156,8 @@ class EarlyVerdicts:
         self.rtol = float(rtol)
         self.max_periods = int(max_periods)
         self.reference = np.full(size, np.nan)
+        # Examinations left per case (0 once it was found near an attracting orbit).
+        self.left = np.full(size, MAX_EXAMINATIONS)
         self.multiplier = np.full(size, np.nan, dtype=complex)
         self.examined = 0
         self._subharmonic_angles = np.array(sorted(
@@ -153,6 +168,7 @@ class EarlyVerdicts:
     def select(self, keep: npt.NDArray[np.bool_] | npt.NDArray[np.intp]) -> None:
         """Keep only the cases in `keep` (index array or mask)."""
         self.reference = self.reference[keep]
+        self.left = self.left[keep]
         self.multiplier = self.multiplier[keep]
 
     def update(self, periods: int, running: npt.NDArray[np.bool_],
@@ -180,16 +196,20 @@ class EarlyVerdicts:
             return neutral
         if (periods + WINDOW) % CHECK_EVERY == 0:
             self.reference = np.array(change, dtype=float)
-        if periods % CHECK_EVERY:
+        remaining = self.max_periods - periods
+        if periods % CHECK_EVERY or remaining <= 0:
             return neutral
         with np.errstate(invalid="ignore"):
-            stuck = (running & np.isfinite(change) & (change > 0.5 * self.reference))
-        remaining = self.max_periods - periods
+            stuck = (running & (self.left > 0) & np.isfinite(change)
+                     & (change > self.rtol) & (change > 0.5 * self.reference))
         for case in np.flatnonzero(stuck):
+            self.left[case] -= 1
             multiplier = self._neutral_orbit(float(omega[case]),
                                              float(amplitude[case]), state[:, case],
                                              float(change[case]), remaining)
-            if multiplier is not None:
+            if multiplier == 0:
+                self.left[case] = 0
+            elif multiplier is not None:
                 neutral[case] = True
                 self.multiplier[case] = multiplier
         return neutral
@@ -212,7 +232,11 @@ class EarlyVerdicts:
         return found
 
     def _neutral_orbit(self, omega, amplitude, x, change, remaining):
-        """The largest multiplier of the neutral orbit that holds x, or None."""
+        """The largest multiplier of the neutral orbit that holds x.
+
+        None where there is none; 0 where Newton found an attracting orbit
+        near x (not to be examined again).
+        """
         if not np.all(np.isfinite(x)):
             return None
         self.examined += 1
@@ -226,7 +250,9 @@ class EarlyVerdicts:
         multipliers = np.array(orbit_search._multipliers(
             orbit_search.monodromy(period_map, shot.run)))
         modulus = abs(multipliers[0])
-        if abs(modulus - 1.0) > NEUTRAL_TOLERANCE:
+        if modulus < 1.0 - NEUTRAL_TOLERANCE:
+            return 0
+        if modulus > 1.0 + NEUTRAL_TOLERANCE:
             return None
         # Where a multiplier on the unit circle is a k-th root of unity
         # (2 <= k <= max_order: -1, exp(+-2 pi j / 3), +-j) a subharmonic

@@ -10,7 +10,12 @@ import pytest
 
 from avsat import CarFollowingModel, periodic_orbits
 from avsat import steady_state as ss
-from avsat.early_stop import LAST_CHECK, NEUTRAL_TOLERANCE, EarlyVerdicts
+from avsat.early_stop import (
+    LAST_CHECK,
+    MAX_EXAMINATIONS,
+    NEUTRAL_TOLERANCE,
+    EarlyVerdicts,
+)
 from avsat.scenarios import default_model
 from avsat.simulate import frequency_sweep, simulated_frequency_response
 
@@ -103,3 +108,34 @@ def test_a_contracting_run_is_not_examined():
 def test_early_stop_must_be_a_bool():
     with pytest.raises(TypeError, match="early_stop must be True or False"):
         simulated_frequency_response(BOTH, OMEGA[2], 5.0, early_stop="yes")
+
+
+def _stuck_checks(verdicts, omega, amplitude, state, checks):
+    """Run `checks` checks on one case whose change never shrinks."""
+    monitor = ss.SteadyStateMonitor(np.array([omega]), np.array([amplitude]),
+                                    rtol=1e-5)
+    marked = []
+    for period in range(1, 25 * checks + 1):
+        monitor.periods = period
+        monitor.last_change = np.array([1.0])
+        marked.append(bool(verdicts.mark(monitor, np.array([omega]),
+                                         np.array([amplitude]), state)[0]))
+    return marked
+
+
+def test_a_case_near_an_attracting_orbit_is_examined_once():
+    # At 0.3 Hz, R = 5 m the orbit reached from rest attracts (|mu| < 1):
+    # a stuck-looking run there is examined once, and never again.
+    verdicts = EarlyVerdicts(BOTH, 1, rtol=1e-5, max_periods=400)
+    marked = _stuck_checks(verdicts, OMEGA[2], 5.0, np.zeros((2, 1)), checks=4)
+    assert not any(marked)
+    assert verdicts.examined == 1
+
+
+def test_a_case_is_examined_at_most_twice():
+    # Far from any orbit (a state of 1e3 m and 1e3 m/s) Newton's few
+    # iterations do not converge: examined at two checks, then left alone.
+    verdicts = EarlyVerdicts(BOTH, 1, rtol=1e-5, max_periods=400)
+    marked = _stuck_checks(verdicts, OMEGA[0], 20.0, np.full((2, 1), 1e3), checks=4)
+    assert not any(marked)
+    assert verdicts.examined == MAX_EXAMINATIONS == 2
