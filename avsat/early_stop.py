@@ -44,9 +44,10 @@ A case passing all three is *neutral*: kind ``'neutral'`` (code
 the periods it ran, and the multiplier behind the verdict. A case
 that fails 2 or 3 runs on as before. It is examined again at a later check
 while it stays stuck, at most `MAX_EXAMINATIONS` times in all, and never
-again once Newton has found it near an attracting orbit (largest
-multiplier modulus below ``1 - NEUTRAL_TOLERANCE``): such a run settles,
-or contracts too slowly to, and either way gets no early verdict. After
+again once Newton has found it near an orbit that is not neutral (an
+attracting one, on which the run settles or contracts too slowly to, or an
+unstable one, as the windup orbits of a loop with actuator lag): the same
+orbit would be found again. After
 `LAST_CHECK` a case runs to its budget. These limits only bound the cost
 (a Newton solve on a ten-vehicle string costs a tenth of a second): they
 can withhold a verdict, never give one. A run
@@ -234,8 +235,8 @@ class EarlyVerdicts:
     def _neutral_orbit(self, omega, amplitude, x, change, remaining):
         """The largest multiplier of the neutral orbit that holds x.
 
-        None where there is none; 0 where Newton found an attracting orbit
-        near x (not to be examined again).
+        None where there is none; 0 where Newton found an orbit near x that
+        is not neutral (attracting or unstable: not to be examined again).
         """
         if not np.all(np.isfinite(x)):
             return None
@@ -250,10 +251,8 @@ class EarlyVerdicts:
         multipliers = np.array(orbit_search._multipliers(
             orbit_search.monodromy(period_map, shot.run)))
         modulus = abs(multipliers[0])
-        if modulus < 1.0 - NEUTRAL_TOLERANCE:
+        if abs(modulus - 1.0) > NEUTRAL_TOLERANCE:
             return 0
-        if modulus > 1.0 + NEUTRAL_TOLERANCE:
-            return None
         # Where a multiplier on the unit circle is a k-th root of unity
         # (2 <= k <= max_order: -1, exp(+-2 pi j / 3), +-j) a subharmonic
         # orbit branches off, on which the run may still settle, slowly.

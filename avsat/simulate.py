@@ -794,7 +794,13 @@ def frequency_sweep(
         along the last axis; default rest).
     rtol, max_periods, max_order, early_stop, backend, steps_per_period, \
 max_step, solver_options, pade_order, progress
-        As for `simulated_frequency_response`.
+        As for `simulated_frequency_response`. A sweep hands each
+        frequency's final state on to the next, so with `early_stop` a
+        point stopped early as 'neutral' hands on its state at the stop:
+        the frequencies after it start elsewhere than with
+        ``early_stop=False`` (the drifting state after 400 periods is no
+        more a steady state than the one after 25), and reach the same
+        steady state only where theirs is unique, to `rtol`.
     executor : concurrent.futures.Executor, optional
         Fan the amplitudes out in chunks (`avsat.parallel.map_chunks`), each
         chunk its own set of sweeps; the result equals the serial one bit for

@@ -22,8 +22,8 @@ states). Sections:
 4. Against a hand-written `scipy.integrate.solve_ivp` simulation of the
    seed's loop (RK45, rtol = atol = 1e-8, max_step T/50, 40 periods from
    rest) on a 10 x 10 grid (0.1-0.5 Hz x R in [2.5, 20] m), per case, with
-   both errors against a reference (solve_ivp, rtol = atol = 1e-11, max_step
-   T/400) at the end of the 40 periods.
+   both errors at the end of the 40 periods against the exact flow
+   (`avsat.piecewise.PiecewiseLinearLoop.propagate`, exact to rounding).
 5. A platoon sweep (scenario (b), ten trucks, 49 frequencies, simulated)
    serially and on 2 processes (seed loop only).
 
@@ -32,7 +32,8 @@ serial runs and wall-clock seconds for the parallel ones, whose ratio is the
 speed-up.
 
 Usage: ``python benchmarks/bench_scale.py [--loop seed|lagged] [--size N]
-[--control-points K] [--skip-platoon]``
+[--control-points K] [--sections 1,2,3,4,5]`` (sections 2 and 3 need 1;
+4 and 5 run for the seed loop only).
 """
 
 import argparse
@@ -45,6 +46,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from avsat import CarFollowingModel, simulate_sinusoid
+from avsat.piecewise import PiecewiseLinearLoop
 from avsat.scenarios import ACCEL_BOUND, default_model, string_unstable_platoon
 from avsat.simulate import simulated_frequency_response
 
@@ -81,7 +83,7 @@ def _verdicts_checked(early, full):
     return neutral, false, same
 
 
-def simulated_map(loop, size, control_points):
+def simulated_map(loop, size, control_points, sections):
     model = _loop_model(loop)
     omega = 2 * np.pi * np.linspace(0.1, 0.5, size)
     amplitude = ACCEL_BOUND * np.linspace(0, 8, size + 1)[1:]
@@ -116,6 +118,8 @@ def simulated_map(loop, size, control_points):
           f"{int(np.sum(neutral))} got a verdict; false verdicts (on points that "
           f"settle within 400 periods): {false}; every other point identical "
           f"(kind, F, periods): {same}")
+    if not sections & {2, 3}:
+        return
     print("\n## 2. the same map on 2 processes (wall time)")
     _, t_wall = _timed(lambda: simulated_frequency_response(model, omega, amplitude))
     print(f"serial, wall time:                               {t_wall:7.1f} s")
@@ -194,7 +198,14 @@ def against_solve_ivp(size=10, periods=40):
             ends.append(sol.y[:, -1])
         return np.array(ends)
 
-    reference = by_hand(1e-11, 400)
+    def exact():
+        ends = []
+        for w, r in zip(grid_w, grid_r, strict=True):
+            loop = PiecewiseLinearLoop(model, w, periods=periods)
+            ends.append(loop.propagate([0.0, 0.0], r).final_state[:2])
+        return np.array(ends)
+
+    reference = exact()
     hand, t_hand = _timed(lambda: by_hand(1e-8, 50), clock=time.process_time)
 
     def fast():
@@ -207,13 +218,14 @@ def against_solve_ivp(size=10, periods=40):
         return ends
     ours, t_ours = _timed(fast, clock=time.process_time)
     scale = np.maximum(np.abs(reference), 1.0)
-    print(f"solve_ivp (RK45, rtol = atol = 1e-8, max_step T/50): "
-          f"{t_hand / grid_w.size * 1e3:6.1f} ms/case, max error "
-          f"{np.max(np.abs(hand - reference) / scale):.1e}")
-    print(f"avsat fast backend (simulate_sinusoid, per frequency): "
-          f"{t_ours / grid_w.size * 1e3:6.1f} ms/case, max error "
-          f"{np.max(np.abs(ours - reference) / scale):.1e}; "
-          f"ratio {t_hand / t_ours:.1f}")
+    for name, ends, seconds in (
+            ("solve_ivp (RK45, rtol = atol = 1e-8, max_step T/50)", hand, t_hand),
+            ("avsat fast backend (simulate_sinusoid, per frequency)", ours, t_ours)):
+        error = np.max(np.abs(ends - reference) / scale, axis=1)
+        print(f"{name}: {seconds / grid_w.size * 1e3:6.1f} ms/case; error of "
+              f"(v~, p) after {periods} periods: median {np.median(error):.1e}, "
+              f"max {error.max():.1e}")
+    print(f"ratio solve_ivp / avsat: {t_hand / t_ours:.1f}")
 
 
 def platoon_sweep():
@@ -250,15 +262,22 @@ def main():
     parser.add_argument("--loop", choices=("seed", "lagged"), default="seed")
     parser.add_argument("--size", type=int, default=200)
     parser.add_argument("--control-points", type=int, default=4)
-    parser.add_argument("--skip-platoon", action="store_true")
+    parser.add_argument("--sections", default="1,2,3,4,5")
     args = parser.parse_args()
     if args.size < 2 or args.control_points < 1:
         parser.error("need --size >= 2 and --control-points >= 1")
-    simulated_map(args.loop, args.size, args.control_points)
-    if args.loop == "seed":
+    try:
+        sections = {int(part) for part in args.sections.split(",")}
+    except ValueError:
+        parser.error("--sections takes comma-separated numbers 1-5")
+    if not sections <= {1, 2, 3, 4, 5}:
+        parser.error("--sections takes comma-separated numbers 1-5")
+    if sections & {1, 2, 3}:
+        simulated_map(args.loop, args.size, args.control_points, sections)
+    if args.loop == "seed" and 4 in sections:
         against_solve_ivp()
-        if not args.skip_platoon:
-            platoon_sweep()
+    if args.loop == "seed" and 5 in sections:
+        platoon_sweep()
     return 0
 
 

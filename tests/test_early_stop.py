@@ -123,7 +123,7 @@ def _stuck_checks(verdicts, omega, amplitude, state, checks):
     return marked
 
 
-def test_a_case_near_an_attracting_orbit_is_examined_once():
+def test_a_case_near_an_orbit_that_is_not_neutral_is_examined_once():
     # At 0.3 Hz, R = 5 m the orbit reached from rest attracts (|mu| < 1):
     # a stuck-looking run there is examined once, and never again.
     verdicts = EarlyVerdicts(BOTH, 1, rtol=1e-5, max_periods=400)
