@@ -82,8 +82,7 @@ if TYPE_CHECKING:
     from .loop import SaturatedLoop
 
 __all__ = ["CHECK_EVERY", "LAST_CHECK", "MAX_EXAMINATIONS", "NEUTRAL_TOLERANCE",
-           "ORBIT_RADIUS",
-           "SUBHARMONIC_ANGLE", "WINDOW", "EarlyVerdicts"]
+           "ORBIT_RADIUS", "SUBHARMONIC_ANGLE", "WINDOW", "EarlyVerdicts"]
 
 #: Multipliers within this of modulus 1 make an orbit neutral.
 NEUTRAL_TOLERANCE = 1e-3
@@ -105,6 +104,9 @@ SUBHARMONIC_ANGLE = 0.1
 _NEWTON = {"tol": 1e-11, "max_iterations": 10}
 #: Newton solves per case at most.
 MAX_EXAMINATIONS = 2
+#: What `EarlyVerdicts._neutral_orbit` returns for an orbit found near the
+#: run that is not neutral (the case is not examined again).
+_NOT_NEUTRAL = "not neutral"
 
 
 class EarlyVerdicts:
@@ -139,7 +141,6 @@ class EarlyVerdicts:
     Examples
     --------
     >>> import numpy as np
-    >>> from avsat import steady_state as ss
     >>> from avsat.scenarios import default_model
     >>> from avsat.simulate import simulated_frequency_response
     >>> model = default_model(accel=True, velocity=True)
@@ -157,7 +158,7 @@ class EarlyVerdicts:
         self.rtol = float(rtol)
         self.max_periods = int(max_periods)
         self.reference = np.full(size, np.nan)
-        # Examinations left per case (0 once it was found near an attracting orbit).
+        # Examinations left per case (0 once found near an orbit not neutral).
         self.left = np.full(size, MAX_EXAMINATIONS)
         self.multiplier = np.full(size, np.nan, dtype=complex)
         self.examined = 0
@@ -208,7 +209,7 @@ class EarlyVerdicts:
             multiplier = self._neutral_orbit(float(omega[case]),
                                              float(amplitude[case]), state[:, case],
                                              float(change[case]), remaining)
-            if multiplier == 0:
+            if multiplier is _NOT_NEUTRAL:
                 self.left[case] = 0
             elif multiplier is not None:
                 neutral[case] = True
@@ -235,8 +236,8 @@ class EarlyVerdicts:
     def _neutral_orbit(self, omega, amplitude, x, change, remaining):
         """The largest multiplier of the neutral orbit that holds x.
 
-        None where there is none; 0 where Newton found an orbit near x that
-        is not neutral (attracting or unstable: not to be examined again).
+        None where there is none; `_NOT_NEUTRAL` where Newton found an orbit
+        near x that is not neutral (attracting or unstable).
         """
         if not np.all(np.isfinite(x)):
             return None
@@ -252,7 +253,7 @@ class EarlyVerdicts:
             orbit_search.monodromy(period_map, shot.run)))
         modulus = abs(multipliers[0])
         if abs(modulus - 1.0) > NEUTRAL_TOLERANCE:
-            return 0
+            return _NOT_NEUTRAL
         # Where a multiplier on the unit circle is a k-th root of unity
         # (2 <= k <= max_order: -1, exp(+-2 pi j / 3), +-j) a subharmonic
         # orbit branches off, on which the run may still settle, slowly.
