@@ -82,7 +82,8 @@ if TYPE_CHECKING:
     from .loop import SaturatedLoop
 
 __all__ = ["CHECK_EVERY", "LAST_CHECK", "MAX_EXAMINATIONS", "NEUTRAL_TOLERANCE",
-           "ORBIT_RADIUS", "SUBHARMONIC_ANGLE", "WINDOW", "EarlyVerdicts"]
+           "ORBIT_RADIUS", "SUBHARMONIC_ANGLE", "WINDOW", "EarlyVerdicts",
+           "checked_flag"]
 
 #: Multipliers within this of modulus 1 make an orbit neutral.
 NEUTRAL_TOLERANCE = 1e-3
@@ -107,6 +108,24 @@ MAX_EXAMINATIONS = 2
 #: What `EarlyVerdicts._neutral_orbit` returns for an orbit found near the
 #: run that is not neutral (the case is not examined again).
 _NOT_NEUTRAL = "not neutral"
+
+
+def checked_flag(early_stop: object) -> bool:
+    """The ``early_stop`` argument of the simulators, checked.
+
+    Raises
+    ------
+    TypeError
+        For anything but True or False.
+
+    Examples
+    --------
+    >>> checked_flag(False)
+    False
+    """
+    if not isinstance(early_stop, (bool, np.bool_)):
+        raise TypeError(f"early_stop must be True or False, got {early_stop!r}")
+    return bool(early_stop)
 
 
 class EarlyVerdicts:

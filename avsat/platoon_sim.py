@@ -65,7 +65,7 @@ import numpy as np
 
 from . import steady_state as ss
 from .budget import SimulationWork, check_steps, simulation_work
-from .early_stop import EarlyVerdicts
+from .early_stop import EarlyVerdicts, checked_flag
 from .fastsim import BatchIntegrator, hermite, steps_per_period
 from .parallel import executor_workers, map_chunks
 from .platoon_string import StringLoop
@@ -262,8 +262,6 @@ class _VehicleWatch:
 
 def _settings(models, *, rtol=DEFAULT_RTOL, max_periods=DEFAULT_MAX_PERIODS,
               max_order=4, steps_per_period=None, max_step=None, early_stop=True):
-    if not isinstance(early_stop, (bool, np.bool_)):
-        raise TypeError(f"early_stop must be True or False, got {early_stop!r}")
     rtol = float(rtol)
     if not 0 < rtol < 1:
         raise ValueError(f"rtol must be in (0, 1), got {rtol!r}")
@@ -285,7 +283,7 @@ def _settings(models, *, rtol=DEFAULT_RTOL, max_periods=DEFAULT_MAX_PERIODS,
     return {"rtol": rtol, "max_periods": int(max_periods), "max_order": int(max_order),
             "steps_per_period": None if steps_per_period is None
             else int(steps_per_period), "max_step": max_step,
-            "early_stop": bool(early_stop)}
+            "early_stop": checked_flag(early_stop)}
 
 
 def _check_budget(platoon, omega, periods, settings, max_steps, what):

@@ -52,6 +52,7 @@ import numpy as np
 from . import simulate_runs as runs
 from . import steady_state as ss
 from .budget import check_steps, resolve_budget, simulation_work
+from .early_stop import checked_flag
 from .parallel import executor_workers, map_chunks
 from .progress import CountingExecutor, ProgressBar
 from .response import NonlinearFrequencyResponse
@@ -477,10 +478,8 @@ def _settings(model, backend, *, rtol, max_periods, max_order, steps_per_period_
         raise ValueError(f"max_periods must be an integer >= 8, got {max_periods!r}")
     if not (isinstance(max_order, (int, np.integer)) and max_order >= 1):
         raise ValueError(f"max_order must be an integer >= 1, got {max_order!r}")
-    if not isinstance(early_stop, (bool, np.bool_)):
-        raise TypeError(f"early_stop must be True or False, got {early_stop!r}")
     settings.update(rtol=rtol, max_periods=int(max_periods), max_order=int(max_order),
-                    early_stop=bool(early_stop))
+                    early_stop=checked_flag(early_stop))
     return settings
 
 

@@ -139,3 +139,11 @@ def test_a_case_is_examined_at_most_twice():
     marked = _stuck_checks(verdicts, OMEGA[0], 20.0, np.full((2, 1), 1e3), checks=4)
     assert not any(marked)
     assert verdicts.examined == MAX_EXAMINATIONS == 2
+
+
+def test_the_platoon_simulation_checks_early_stop_too():
+    from avsat import Platoon
+
+    with pytest.raises(TypeError, match="early_stop must be True or False"):
+        Platoon([BOTH]).amplitude_profile(OMEGA[2:], 5.0, method="simulation",
+                                          early_stop=1)
