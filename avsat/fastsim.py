@@ -77,13 +77,14 @@ import math
 
 import numpy as np
 
+from . import compiled as compiled_step
 from .delayline import (
     DELAY_STEPS,
     KINK_SLOTS,
     MIN_PIECE,
     DelayLine,
 )
-from .loopplan import UNTRACKED, Stage, plan_for
+from .loopplan import UNTRACKED, LoopPlan, Stage, plan_for
 
 __all__ = ["BatchIntegrator", "default_max_step", "hermite", "phase_table",
            "rk4_states", "steps_per_period"]
@@ -282,6 +283,12 @@ class BatchIntegrator:
     switch_bends : bool, optional
         Track the bends that a saturation switch puts into a delay input
         through one integration (see the module notes); False by default.
+    compiled : bool, optional
+        Take each step with the compiled kernel of `avsat.compiled` (the same
+        arithmetic case by case, equal to the numpy step to rounding). By
+        default it is used where numba is installed and the loop has no
+        delay (unless ``AVSAT_COMPILED=0`` is set); True asks for it (an
+        error where it cannot run), False keeps the numpy step.
 
     Attributes
     ----------
@@ -311,7 +318,7 @@ class BatchIntegrator:
 
     def __init__(self, model, omega, amplitude, n_steps, *, initial_state=None,
                  delay_history=None, v_tilde=None, p=None, accel_history=None,
-                 switch_bends=False):
+                 switch_bends=False, compiled=None):
         self.model = model
         view = self.view = model.view
         self.plan = _right_hand_side(model)
@@ -348,6 +355,25 @@ class BatchIntegrator:
                       for j, (seconds, name) in enumerate(zip(
                           view.delays, view.delay_names, strict=True))]
         self._events(bool(switch_bends))
+        self._kernel = self._compiled_tables(compiled)
+
+    def _compiled_tables(self, compiled):
+        """The compiled step and its arguments, or None for the numpy step."""
+        if compiled is False:
+            return None
+        if compiled not in (None, True):
+            raise ValueError(f"compiled must be None, True or False, not {compiled!r}")
+        reason = (None if isinstance(self.plan, LoopPlan) and not self.lines
+                  else "a loop with a delay, or a redefined evaluate, takes the "
+                       "numpy step")
+        if reason is None and not compiled_step.available():
+            reason = "numba is not installed (pip install 'avsat[compiled]')"
+        if reason is None and (compiled or compiled_step.by_default()):
+            return (compiled_step.step_kernel(self.plan),
+                    compiled_step.kernel_arguments(self.plan))
+        if compiled:
+            raise ValueError(f"compiled=True cannot run here: {reason}")
+        return None
 
     def _initial_state(self, initial_state, v_tilde, p):
         view, size = self.view, self.omega.size
@@ -503,6 +529,9 @@ class BatchIntegrator:
 
     def advance(self):
         """Take one step for every case, split at switching times where needed."""
+        if self._kernel is not None:
+            self._advance_compiled()
+            return
         first = self.sample()
         k = self.step_index
         h = self.step
@@ -518,6 +547,27 @@ class BatchIntegrator:
         self._sample = None
         if self._switches or self.lines:
             self._split_at_switches(k, first, x0)
+
+    def _advance_compiled(self):
+        first = self.sample()
+        k = self.step_index
+        n, size = self.x.shape
+        kernel, arguments = self._kernel
+        m = len(first.y)
+        x1, dx1 = np.empty((n, size)), np.empty((n, size))
+        y1, u1 = np.empty((m, size)), np.empty((m, size))
+        y0 = np.array(first.y, dtype=float).reshape(m, size)
+        self.splits += kernel(
+            np.ascontiguousarray(self.x), np.ascontiguousarray(first.dx), y0,
+            self.amplitude, self._speed_amplitude, self._accel_amplitude, self.step,
+            k, self.n_steps, self._sin, self._cos, _CUBIC_FROM_THIRDS, *arguments,
+            x1, dx1, y1, u1)
+        self.x = x1
+        self.step_index = k + 1
+        leader = self._grid_values(2 * k + 2)
+        u = list(u1)
+        self._sample = Stage(self.plan, x1, dx1, list(y1), u, leader, [],
+                             self.plan.values(x1, leader, u, []))
 
     # -- switching -------------------------------------------------------------
     def _split_at_switches(self, k, first, x0):

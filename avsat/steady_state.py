@@ -41,6 +41,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from . import compiled
+
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
@@ -61,6 +63,8 @@ _SUBHARMONIC_MARGIN = 100.0
 _DIVERGED = 1e8
 #: Largest number of floats `PeriodSums` buffers before adding to its sums.
 _BUFFER_FLOATS = 1 << 17
+#: Samples `PeriodSums` buffers at least where its sums are compiled.
+_COMPILED_ROWS = 16
 
 
 class PeriodSums:
@@ -101,6 +105,7 @@ class PeriodSums:
         self._weights = np.stack([np.sin(angle), np.cos(angle),
                                   np.ones(self.n_samples)], axis=1)
         self._buffer: npt.NDArray[np.float64] | None = None
+        self._compiled = compiled.by_default()
         self.reset(size)
 
     def reset(self, size: int) -> None:
@@ -112,6 +117,9 @@ class PeriodSums:
         # samples in order, from 0: the running sums, bit for bit.
         count = len(self.signals)
         rows = max(1, min(self.n_samples, _BUFFER_FLOATS // (count * max(size, 1))))
+        if self._compiled:
+            # compiled sums read each running sum once per buffer, not per sample
+            rows = min(self.n_samples, max(rows, _COMPILED_ROWS))
         if self._buffer is None or self._buffer.shape != (rows, count, size):
             self._buffer = np.empty((rows, count, size))
             self._phases = np.empty(rows, dtype=np.int64)
@@ -141,6 +149,11 @@ class PeriodSums:
     def _flush(self) -> None:
         """Add the buffered samples to the sums, in order, and empty the buffer."""
         samples = self._buffer[:self._filled]
+        if self._compiled:
+            compiled.period_sums(samples, self._weights, self._phases[:self._filled],
+                                 self._weighted, self._square)
+            self._filled = 0
+            return
         # weighted[i, j] sums signal i times weight j.
         products = (samples[:, :, None, :]
                     * self._weights[self._phases[:self._filled], None, :, None])

@@ -1,0 +1,451 @@
+"""One fast-backend step of a delay-free loop, compiled with numba (optional).
+
+`avsat.fastsim.BatchIntegrator` takes each Runge-Kutta step with numpy over
+the whole batch, then redoes, in pieces split at the crossing times, the
+steps of the cases whose saturations switched. `step_kernel` gives a
+function that does the same arithmetic case by case in one compiled loop:
+the whole step, the sample at its end, and where a limit was crossed the
+same cubic root and the same pieces. No numpy temporaries are made per
+step, so its cost does not depend on how the process returns freed memory
+(dask's workers set ``MALLOC_TRIM_THRESHOLD_``, which slows numpy's large
+temporaries: see ``benchmarks/README.md``).
+
+How it is built
+    The kernel is Python source written from the loop's `LoopPlan`: one
+    straight line of scalar operations per equation, the nonzero
+    coefficients read from an array argument. Loops with the same
+    structure (which coefficients are 0, +1, -1 or other, which limits are
+    finite) share one kernel, whatever their gains and limits. The source
+    goes into a file under `cache_directory`, so that numba's on-disk cache
+    keeps the machine code across processes (one compilation per structure
+    and machine, a few seconds).
+
+Numbers
+    Every sum is taken in the order of `LoopPlan` (the order of its own
+    generated numpy code), and every Runge-Kutta, Hermite and Newton
+    formula is the one of `avsat.fastsim`, operation for operation. Inside a
+    split step the leader is ``sin`` and ``cos`` of the phase, from the C
+    library here and from numpy's routines there; where those differ in the
+    last bit, so do the results (the tests bound the difference). A case's
+    values never depend on its batch.
+
+Scope
+    Loops without delays, evaluated through their `LoopPlan`. A loop with a
+    delay (its delay lines record kinks and arrivals across steps) and a
+    seed model whose `evaluate` is redefined take the numpy step.
+
+numba is an optional dependency (``pip install "avsat[compiled]"``, and in
+the test extra); `available` says whether it can be imported, and
+`by_default` whether integrators use it unless told (``AVSAT_COMPILED=0``
+in the environment turns the default off).
+"""
+
+import hashlib
+import importlib.util
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .delayline import MIN_PIECE
+
+__all__ = ["available", "by_default", "cache_directory", "kernel_arguments",
+           "period_sums", "step_kernel"]
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - exercised where numba is absent
+    numba = None
+
+#: Kernels built in this process, by source.
+_KERNELS = {}
+
+
+def available():
+    """True where numba can be imported (the compiled step can run)."""
+    return numba is not None
+
+
+def by_default():
+    """Whether integrators use the compiled step unless told (``compiled=None``).
+
+    Where numba is installed, unless the environment sets
+    ``AVSAT_COMPILED=0`` (for example to time the numpy step).
+    """
+    return available() and os.environ.get("AVSAT_COMPILED", "1").strip() != "0"
+
+
+def cache_directory():
+    """Where the kernels' source (and numba's cache of them) is kept.
+
+    ``$AVSAT_CACHE_DIR``, else ``$XDG_CACHE_HOME/avsat`` (``~/.cache/avsat``).
+    """
+    chosen = os.environ.get("AVSAT_CACHE_DIR")
+    if chosen:
+        return Path(chosen)
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "avsat"
+
+
+# -- helpers shared by every kernel (plain njit functions) ---------------------
+def _jit(function):
+    if numba is None:
+        return function
+    # error_model 'numpy': a division by zero gives inf or nan, as in numpy
+    # (the Newton steps of the cubic root rely on it).
+    return numba.njit(cache=True, error_model="numpy", inline="always")(function)
+
+
+@_jit
+def cubic_root(v0, v1, v2, v3, cubic):
+    """`avsat.fastsim._cubic_root` of one crossing, the same operations."""
+    c0 = (((v0 * cubic[0, 0] + v1 * cubic[0, 1]) + v2 * cubic[0, 2]) + v3 * cubic[0, 3])
+    c1 = (((v0 * cubic[1, 0] + v1 * cubic[1, 1]) + v2 * cubic[1, 2]) + v3 * cubic[1, 3])
+    c2 = (((v0 * cubic[2, 0] + v1 * cubic[2, 1]) + v2 * cubic[2, 2]) + v3 * cubic[2, 3])
+    c3 = (((v0 * cubic[3, 0] + v1 * cubic[3, 1]) + v2 * cubic[3, 2]) + v3 * cubic[3, 3])
+    theta = v0 / (v0 - v3)
+    twice = 2 * c2
+    for _ in range(4):
+        poly = c0 + theta * (c1 + theta * (c2 + theta * c3))
+        slope = c1 + theta * (twice + theta * 3 * c3)
+        candidate = theta - poly / slope
+        if np.isfinite(candidate):
+            theta = min(max(candidate, 0.0), 1.0)
+    return theta
+
+
+@_jit
+def sort_cuts(cuts):
+    """Sort a few cut positions in place; return how many are below 1."""
+    for i in range(1, cuts.shape[0]):
+        value = cuts[i]
+        j = i - 1
+        while j >= 0 and cuts[j] > value:
+            cuts[j + 1] = cuts[j]
+            j -= 1
+        cuts[j + 1] = value
+    count = 0
+    while count < cuts.shape[0] and cuts[count] < 1.0:
+        count += 1
+    return count
+
+
+@_jit
+def leader_at(theta, k, n_steps, amp, speed, accel):
+    """The leader at ``t = (k + theta) h``, as `BatchIntegrator._rows_leader`."""
+    angle = (2 * np.pi / n_steps) * ((k % n_steps) + theta)
+    sin = np.sin(angle)
+    return amp * sin, speed * np.cos(angle), accel * sin
+
+
+def _period_sums(samples, weights, phases, weighted, square):
+    """`avsat.steady_state.PeriodSums`'s sums over buffered samples, in order.
+
+    ``weighted[i, j] += samples[r, i] * weights[phases[r], j]`` and
+    ``square += samples[r, 0] ** 2`` for r = 0, 1, ... : per case the same
+    products and additions in the same order as numpy's, without the
+    temporaries.
+    """
+    rows, count, size = samples.shape
+    for i in range(count):
+        for j in range(3):
+            total = weighted[i, j]
+            for r in range(rows):
+                weight = weights[phases[r], j]
+                sample = samples[r, i]
+                for c in range(size):
+                    total[c] = total[c] + sample[c] * weight
+    for r in range(rows):
+        sample = samples[r, 0]
+        for c in range(size):
+            square[c] = square[c] + sample[c] * sample[c]
+
+
+period_sums = (numba.njit(cache=True)(_period_sums) if numba is not None
+               else _period_sums)
+
+
+# -- the generated source --------------------------------------------------------
+class _Writer:
+    """Scalar source of a plan's equations, with variable names per stage."""
+
+    def __init__(self, plan):
+        self.plan = plan
+        self.n, self.m = plan.n_states, plan.m
+        self.gains = []          # coefficient values in order of appearance
+        self._gain_slots = {}
+        self.rows = [self._row(terms) for terms in plan.y_terms]
+        self.dx_rows = [self._row(terms) for terms in plan.dx_terms]
+        self.finite = [(math.isfinite(float(s.lower)), math.isfinite(float(s.upper)))
+                       for s in plan.saturations]
+
+    def _row(self, terms):
+        """``[(slot, kind, gain index)]`` with kind '+', '-' or '*'."""
+        row = []
+        for slot, gain in terms:
+            if gain == 1.0:
+                row.append((slot, "+", None))
+            elif gain == -1.0:
+                row.append((slot, "-", None))
+            else:
+                row.append((slot, "*", len(self.gains)))
+                self.gains.append(gain)
+        return row
+
+    @staticmethod
+    def _sum(row, name):
+        if not row:
+            return "0.0"
+        (slot, kind, g), *rest = row
+        text = {"+": name(slot), "-": f"(-{name(slot)})"}.get(
+            kind, f"g{g} * {name(slot)}")
+        for slot, kind, g in rest:
+            text = (f"({text} + {name(slot)})" if kind == "+" else
+                    f"({text} - {name(slot)})" if kind == "-" else
+                    f"({text} + g{g} * {name(slot)})")
+        return text
+
+    def evaluate(self, x, leader, y, u, dx, indent):
+        """Lines computing y, u, dx (name prefixes) from states x and a leader."""
+        n = self.n
+
+        def name(slot):
+            if slot < n:
+                return f"{x}{slot}"
+            if slot < n + 3:
+                return leader[slot - n]
+            return f"{u}{slot - n - 3}"
+
+        pad = " " * indent
+        lines = []
+        for i, row in enumerate(self.rows):
+            lines.append(f"{pad}{y}{i} = {self._sum(row, name)}")
+            lines.append(f"{pad}{u}{i} = {y}{i}")
+            low, high = self.finite[i]
+            # minimum(maximum(y, lower), upper), NaN passed on, as numpy clips
+            if low:
+                lines.append(f"{pad}if {u}{i} < lo{i}:\n{pad}    {u}{i} = lo{i}")
+            if high:
+                lines.append(f"{pad}if {u}{i} > hi{i}:\n{pad}    {u}{i} = hi{i}")
+        for a, row in enumerate(self.dx_rows):
+            lines.append(f"{pad}{dx}{a} = {self._sum(row, name)}")
+        return lines
+
+    def states(self, target, expression, indent):
+        """``target{a} = expression`` for every state a (``{a}`` in `expression`)."""
+        return [f"{' ' * indent}{target}{a} = {expression.format(a=a)}"
+                for a in range(self.n)]
+
+
+def _hermite_coefficients(theta):
+    """`avsat.fastsim.hermite`'s four weights at theta, as Python computes them."""
+    t2 = theta * theta
+    t3 = t2 * theta
+    return (2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + theta, -2 * t3 + 3 * t2, t3 - t2)
+
+
+_HEAD = """\
+import numpy as np
+from numba import njit
+from avsat.compiled import cubic_root, leader_at, sort_cuts
+
+
+@njit(cache=True, error_model='numpy')
+def step(x0, dx0, y0, amplitude, speed_amplitude, accel_amplitude, h, k,
+         n_steps, sin_table, cos_table, cubic, gains, lower, upper,
+         bounds, min_piece, x1, dx1, y1, u1):
+    size = x0.shape[1]
+"""
+
+_LOOP = """\
+    j_mid = (2 * k + 1) % (2 * n_steps)
+    j_end = (2 * k + 2) % (2 * n_steps)
+    sin_mid, cos_mid = sin_table[j_mid], cos_table[j_mid]
+    sin_end, cos_end = sin_table[j_end], cos_table[j_end]
+    splits = 0
+    for c in range(size):
+        amp, speed, accel = amplitude[c], speed_amplitude[c], accel_amplitude[c]
+        hc = h[c]
+        p_mid, v_mid, a_mid = amp * sin_mid, speed * cos_mid, accel * sin_mid
+        p_end, v_end, a_end = amp * sin_end, speed * cos_end, accel * sin_end
+"""
+
+#: The pieces of a split step (`BatchIntegrator._substep`), after the cuts.
+_PIECE = """\
+start = 0.0
+for piece in range(count + 1):
+    stop = cuts[piece] if piece < count else 1.0
+    length = stop - start
+    middle = start + 0.5 * length
+    piece_h = length * hc
+    half_piece = 0.5 * piece_h
+    sixth_piece = piece_h / 6
+"""
+
+_LEADER_AT = "pl, vl, al = leader_at({}, k, n_steps, amp, speed, accel)"
+
+
+def _indent(text, spaces):
+    pad = " " * spaces
+    return [pad + line for line in text.splitlines()]
+
+
+def _source(writer, switches):
+    """The module source of the kernel of one loop structure."""
+    n, m = writer.n, writer.m
+    mid, end = ("p_mid", "v_mid", "a_mid"), ("p_end", "v_end", "a_end")
+    body = _HEAD.splitlines()
+    body += [f"    g{g} = gains[{g}]" for g in range(len(writer.gains))]
+    body += [f"    lo{i}, hi{i} = lower[{i}], upper[{i}]" for i in range(m)]
+    body += [f"    b{s} = bounds[{s}]" for s in range(len(switches))]
+    body.append(f"    cuts = np.empty({len(switches)})")
+    body += _LOOP.splitlines()
+    body += writer.states("X", "x0[{a}, c]", 8)
+    body += writer.states("F", "dx0[{a}, c]", 8)
+    body.append("        half = 0.5 * hc")
+    body += writer.states("S", "X{a} + half * F{a}", 8)
+    body += writer.evaluate("S", mid, "Y", "U", "K2_", 8)
+    body += writer.states("S", "X{a} + half * K2_{a}", 8)
+    body += writer.evaluate("S", mid, "Y", "U", "K3_", 8)
+    body += writer.states("S", "X{a} + hc * K3_{a}", 8)
+    body += writer.evaluate("S", end, "Y", "U", "K4_", 8)
+    body.append("        sixth = hc / 6")
+    body += writer.states("E", "X{a} + sixth * (((F{a} + 2 * K2_{a}) + 2 * K3_{a})"
+                          " + K4_{a})", 8)
+    body += writer.evaluate("E", end, "YE", "UE", "FE", 8)
+    if switches:
+        for s, (i, _) in enumerate(switches):
+            body.append(f"        C{s} = (y0[{i}, c] > b{s}) != (YE{i} > b{s})")
+        body.append(f"        if {' or '.join(f'C{s}' for s in range(len(switches)))}:")
+        body.append("            splits += 1")
+        body += _split_source(writer, switches, end)
+    for a in range(n):
+        body.append(f"        x1[{a}, c], dx1[{a}, c] = E{a}, FE{a}")
+    for i in range(m):
+        body.append(f"        y1[{i}, c], u1[{i}, c] = YE{i}, UE{i}")
+    body.append("    return splits")
+    return "\n".join(body) + "\n"
+
+
+def _split_source(writer, switches, end):
+    """Lines (indent 12) that redo case c's step in pieces split at its crossings.
+
+    `BatchIntegrator._split_at_switches` for one case; E and FE, YE, UE end
+    up holding the end of the split step and its resampled grid point.
+    """
+    input_state, lead = writer.plan.input_state, ("pl", "vl", "al")
+    body = []
+    # Saturation inputs at theta = 1/3, 2/3 from the Hermite dense output:
+    # the state itself, or through the loop where a crossed one is not a state.
+    through_loop = " or ".join(f"C{s}" for s, (i, _) in enumerate(switches)
+                               if input_state[i] is None) or "False"
+    body.append(f"            direct = not ({through_loop})")
+    for third, theta in ((1, 1 / 3), (2, 2 / 3)):
+        w = [repr(value) for value in _hermite_coefficients(theta)]
+        body += writer.states("H", f"{w[0]} * X{{a}} + {w[1]} * hc * F{{a}} + "
+                              f"{w[2]} * E{{a}} + {w[3]} * hc * FE{{a}}", 12)
+        body.append("            if direct:")
+        body.append("                pass")
+        for i, state in enumerate(input_state):
+            value = "0.0" if state is None else f"H{state}"
+            body.append(f"                I{third}_{i} = {value}")
+        body.append("            else:")
+        body.append(" " * 16 + _LEADER_AT.format(repr(theta)))
+        body += writer.evaluate("H", lead, f"I{third}_", "V", "J", 16)
+    for s, (i, _) in enumerate(switches):
+        body += _indent(f"""\
+cuts[{s}] = 1.0
+if C{s}:
+    theta = cubic_root(y0[{i}, c] - b{s}, I1_{i} - b{s}, I2_{i} - b{s},
+                       YE{i} - b{s}, cubic)
+    if theta > min_piece and theta < 1 - min_piece:
+        cuts[{s}] = theta""", 12)
+    body.append("            count = sort_cuts(cuts)")
+    body += writer.states("P", "X{a}", 12)
+    body += _indent(_PIECE, 12)
+    body.append("                if piece > 0:")
+    body.append(" " * 20 + _LEADER_AT.format("start"))
+    body += writer.evaluate("P", lead, "V", "W", "Q1_", 20)
+    body.append("                else:")
+    body += writer.states("Q1_", "F{a}", 20)
+    body.append(" " * 16 + _LEADER_AT.format("middle"))
+    body += writer.states("S", "P{a} + half_piece * Q1_{a}", 16)
+    body += writer.evaluate("S", lead, "V", "W", "Q2_", 16)
+    body += writer.states("S", "P{a} + half_piece * Q2_{a}", 16)
+    body += writer.evaluate("S", lead, "V", "W", "Q3_", 16)
+    body.append(" " * 16 + _LEADER_AT.format("start + length"))
+    body += writer.states("S", "P{a} + piece_h * Q3_{a}", 16)
+    body += writer.evaluate("S", lead, "V", "W", "Q4_", 16)
+    body += writer.states("P", "P{a} + sixth_piece * (((Q1_{a} + 2 * Q2_{a})"
+                          " + 2 * Q3_{a}) + Q4_{a})", 16)
+    body.append("                start = stop")
+    body += writer.states("E", "P{a}", 12)
+    # the resampled grid point (`BatchIntegrator._resample`)
+    body += writer.evaluate("E", end, "YE", "UE", "FE", 12)
+    return body
+
+
+def _switches(plan):
+    """``(saturation index, bound)`` of every finite limit, as `BatchIntegrator`."""
+    return [(i, float(bound)) for i, s in enumerate(plan.saturations)
+            for bound in (s.lower, s.upper) if math.isfinite(bound)]
+
+
+def _load(source):
+    """The module of a kernel's source: from the cache directory, else in memory."""
+    digest = hashlib.sha1(source.encode()).hexdigest()[:16]
+    name = f"avsat_kernel_{digest}"
+    try:
+        folder = cache_directory() / "kernels"
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"{name}.py"
+        if not path.exists() or path.read_text() != source:
+            # written whole then renamed, so a concurrent process never reads half
+            with tempfile.NamedTemporaryFile("w", dir=folder, delete=False,
+                                             suffix=".tmp") as handle:
+                handle.write(source)
+            os.replace(handle.name, path)
+    except OSError:
+        namespace = {}
+        # no writable cache: compiled in memory, once per process
+        exec(compile(source.replace("cache=True", "cache=False"), name, "exec"),
+             namespace)
+        return namespace["step"]
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module.step
+
+
+def step_kernel(plan):
+    """The compiled step of a delay-free loop's plan (see the module notes).
+
+    Returns a function of ``(x0, dx0, y0, amplitude, speed_amplitude,
+    accel_amplitude, h, k, n_steps, sin_table, cos_table, cubic,
+    *kernel_arguments(plan), x1, dx1, y1, u1)`` that writes the states,
+    derivatives, saturation inputs and outputs at grid point k + 1 and
+    returns how many cases were split.
+    """
+    if numba is None:
+        raise ImportError("the compiled step needs numba "
+                          "(pip install 'avsat[compiled]')")
+    if plan.q:
+        raise ValueError("the compiled step is for loops without delays")
+    source = _source(_Writer(plan), _switches(plan))
+    kernel = _KERNELS.get(source)
+    if kernel is None:
+        kernel = _KERNELS[source] = _load(source)
+    return kernel
+
+
+def kernel_arguments(plan):
+    """The plan's numbers as `step_kernel` reads them: gains, limits, bounds."""
+    writer = _Writer(plan)
+    return (np.array(writer.gains, dtype=float),
+            np.array([float(s.lower) for s in plan.saturations]),
+            np.array([float(s.upper) for s in plan.saturations]),
+            np.array([bound for _, bound in _switches(plan)]), MIN_PIECE)

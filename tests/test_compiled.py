@@ -1,0 +1,162 @@
+"""The compiled step (avsat.compiled) against the numpy step it replaces."""
+
+import math
+
+import numpy as np
+import pytest
+from loop_cases import composed_loop
+from numpy.testing import assert_allclose, assert_array_equal
+
+from avsat import CarFollowingModel, compiled
+from avsat.fastsim import BatchIntegrator
+from avsat.loopplan import plan_for
+from avsat.scenarios import default_model
+from avsat.simulate import simulated_frequency_response
+from avsat.steady_state import PeriodSums
+
+INF = math.inf
+#: Largest difference allowed between the two steps, relative to R: both do
+#: the same operations in the same order; only sin and cos inside a split
+#: step come from different libraries.
+AGREEMENT = 1e-12
+
+LOOPS = {
+    "seed, both limits": default_model(accel=True, velocity=True),
+    "asymmetric accel, one-sided speed": CarFollowingModel(
+        1.0, 2.0, 1.0, accel_limits=(-3.0, 2.0), velocity_limits=(-INF, 6.0)),
+    "lag, jerk and feed-forward": CarFollowingModel(
+        0.8, 1.5, 1.2, accel_limits=(-2.0, 2.0), actuator_lag=0.3,
+        feedforward_gain=0.5, jerk_limits=(-4.0, 4.0)),
+    "composed loop": composed_loop(),
+}
+
+
+def _grid(size=8):
+    omega, amplitude = np.meshgrid(2 * np.pi * np.linspace(0.1, 0.5, size),
+                                   np.linspace(0.5, 40.0, size))
+    return omega.ravel(), amplitude.ravel()
+
+
+def _stepped(model, compiled_step, periods=6, n_steps=256):
+    omega, amplitude = _grid()
+    run = BatchIntegrator(model, omega, amplitude, n_steps, compiled=compiled_step)
+    for _ in range(periods * n_steps):
+        run.advance()
+    return run, amplitude
+
+
+@pytest.mark.parametrize("name", list(LOOPS))
+def test_the_compiled_step_equals_the_numpy_step(name):
+    model = LOOPS[name]
+    fast, amplitude = _stepped(model, True)
+    slow, _ = _stepped(model, False)
+    assert fast._kernel is not None and slow._kernel is None
+    # the grid reaches the limits: steps are split, and the same ones
+    assert slow.splits > 100
+    assert fast.splits == slow.splits
+    scale = amplitude[None, :]
+    assert_allclose(fast.x / scale, slow.x / scale, rtol=0, atol=AGREEMENT)
+    a, b = fast.sample(), slow.sample()
+    assert_allclose(a.dx / scale, b.dx / scale, rtol=0, atol=AGREEMENT)
+    for name_ in ("p", *model.view.saturation_outputs):
+        assert_allclose(a[name_] / amplitude, b[name_] / amplitude, rtol=0,
+                        atol=AGREEMENT)
+
+
+def test_loops_of_one_structure_share_a_kernel():
+    # the structure: which coefficients are 0, +1, -1 or other, which limits finite
+    first = plan_for(CarFollowingModel(1.3, 2.0, 1.4, accel_limits=(-5, 5)).view)
+    other = plan_for(CarFollowingModel(0.4, 1.1, 1.7, accel_limits=(-2, 3)).view)
+    one_sided = plan_for(CarFollowingModel(1.3, 2.0, 1.4, accel_limits=(-INF, 5)).view)
+    assert compiled.step_kernel(first) is compiled.step_kernel(other)
+    assert compiled.step_kernel(first) is not compiled.step_kernel(one_sided)
+    _, lower, upper, bounds, _ = compiled.kernel_arguments(other)
+    assert_array_equal(lower, [-2.0])
+    assert_array_equal(upper, [3.0])
+    assert_array_equal(bounds, [-2.0, 3.0])
+
+
+def test_compiled_true_refuses_a_loop_with_a_delay():
+    model = default_model(accel=True, actuation_delay=0.2)
+    with pytest.raises(ValueError, match="delay"):
+        BatchIntegrator(model, [1.0], [2.0], 512, compiled=True)
+    assert BatchIntegrator(model, [1.0], [2.0], 512)._kernel is None
+
+
+def test_the_compiled_argument_is_checked():
+    with pytest.raises(ValueError, match="compiled must be"):
+        BatchIntegrator(default_model(), [1.0], [2.0], 64, compiled="yes")
+
+
+def test_without_numba_the_numpy_step_runs(monkeypatch):
+    monkeypatch.setattr(compiled, "numba", None)
+    assert not compiled.available()
+    model = default_model(accel=True)
+    assert BatchIntegrator(model, [1.0], [2.0], 64)._kernel is None
+    with pytest.raises(ValueError, match="numba is not installed"):
+        BatchIntegrator(model, [1.0], [2.0], 64, compiled=True)
+
+
+def test_the_environment_turns_the_default_off(monkeypatch):
+    model = default_model(accel=True)
+    assert BatchIntegrator(model, [1.0], [2.0], 64)._kernel is not None
+    monkeypatch.setenv("AVSAT_COMPILED", "0")
+    assert not compiled.by_default()
+    assert BatchIntegrator(model, [1.0], [2.0], 64)._kernel is None
+    assert BatchIntegrator(model, [1.0], [2.0], 64, compiled=True)._kernel is not None
+
+
+def _two_periods(kernel_model):
+    run = BatchIntegrator(kernel_model, [1.0, 2.0], [30.0, 10.0], 128, compiled=True)
+    for _ in range(256):
+        run.advance()
+    return run.x
+
+
+def test_the_kernel_source_is_kept_in_the_cache_directory(monkeypatch, tmp_path):
+    model = CarFollowingModel(1.0, 2.0, 1.0, accel_limits=(-3.0, 3.0))
+    reference = _two_periods(model)
+    monkeypatch.setattr(compiled, "_KERNELS", {})
+    monkeypatch.setenv("AVSAT_CACHE_DIR", str(tmp_path))
+    assert_array_equal(_two_periods(model), reference)
+    sources = list((tmp_path / "kernels").glob("avsat_kernel_*.py"))
+    assert len(sources) == 1
+    assert "def step(" in sources[0].read_text()
+
+
+def test_an_unwritable_cache_compiles_in_memory(monkeypatch, tmp_path):
+    model = CarFollowingModel(1.0, 2.0, 1.0, velocity_limits=(-4.0, 4.0))
+    reference = _two_periods(model)
+    blocked = tmp_path / "a file"
+    blocked.write_text("not a directory")
+    monkeypatch.setattr(compiled, "_KERNELS", {})
+    monkeypatch.setenv("AVSAT_CACHE_DIR", str(blocked))
+    assert_array_equal(_two_periods(model), reference)
+
+
+def test_compiled_period_sums_equal_numpy_sums(monkeypatch):
+    rng = np.random.default_rng(3)
+    samples = rng.normal(size=(64, 3, 50))
+    results = []
+    for setting in ("1", "0"):
+        monkeypatch.setenv("AVSAT_COMPILED", setting)
+        sums = PeriodSums(50, 64)
+        assert sums._compiled == (setting == "1")
+        for j in range(64):
+            sums.add(j, *samples[j])
+        results.append(sums.summary())
+    for key in results[0]:
+        # the same products added in the same order: equal bit for bit
+        assert_array_equal(results[0][key], results[1][key])
+
+
+def test_a_simulated_map_is_the_same_either_way(monkeypatch):
+    model = default_model(accel=True, velocity=True)
+    omega = 2 * np.pi * np.linspace(0.1, 0.5, 6)
+    amplitude = np.linspace(2.0, 40.0, 6)
+    fast = simulated_frequency_response(model, omega, amplitude)
+    monkeypatch.setenv("AVSAT_COMPILED", "0")
+    slow = simulated_frequency_response(model, omega, amplitude)
+    assert_array_equal(fast.kind, slow.kind)
+    assert_array_equal(fast.periods, slow.periods)
+    assert_allclose(fast.complex, slow.complex, rtol=AGREEMENT, atol=0)
