@@ -172,15 +172,48 @@ period_sums = (numba.njit(cache=True)(_period_sums) if numba is not None
 class _Writer:
     """Scalar source of a plan's equations, with variable names per stage."""
 
-    def __init__(self, plan):
+    def __init__(self, plan, watched=()):
         self.plan = plan
         self.n, self.m = plan.n_states, plan.m
         self.gains = []          # coefficient values in order of appearance
-        self._gain_slots = {}
         self.rows = [self._row(terms) for terms in plan.y_terms]
         self.dx_rows = [self._row(terms) for terms in plan.dx_terms]
         self.finite = [(math.isfinite(float(s.lower)), math.isfinite(float(s.upper)))
                        for s in plan.saturations]
+        self.watched = [self._watch(name) for name in watched]
+
+    def _watch(self, name):
+        """A signal of `LoopPlan.signal`: ``(kind, index)`` or a row of terms."""
+        derived = self.plan._derived.get(name)
+        if derived is not None:
+            if derived[0] in ("e", "r"):
+                raise ValueError(f"{name!r} is a delay signal: the loop has none")
+            return derived
+        terms = self.plan._signal_terms.get(name)
+        if terms is None:
+            raise KeyError(f"{name!r} is not a signal of the loop")
+        return ("row", self._row(terms))
+
+    def signal(self, w, x, leader, y, u, dx):
+        """The expression of watched signal w at a stage (name prefixes)."""
+        kind, index = self.watched[w]
+        if kind == "row":
+            return self._sum(index, self._namer(x, leader, u))
+        if kind == "leader":
+            # numpy's stage reads zeros for a leader signal the loop does not use
+            return leader[index] if self.plan.uses_leader[index] else "0.0"
+        return {"x": x, "dx": dx, "y": y, "u": u}[kind] + str(index)
+
+    def _namer(self, x, leader, u):
+        n = self.n
+
+        def name(slot):
+            if slot < n:
+                return f"{x}{slot}"
+            if slot < n + 3:
+                return leader[slot - n]
+            return f"{u}{slot - n - 3}"
+        return name
 
     def _row(self, terms):
         """``[(slot, kind, gain index)]`` with kind '+', '-' or '*'."""
@@ -210,15 +243,7 @@ class _Writer:
 
     def evaluate(self, x, leader, y, u, dx, indent):
         """Lines computing y, u, dx (name prefixes) from states x and a leader."""
-        n = self.n
-
-        def name(slot):
-            if slot < n:
-                return f"{x}{slot}"
-            if slot < n + 3:
-                return leader[slot - n]
-            return f"{u}{slot - n - 3}"
-
+        name = self._namer(x, leader, u)
         pad = " " * indent
         lines = []
         for i, row in enumerate(self.rows):
@@ -254,30 +279,43 @@ from avsat.compiled import cubic_root, leader_at, sort_cuts
 
 
 @njit(cache=True, error_model='numpy')
-def step(x0, dx0, y0, amplitude, speed_amplitude, accel_amplitude, h, k,
-         n_steps, sin_table, cos_table, cubic, gains, lower, upper,
-         bounds, min_piece, x1, dx1, y1, u1):
+def advance(x0, dx0, y0, u0, amplitude, speed_amplitude, accel_amplitude, h, k,
+            count, n_steps, sin_table, cos_table, cubic, gains, lower, upper,
+            bounds, min_piece, weights, weighted, square, record, record_x,
+            record_dx, x1, dx1, y1, u1):
     size = x0.shape[1]
+    splits = 0
 """
 
-_LOOP = """\
-    j_mid = (2 * k + 1) % (2 * n_steps)
-    j_end = (2 * k + 2) % (2 * n_steps)
-    sin_mid, cos_mid = sin_table[j_mid], cos_table[j_mid]
-    sin_end, cos_end = sin_table[j_end], cos_table[j_end]
-    splits = 0
-    for c in range(size):
-        amp, speed, accel = amplitude[c], speed_amplitude[c], accel_amplitude[c]
-        hc = h[c]
-        p_mid, v_mid, a_mid = amp * sin_mid, speed * cos_mid, accel * sin_mid
-        p_end, v_end, a_end = amp * sin_end, speed * cos_end, accel * sin_end
+#: Cases per block: a block takes all its steps before the next block
+#: starts (its working set stays in the cache), and each step goes through
+#: the block's cases in turn, whose independent arithmetic overlaps.
+BLOCK = 64
+
+_STEP = """\
+for first in range(0, size, BLOCK):
+    for s in range(count):
+        kk = k + s
+        j_now = (2 * kk) % (2 * n_steps)
+        j_mid = (2 * kk + 1) % (2 * n_steps)
+        j_end = (2 * kk + 2) % (2 * n_steps)
+        sin_now, cos_now = sin_table[j_now], cos_table[j_now]
+        sin_mid, cos_mid = sin_table[j_mid], cos_table[j_mid]
+        sin_end, cos_end = sin_table[j_end], cos_table[j_end]
+        for c in range(first, min(first + BLOCK, size)):
+            amp, speed, accel = amplitude[c], speed_amplitude[c], accel_amplitude[c]
+            hc = h[c]
+            half = 0.5 * hc
+            sixth = hc / 6
+            p_mid, v_mid, a_mid = amp * sin_mid, speed * cos_mid, accel * sin_mid
+            p_end, v_end, a_end = amp * sin_end, speed * cos_end, accel * sin_end
 """
 
 #: The pieces of a split step (`BatchIntegrator._substep`), after the cuts.
 _PIECE = """\
 start = 0.0
-for piece in range(count + 1):
-    stop = cuts[piece] if piece < count else 1.0
+for piece in range(n_cuts + 1):
+    stop = cuts[piece] if piece < n_cuts else 1.0
     length = stop - start
     middle = start + 0.5 * length
     piece_h = length * hc
@@ -285,7 +323,7 @@ for piece in range(count + 1):
     sixth_piece = piece_h / 6
 """
 
-_LEADER_AT = "pl, vl, al = leader_at({}, k, n_steps, amp, speed, accel)"
+_LEADER_AT = "pl, vl, al = leader_at({}, kk, n_steps, amp, speed, accel)"
 
 
 def _indent(text, spaces):
@@ -294,44 +332,69 @@ def _indent(text, spaces):
 
 
 def _source(writer, switches):
-    """The module source of the kernel of one loop structure."""
-    n, m = writer.n, writer.m
+    """The module source of the kernel of one loop structure (and watch list)."""
+    n, m, watched = writer.n, writer.m, len(writer.watched)
     mid, end = ("p_mid", "v_mid", "a_mid"), ("p_end", "v_end", "a_end")
+    now = ("p_now", "v_now", "a_now")
     body = _HEAD.splitlines()
     body += [f"    g{g} = gains[{g}]" for g in range(len(writer.gains))]
     body += [f"    lo{i}, hi{i} = lower[{i}], upper[{i}]" for i in range(m)]
     body += [f"    b{s} = bounds[{s}]" for s in range(len(switches))]
     body.append(f"    cuts = np.empty({len(switches)})")
-    body += _LOOP.splitlines()
-    body += writer.states("X", "x0[{a}, c]", 8)
-    body += writer.states("F", "dx0[{a}, c]", 8)
-    body.append("        half = 0.5 * hc")
-    body += writer.states("S", "X{a} + half * F{a}", 8)
-    body += writer.evaluate("S", mid, "Y", "U", "K2_", 8)
-    body += writer.states("S", "X{a} + half * K2_{a}", 8)
-    body += writer.evaluate("S", mid, "Y", "U", "K3_", 8)
-    body += writer.states("S", "X{a} + hc * K3_{a}", 8)
-    body += writer.evaluate("S", end, "Y", "U", "K4_", 8)
-    body.append("        sixth = hc / 6")
+    # x1, dx1, y1, u1 hold each case's current grid point from here on
+    body.append("    x1[:], dx1[:], y1[:], u1[:] = x0, dx0, y0, u0")
+    body += _indent(_STEP.replace("BLOCK", str(BLOCK)), 4)
+    pad = 16
+    body += writer.states("X", "x1[{a}, c]", pad)
+    body += writer.states("F", "dx1[{a}, c]", pad)
+    body += [f"{' ' * pad}YB{i}, UB{i} = y1[{i}, c], u1[{i}, c]" for i in range(m)]
+    body.append(" " * pad + "if record:")
+    body.append(" " * pad + "    pass")
+    for a in range(n):
+        body.append(f"{' ' * pad}    record_x[{a}, c, s] = X{a}")
+        body.append(f"{' ' * pad}    record_dx[{a}, c, s] = F{a}")
+    if watched:
+        # the sample at grid point kk into the period's sums (`PeriodSums.add`)
+        body.append(f"{' ' * pad}p_now, v_now = amp * sin_now, speed * cos_now")
+        body.append(f"{' ' * pad}a_now = accel * sin_now")
+        for w in range(watched):
+            value = writer.signal(w, "X", now, "YB", "UB", "F")
+            body.append(f"{' ' * pad}W{w} = {value}")
+            for j in range(3):
+                body.append(f"{' ' * pad}weighted[{w}, {j}, c] = "
+                            f"weighted[{w}, {j}, c] + W{w} * weights[s, {j}]")
+        body.append(f"{' ' * pad}square[c] = square[c] + W0 * W0")
+    body += writer.states("S", "X{a} + half * F{a}", pad)
+    body += writer.evaluate("S", mid, "Y", "U", "K2_", pad)
+    body += writer.states("S", "X{a} + half * K2_{a}", pad)
+    body += writer.evaluate("S", mid, "Y", "U", "K3_", pad)
+    body += writer.states("S", "X{a} + hc * K3_{a}", pad)
+    body += writer.evaluate("S", end, "Y", "U", "K4_", pad)
     body += writer.states("E", "X{a} + sixth * (((F{a} + 2 * K2_{a}) + 2 * K3_{a})"
-                          " + K4_{a})", 8)
-    body += writer.evaluate("E", end, "YE", "UE", "FE", 8)
+                          " + K4_{a})", pad)
+    body += writer.evaluate("E", end, "YE", "UE", "FE", pad)
     if switches:
         for s, (i, _) in enumerate(switches):
-            body.append(f"        C{s} = (y0[{i}, c] > b{s}) != (YE{i} > b{s})")
-        body.append(f"        if {' or '.join(f'C{s}' for s in range(len(switches)))}:")
-        body.append("            splits += 1")
-        body += _split_source(writer, switches, end)
+            body.append(f"{' ' * pad}C{s} = (YB{i} > b{s}) != (YE{i} > b{s})")
+        crossed = " or ".join(f"C{s}" for s in range(len(switches)))
+        body.append(f"{' ' * pad}if {crossed}:")
+        body.append(f"{' ' * pad}    splits += 1")
+        body += _indent("\n".join(_split_source(writer, switches, end)), pad + 4)
     for a in range(n):
-        body.append(f"        x1[{a}, c], dx1[{a}, c] = E{a}, FE{a}")
+        body.append(f"{' ' * pad}x1[{a}, c], dx1[{a}, c] = E{a}, FE{a}")
     for i in range(m):
-        body.append(f"        y1[{i}, c], u1[{i}, c] = YE{i}, UE{i}")
+        body.append(f"{' ' * pad}y1[{i}, c], u1[{i}, c] = YE{i}, UE{i}")
+    body.append("    if record:")
+    body.append("        pass")
+    for a in range(n):
+        body.append(f"        record_x[{a}, :, count] = x1[{a}]")
+        body.append(f"        record_dx[{a}, :, count] = dx1[{a}]")
     body.append("    return splits")
     return "\n".join(body) + "\n"
 
 
 def _split_source(writer, switches, end):
-    """Lines (indent 12) that redo case c's step in pieces split at its crossings.
+    """Lines (indent 0) that redo case c's step in pieces split at its crossings.
 
     `BatchIntegrator._split_at_switches` for one case; E and FE, YE, UE end
     up holding the end of the split step and its resampled grid point.
@@ -342,49 +405,49 @@ def _split_source(writer, switches, end):
     # the state itself, or through the loop where a crossed one is not a state.
     through_loop = " or ".join(f"C{s}" for s, (i, _) in enumerate(switches)
                                if input_state[i] is None) or "False"
-    body.append(f"            direct = not ({through_loop})")
+    body.append(f"direct = not ({through_loop})")
     for third, theta in ((1, 1 / 3), (2, 2 / 3)):
         w = [repr(value) for value in _hermite_coefficients(theta)]
         body += writer.states("H", f"{w[0]} * X{{a}} + {w[1]} * hc * F{{a}} + "
-                              f"{w[2]} * E{{a}} + {w[3]} * hc * FE{{a}}", 12)
-        body.append("            if direct:")
-        body.append("                pass")
+                              f"{w[2]} * E{{a}} + {w[3]} * hc * FE{{a}}", 0)
+        body.append("if direct:")
+        body.append("    pass")
         for i, state in enumerate(input_state):
             value = "0.0" if state is None else f"H{state}"
-            body.append(f"                I{third}_{i} = {value}")
-        body.append("            else:")
-        body.append(" " * 16 + _LEADER_AT.format(repr(theta)))
-        body += writer.evaluate("H", lead, f"I{third}_", "V", "J", 16)
+            body.append(f"    I{third}_{i} = {value}")
+        body.append("else:")
+        body.append("    " + _LEADER_AT.format(repr(theta)))
+        body += writer.evaluate("H", lead, f"I{third}_", "V", "J", 4)
     for s, (i, _) in enumerate(switches):
-        body += _indent(f"""\
+        body += f"""\
 cuts[{s}] = 1.0
 if C{s}:
-    theta = cubic_root(y0[{i}, c] - b{s}, I1_{i} - b{s}, I2_{i} - b{s},
+    theta = cubic_root(YB{i} - b{s}, I1_{i} - b{s}, I2_{i} - b{s},
                        YE{i} - b{s}, cubic)
     if theta > min_piece and theta < 1 - min_piece:
-        cuts[{s}] = theta""", 12)
-    body.append("            count = sort_cuts(cuts)")
-    body += writer.states("P", "X{a}", 12)
-    body += _indent(_PIECE, 12)
-    body.append("                if piece > 0:")
-    body.append(" " * 20 + _LEADER_AT.format("start"))
-    body += writer.evaluate("P", lead, "V", "W", "Q1_", 20)
-    body.append("                else:")
-    body += writer.states("Q1_", "F{a}", 20)
-    body.append(" " * 16 + _LEADER_AT.format("middle"))
-    body += writer.states("S", "P{a} + half_piece * Q1_{a}", 16)
-    body += writer.evaluate("S", lead, "V", "W", "Q2_", 16)
-    body += writer.states("S", "P{a} + half_piece * Q2_{a}", 16)
-    body += writer.evaluate("S", lead, "V", "W", "Q3_", 16)
-    body.append(" " * 16 + _LEADER_AT.format("start + length"))
-    body += writer.states("S", "P{a} + piece_h * Q3_{a}", 16)
-    body += writer.evaluate("S", lead, "V", "W", "Q4_", 16)
+        cuts[{s}] = theta""".splitlines()
+    body.append("n_cuts = sort_cuts(cuts)")
+    body += writer.states("P", "X{a}", 0)
+    body += _PIECE.splitlines()
+    body.append("    if piece > 0:")
+    body.append("        " + _LEADER_AT.format("start"))
+    body += writer.evaluate("P", lead, "V", "W", "Q1_", 8)
+    body.append("    else:")
+    body += writer.states("Q1_", "F{a}", 8)
+    body.append("    " + _LEADER_AT.format("middle"))
+    body += writer.states("S", "P{a} + half_piece * Q1_{a}", 4)
+    body += writer.evaluate("S", lead, "V", "W", "Q2_", 4)
+    body += writer.states("S", "P{a} + half_piece * Q2_{a}", 4)
+    body += writer.evaluate("S", lead, "V", "W", "Q3_", 4)
+    body.append("    " + _LEADER_AT.format("start + length"))
+    body += writer.states("S", "P{a} + piece_h * Q3_{a}", 4)
+    body += writer.evaluate("S", lead, "V", "W", "Q4_", 4)
     body += writer.states("P", "P{a} + sixth_piece * (((Q1_{a} + 2 * Q2_{a})"
-                          " + 2 * Q3_{a}) + Q4_{a})", 16)
-    body.append("                start = stop")
-    body += writer.states("E", "P{a}", 12)
+                          " + 2 * Q3_{a}) + Q4_{a})", 4)
+    body.append("    start = stop")
+    body += writer.states("E", "P{a}", 0)
     # the resampled grid point (`BatchIntegrator._resample`)
-    body += writer.evaluate("E", end, "YE", "UE", "FE", 12)
+    body += writer.evaluate("E", end, "YE", "UE", "FE", 0)
     return body
 
 
@@ -413,38 +476,54 @@ def _load(source):
         # no writable cache: compiled in memory, once per process
         exec(compile(source.replace("cache=True", "cache=False"), name, "exec"),
              namespace)
-        return namespace["step"]
+        return namespace["advance"]
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     spec.loader.exec_module(module)
-    return module.step
+    return module.advance
 
 
-def step_kernel(plan):
-    """The compiled step of a delay-free loop's plan (see the module notes).
+def step_kernel(plan, watched=()):
+    """The compiled steps of a delay-free loop's plan (see the module notes).
 
-    Returns a function of ``(x0, dx0, y0, amplitude, speed_amplitude,
-    accel_amplitude, h, k, n_steps, sin_table, cos_table, cubic,
-    *kernel_arguments(plan), x1, dx1, y1, u1)`` that writes the states,
-    derivatives, saturation inputs and outputs at grid point k + 1 and
-    returns how many cases were split.
+    Parameters
+    ----------
+    plan : avsat.loopplan.LoopPlan
+    watched : sequence of str, optional
+        Signals (`avsat.loopplan.Stage` names) whose period sums the kernel
+        adds up, in `avsat.steady_state.PeriodSums` order.
+
+    Returns
+    -------
+    callable
+        ``advance(x0, dx0, y0, u0, amplitude, speed_amplitude,
+        accel_amplitude, h, k, count, n_steps, sin_table, cos_table, cubic,
+        *kernel_arguments(plan, watched), weights, weighted, square, record,
+        record_x, record_dx, x1, dx1, y1, u1)``: `count` steps of every case
+        from grid point k, each split at its switching times; the grid
+        point k + count into ``x1, dx1, y1, u1``; the samples at k, ...,
+        k + count - 1 of the watched signals added to the running sums
+        ``weighted`` and ``square`` (weights per sample index); with
+        `record`, the states and derivatives at k, ..., k + count into
+        ``record_x``, ``record_dx`` (n_states, n_cases, count + 1). Returns
+        the number of split steps.
     """
     if numba is None:
         raise ImportError("the compiled step needs numba "
                           "(pip install 'avsat[compiled]')")
     if plan.q:
         raise ValueError("the compiled step is for loops without delays")
-    source = _source(_Writer(plan), _switches(plan))
+    source = _source(_Writer(plan, watched), _switches(plan))
     kernel = _KERNELS.get(source)
     if kernel is None:
         kernel = _KERNELS[source] = _load(source)
     return kernel
 
 
-def kernel_arguments(plan):
+def kernel_arguments(plan, watched=()):
     """The plan's numbers as `step_kernel` reads them: gains, limits, bounds."""
-    writer = _Writer(plan)
+    writer = _Writer(plan, watched)
     return (np.array(writer.gains, dtype=float),
             np.array([float(s.lower) for s in plan.saturations]),
             np.array([float(s.upper) for s in plan.saturations]),

@@ -369,11 +369,20 @@ class BatchIntegrator:
         if reason is None and not compiled_step.available():
             reason = "numba is not installed (pip install 'avsat[compiled]')"
         if reason is None and (compiled or compiled_step.by_default()):
-            return (compiled_step.step_kernel(self.plan),
-                    compiled_step.kernel_arguments(self.plan))
+            self._kernels = {}
+            return self._compiled_kernel(())
         if compiled:
             raise ValueError(f"compiled=True cannot run here: {reason}")
         return None
+
+    def _compiled_kernel(self, watched):
+        """The kernel (and its arguments) that sums the signals `watched`."""
+        found = self._kernels.get(watched)
+        if found is None:
+            found = self._kernels[watched] = (
+                compiled_step.step_kernel(self.plan, watched),
+                compiled_step.kernel_arguments(self.plan, watched))
+        return found
 
     def _initial_state(self, initial_state, v_tilde, p):
         view, size = self.view, self.omega.size
@@ -530,7 +539,7 @@ class BatchIntegrator:
     def advance(self):
         """Take one step for every case, split at switching times where needed."""
         if self._kernel is not None:
-            self._advance_compiled()
+            self._advance_compiled(1)
             return
         first = self.sample()
         k = self.step_index
@@ -548,26 +557,79 @@ class BatchIntegrator:
         if self._switches or self.lines:
             self._split_at_switches(k, first, x0)
 
-    def _advance_compiled(self):
+    def _advance_compiled(self, count, watched=(), sums=None, record=False):
+        """`count` compiled steps; returns the recorded states and derivatives."""
         first = self.sample()
         k = self.step_index
         n, size = self.x.shape
-        kernel, arguments = self._kernel
+        kernel, arguments = self._compiled_kernel(tuple(watched))
         m = len(first.y)
         x1, dx1 = np.empty((n, size)), np.empty((n, size))
         y1, u1 = np.empty((m, size)), np.empty((m, size))
         y0 = np.array(first.y, dtype=float).reshape(m, size)
+        u0 = np.array(first.u, dtype=float).reshape(m, size)
+        if sums is not None:
+            weights, weighted, square = sums.running_sums()
+        else:
+            weights, weighted, square = (np.empty((0, 3)), np.empty((0, 3, 0)),
+                                         np.empty(0))
+        shape = (n, size, count + 1) if record else (n, 0, 0)
+        record_x, record_dx = np.empty(shape), np.empty(shape)
         self.splits += kernel(
-            np.ascontiguousarray(self.x), np.ascontiguousarray(first.dx), y0,
+            np.ascontiguousarray(self.x), np.ascontiguousarray(first.dx), y0, u0,
             self.amplitude, self._speed_amplitude, self._accel_amplitude, self.step,
-            k, self.n_steps, self._sin, self._cos, _CUBIC_FROM_THIRDS, *arguments,
-            x1, dx1, y1, u1)
+            k, count, self.n_steps, self._sin, self._cos, _CUBIC_FROM_THIRDS,
+            *arguments, weights, weighted, square, bool(record), record_x,
+            record_dx, x1, dx1, y1, u1)
+        if sums is not None:
+            sums.added(count)
         self.x = x1
-        self.step_index = k + 1
-        leader = self._grid_values(2 * k + 2)
+        self.step_index = k + count
+        leader = self._grid_values(2 * self.step_index)
         u = list(u1)
         self._sample = Stage(self.plan, x1, dx1, list(y1), u, leader, [],
                              self.plan.values(x1, leader, u, []))
+        return record_x, record_dx
+
+    def advance_summed(self, sums, names):
+        """A period of steps, each grid sample's signals `names` added to `sums`.
+
+        ``sums.n_samples`` steps from the current grid point; sample j of the
+        period (j = 0 at the start) goes to ``sums.add(j, ...)``, one value
+        per name of `names` (`Stage` names, in ``sums.signals`` order). The
+        compiled step adds them up inside its loop; the numpy step samples
+        and steps in turn. The sums are the same either way.
+        """
+        if self._kernel is not None:
+            self._advance_compiled(sums.n_samples, tuple(names), sums)
+            return
+        for j in range(sums.n_samples):
+            stage = self.sample()
+            sums.add(j, *(stage[name] for name in names))
+            self.advance()
+
+    def recorded(self, steps):
+        """`steps` steps; the states, derivatives and delay inputs on the way.
+
+        Returns ``(x, dx, r)``, shaped (n_states, n_cases, steps + 1) and
+        (q, n_cases, steps + 1): their values at every grid point from the
+        current one to the last.
+        """
+        size, q = self.size, len(self.lines)
+        if self._kernel is not None:
+            x, dx = self._advance_compiled(int(steps), record=True)
+            return x, dx, np.empty((0, size, steps + 1))
+        n = self.x.shape[0]
+        x, dx = np.empty((n, size, steps + 1)), np.empty((n, size, steps + 1))
+        r = np.empty((q, size, steps + 1))
+        for k in range(steps + 1):
+            stage = self.sample()
+            x[:, :, k], dx[:, :, k] = stage.x, stage.dx
+            for j, value in enumerate(stage.r):
+                r[j, :, k] = value
+            if k < steps:
+                self.advance()
+        return x, dx, r
 
     # -- switching -------------------------------------------------------------
     def _split_at_switches(self, k, first, x0):

@@ -78,6 +78,10 @@ class Watch:
             names.append("cmd")
             self.accel_key = "cmd_harmonic"
         self.names = tuple(names)
+        #: The same signals by `avsat.loopplan.Stage` name (`fast_values`).
+        self.stage_names = ("p", *(view.state_labels[i] for i in self.states),
+                            *view.delay_inputs,
+                            *((self.command,) if "cmd" in self.names else ()))
 
     def monitored(self, omega):
         """``(name, ratio)`` of each monitored state for `SteadyStateMonitor`.
@@ -202,7 +206,7 @@ def fast_trajectories(loop, omega, amplitude, state, history, timepts, options,
     names in `outputs`, and the states (n_states, n_cases, n_t).
     """
     view = loop.view
-    n, q = view.n_states, view.q
+    n = view.n_states
     out = {name: np.empty((omega.size, timepts.size)) for name in outputs}
     states = np.empty((n, omega.size, timepts.size))
     for count, rows in _batches(loop, omega, options):
@@ -210,16 +214,7 @@ def fast_trajectories(loop, omega, amplitude, state, history, timepts, options,
                               initial_state=state[rows].T,
                               delay_history=history[rows].T)
         last = math.ceil(float(np.max(timepts[-1] / run.step))) + 1
-        record_x = np.empty((n, rows.size, last + 1))
-        record_dx = np.empty((n, rows.size, last + 1))
-        record_r = np.empty((q, rows.size, last + 1))
-        for k in range(last + 1):
-            sample = run.sample()
-            record_x[:, :, k], record_dx[:, :, k] = sample.x, sample.dx
-            for j, value in enumerate(sample.r):
-                record_r[j, :, k] = value
-            if k < last:
-                run.advance()
+        record_x, record_dx, record_r = run.recorded(last)
         position = timepts[None, :] / run.step[:, None]
         base = np.clip(np.floor(position).astype(np.int64), 0, last - 1)
         theta = position - base
@@ -255,9 +250,7 @@ def fast_steady_states(loop, omega, amplitude, state, history, settings, progres
         verdicts = _verdicts(loop, rows.size, settings)
         for period in range(settings["max_periods"]):
             sums.reset(rows.size)
-            for j in range(count):
-                sums.add(j, *watch.fast_values(run.sample()))
-                run.advance()
+            run.advance_summed(sums, watch.stage_names)
             summary = sums.summary()
             decided = monitor.update(summary)
             if verdicts is not None:

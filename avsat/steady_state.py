@@ -163,6 +163,23 @@ class PeriodSums:
             self._square += sample_square
         self._filled = 0
 
+    def running_sums(self) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64],
+                                    npt.NDArray[np.float64]]:
+        """``(weights, weighted, square)`` for a caller that adds samples itself.
+
+        The buffer is added first. ``weighted[i, j]`` sums signal i times
+        ``weights[index, j]`` (sin, cos, 1 of the sample's phase index),
+        ``square`` the first signal's square; a caller adds each sample as
+        ``total + value * weight``, in order, and then reports the count
+        with `added`.
+        """
+        self._flush()
+        return self._weights, self._weighted, self._square
+
+    def added(self, count: int) -> None:
+        """`count` samples were added through `running_sums`."""
+        self.count += int(count)
+
     def summary(self) -> dict[str, npt.NDArray[Any]]:
         """Harmonics of the period just completed.
 

@@ -121,7 +121,7 @@ def test_the_kernel_source_is_kept_in_the_cache_directory(monkeypatch, tmp_path)
     assert_array_equal(_two_periods(model), reference)
     sources = list((tmp_path / "kernels").glob("avsat_kernel_*.py"))
     assert len(sources) == 1
-    assert "def step(" in sources[0].read_text()
+    assert "def advance(" in sources[0].read_text()
 
 
 def test_an_unwritable_cache_compiles_in_memory(monkeypatch, tmp_path):
@@ -160,3 +160,34 @@ def test_a_simulated_map_is_the_same_either_way(monkeypatch):
     assert_array_equal(fast.kind, slow.kind)
     assert_array_equal(fast.periods, slow.periods)
     assert_allclose(fast.complex, slow.complex, rtol=AGREEMENT, atol=0)
+
+
+def test_recorded_trajectories_are_the_same_either_way(monkeypatch):
+    from avsat.simulate import simulate_sinusoid
+
+    model = LOOPS["lag, jerk and feed-forward"]
+    timepts = np.linspace(0.0, 30.0, 301)
+    fast = simulate_sinusoid(model, 1.2, [3.0, 25.0], timepts)
+    monkeypatch.setenv("AVSAT_COMPILED", "0")
+    slow = simulate_sinusoid(model, 1.2, [3.0, 25.0], timepts)
+    assert_allclose(fast.states, slow.states, rtol=0, atol=AGREEMENT * 25.0)
+    assert_allclose(fast.outputs, slow.outputs, rtol=0, atol=AGREEMENT * 25.0)
+
+
+def test_a_summed_period_equals_sampling_each_step():
+    model = LOOPS["composed loop"]
+    omega, amplitude = _grid(4)
+    names = ("p", *model.view.state_labels)
+    results = []
+    for setting in (True, False):
+        run = BatchIntegrator(model, omega, amplitude, 128, compiled=setting)
+        sums = PeriodSums(omega.size, 128, names)
+        for _ in range(3):
+            sums.reset(omega.size)
+            run.advance_summed(sums, names)
+        results.append((sums.summary(), run.x, run.step_index))
+    (fast, x_fast, k_fast), (slow, x_slow, k_slow) = results
+    assert k_fast == k_slow == 384
+    assert_allclose(x_fast, x_slow, rtol=0, atol=AGREEMENT * 40.0)
+    for key in fast:
+        assert_allclose(fast[key], slow[key], rtol=0, atol=AGREEMENT * 40.0)
