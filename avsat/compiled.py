@@ -14,8 +14,9 @@ How it is built
     The kernel is Python source written from the loop's `LoopPlan`: one
     straight line of scalar operations per equation, the nonzero
     coefficients read from an array argument. Loops with the same
-    structure (which coefficients are 0, +1, -1 or other, which limits are
-    finite) share one kernel, whatever their gains and limits. The source
+    structure (which coefficients are nonzero, which limits are finite,
+    which saturation inputs are states) share one kernel, whatever their
+    gains and limits. The source
     goes into a file under `cache_directory`, so that numba's on-disk cache
     keeps the machine code across processes (one compilation per structure
     and machine, a few seconds).
@@ -204,6 +205,29 @@ class _Writer:
             return leader[index] if self.plan.uses_leader[index] else "0.0"
         return {"x": x, "dx": dx, "y": y, "u": u}[kind] + str(index)
 
+    def _row(self, terms):
+        """``[(slot, gain index)]`` of a row of `LoopPlan` terms.
+
+        Every coefficient is a multiplication, a unit one included: ``1 * v``
+        is v and ``t + (-1) * v`` is ``t - v`` exactly, so the sums equal
+        numpy's, and loops that differ only in their gains share a kernel.
+        """
+        row = []
+        for slot, gain in terms:
+            row.append((slot, len(self.gains)))
+            self.gains.append(gain)
+        return row
+
+    @staticmethod
+    def _sum(row, name):
+        if not row:
+            return "0.0"
+        (slot, g), *rest = row
+        text = f"g{g} * {name(slot)}"
+        for slot, g in rest:
+            text = f"({text} + g{g} * {name(slot)})"
+        return text
+
     def _namer(self, x, leader, u):
         n = self.n
 
@@ -214,32 +238,6 @@ class _Writer:
                 return leader[slot - n]
             return f"{u}{slot - n - 3}"
         return name
-
-    def _row(self, terms):
-        """``[(slot, kind, gain index)]`` with kind '+', '-' or '*'."""
-        row = []
-        for slot, gain in terms:
-            if gain == 1.0:
-                row.append((slot, "+", None))
-            elif gain == -1.0:
-                row.append((slot, "-", None))
-            else:
-                row.append((slot, "*", len(self.gains)))
-                self.gains.append(gain)
-        return row
-
-    @staticmethod
-    def _sum(row, name):
-        if not row:
-            return "0.0"
-        (slot, kind, g), *rest = row
-        text = {"+": name(slot), "-": f"(-{name(slot)})"}.get(
-            kind, f"g{g} * {name(slot)}")
-        for slot, kind, g in rest:
-            text = (f"({text} + {name(slot)})" if kind == "+" else
-                    f"({text} - {name(slot)})" if kind == "-" else
-                    f"({text} + g{g} * {name(slot)})")
-        return text
 
     def evaluate(self, x, leader, y, u, dx, indent):
         """Lines computing y, u, dx (name prefixes) from states x and a leader."""

@@ -11,8 +11,8 @@ map, but each batch that holds one pays for all of its periods.
 
 `EarlyVerdicts` stops them early, and only on proof, never on a guess from a
 slow contraction (a contraction estimate alone gives up on points that do
-settle, slowly). Every `CHECK_EVERY` periods up to `LAST_CHECK`, a running
-case is examined when
+settle, slowly). Every `CHECK_EVERY` periods from `FIRST_CHECK` to
+`LAST_CHECK`, a running case is examined when
 
 1. *it is not contracting*: its relative change per period (the monitor's
    lag-1 change) is above `rtol` and has not halved over the last `WINDOW`
@@ -81,14 +81,19 @@ if TYPE_CHECKING:
 
     from .loop import SaturatedLoop
 
-__all__ = ["CHECK_EVERY", "LAST_CHECK", "MAX_EXAMINATIONS", "NEUTRAL_TOLERANCE",
-           "ORBIT_RADIUS", "SUBHARMONIC_ANGLE", "WINDOW", "EarlyVerdicts",
-           "checked_flag"]
+__all__ = ["CHECK_EVERY", "FIRST_CHECK", "LAST_CHECK", "MAX_EXAMINATIONS",
+           "NEUTRAL_TOLERANCE", "ORBIT_RADIUS", "SUBHARMONIC_ANGLE", "WINDOW",
+           "EarlyVerdicts", "checked_flag", "first_check"]
 
 #: Multipliers within this of modulus 1 make an orbit neutral.
 NEUTRAL_TOLERANCE = 1e-3
 #: Periods between two checks.
 CHECK_EVERY = 25
+#: The first check, where the budget allows (`first_check`). Most runs that
+#: settle slowly have settled by then and are never examined: on the seed's
+#: 200 x 200 map a first check at 75 rather than 25 halves the Newton solves
+#: and gives the same verdicts, each at most 50 periods later.
+FIRST_CHECK = 75
 #: The last period at which a case is checked: every verdict comes by then.
 LAST_CHECK = 100
 #: Periods over which a case's change must not have halved to be examined.
@@ -126,6 +131,17 @@ def checked_flag(early_stop: object) -> bool:
     if not isinstance(early_stop, (bool, np.bool_)):
         raise TypeError(f"early_stop must be True or False, got {early_stop!r}")
     return bool(early_stop)
+
+
+def first_check(max_periods: int) -> int:
+    """The first period at which cases are examined, for a budget of periods.
+
+    `FIRST_CHECK`, or earlier (a multiple of `CHECK_EVERY`, at least one)
+    where the budget is short: at most half of it, so that a verdict still
+    saves periods.
+    """
+    half = (int(max_periods) // 2) // CHECK_EVERY * CHECK_EVERY
+    return max(CHECK_EVERY, min(FIRST_CHECK, half))
 
 
 class EarlyVerdicts:
@@ -218,7 +234,8 @@ class EarlyVerdicts:
         if (periods + WINDOW) % CHECK_EVERY == 0:
             self.reference = np.array(change, dtype=float)
         remaining = self.max_periods - periods
-        if periods % CHECK_EVERY or remaining <= 0:
+        if (periods % CHECK_EVERY or remaining <= 0
+                or periods < first_check(self.max_periods)):
             return neutral
         with np.errstate(invalid="ignore"):
             stuck = (running & (self.left > 0) & np.isfinite(change)

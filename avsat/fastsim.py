@@ -66,6 +66,13 @@ Exact delays
     at its arrival (measured on the seed's loop with a 0.3 s delay, see the
     tests; in a chain it is interpolated once per delay line).
 
+Compiled steps
+    Where numba is installed, a loop without delays takes its steps in the
+    kernel of `avsat.compiled` (`BatchIntegrator` ``compiled``): the same
+    operations, case by case, for one step (`BatchIntegrator.advance`), a
+    period whose samples are summed (`BatchIntegrator.advance_summed`) or a
+    recorded stretch (`BatchIntegrator.recorded`).
+
 Step size
     `steps_per_period`: ``N = max(256, T / max_step, 5 T / d_min)`` rounded
     up onto a fixed ladder, with the default ``max_step`` from the fastest

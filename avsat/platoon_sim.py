@@ -622,18 +622,9 @@ def simulate_platoon(
                                          minimum=settings["steps_per_period"],
                                          max_step=settings["max_step"])[0])
     run = BatchIntegrator(string.loop, [w], [r], count)
-    view = string.view
     last = math.ceil(t[-1] / run.step[0]) + 1
-    record_x = np.empty((view.n_states, last + 1))
-    record_dx = np.empty((view.n_states, last + 1))
-    record_r = np.empty((view.q, 1, last + 1))
-    for k in range(last + 1):
-        sample = run.sample()
-        record_x[:, k], record_dx[:, k] = sample.x[:, 0], sample.dx[:, 0]
-        for j, value in enumerate(sample.r):
-            record_r[j, :, k] = value
-        if k < last:
-            run.advance()
+    record_x, record_dx, record_r = run.recorded(last)
+    record_x, record_dx = record_x[:, 0], record_dx[:, 0]
     position = t / run.step[0]
     base = np.clip(np.floor(position).astype(np.int64), 0, last - 1)
     theta = position - base

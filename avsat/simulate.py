@@ -13,7 +13,9 @@ definition (`avsat.simulate_runs`):
     buffer. Each case takes a fixed number N of steps per period of its own
     leader, ``N = max(steps_per_period, T / max_step, 5 T / delay)`` rounded
     up onto a fixed ladder, so a case's result never depends on the other
-    cases of its batch.
+    cases of its batch. Where numba is installed, a loop without delays
+    takes its steps in the compiled kernel of `avsat.compiled` (the same
+    operations, a whole period per call; ``AVSAT_COMPILED=0`` keeps numpy).
 ``'control'``
     `control.input_output_response` on `SaturatedLoop.nonlinear_system`
     (each delay as its Padé block of order `pade_order`), one case at a time.

@@ -12,18 +12,23 @@ states). Sections:
    the script checks that every point either gets the same kind, F and
    periods in both runs, or a 'neutral' verdict where the full run did not
    settle (a false verdict is one on a point that settles), and reports
-   the periods the verdicts took and the peak resident memory.
+   the periods the verdicts took and the peak resident memory; then once
+   more with the numpy step (``AVSAT_COMPILED=0``) where numba is
+   installed, which must give the same result.
 2. On a `ProcessPoolExecutor(2)` (default chunks: one per worker, the points
    dealt out in turn) and, if dask is installed, on a
    `dask.distributed.LocalCluster` of 2 worker processes; both must equal
-   the serial result.
+   the serial result. Each is warmed first with a 4 x 4 map (imports and
+   compiled kernels loaded in the workers, as in a long-lived pool).
 3. python-control's own route (backend 'control', `control.input_output_response`
    point by point), timed on a few points and extrapolated to the grid.
 4. Against a hand-written `scipy.integrate.solve_ivp` simulation of the
-   seed's loop (RK45, rtol = atol = 1e-8, max_step T/50, 40 periods from
-   rest) on a 10 x 10 grid (0.1-0.5 Hz x R in [2.5, 20] m), per case, with
-   both errors at the end of the 40 periods against the exact flow
-   (`avsat.piecewise.PiecewiseLinearLoop.propagate`, exact to rounding).
+   seed's loop (RK45, rtol = atol = 1e-8 and 1e-10, max_step T/50, 40
+   periods from rest) on a 10 x 10 grid (0.1-0.5 Hz x R in [2.5, 20] m),
+   per case, with every error at the end of the 40 periods against the
+   exact flow (`avsat.piecewise.PiecewiseLinearLoop.propagate`, exact to
+   rounding); avsat with its default steps and with 64 steps per period,
+   so that each side is also compared at equal accuracy.
 5. A platoon sweep (scenario (b), ten trucks, 49 frequencies, simulated)
    serially and on 2 processes (seed loop only).
 
@@ -45,7 +50,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from avsat import CarFollowingModel, simulate_sinusoid
+from avsat import CarFollowingModel, compiled, simulate_sinusoid
 from avsat.piecewise import PiecewiseLinearLoop
 from avsat.scenarios import ACCEL_BOUND, default_model, string_unstable_platoon
 from avsat.simulate import simulated_frequency_response
@@ -102,6 +107,18 @@ def simulated_map(loop, size, control_points, sections):
           f"({1e3 * t_serial / serial.complex.size:.2f} ms/point); peak resident "
           f"memory of the process after it {peak:.0f} MB")
     print(f"early_stop=False:           {t_full:7.1f} s  ratio {t_full / t_serial:.2f}")
+    if compiled.by_default():
+        os.environ["AVSAT_COMPILED"] = "0"
+        try:
+            numpy_step, t_numpy = _timed(lambda: simulated_frequency_response(
+                model, omega, amplitude), clock=time.process_time)
+        finally:
+            del os.environ["AVSAT_COMPILED"]
+        print(f"numpy step (AVSAT_COMPILED=0): {t_numpy:5.1f} s  ratio "
+              f"{t_numpy / t_serial:.2f}  (identical result: "
+              f"{_same(serial, numpy_step)})")
+    else:
+        print("numba not installed: the numpy step ran (pip install 'avsat[compiled]')")
     for name, resp in (("early_stop=True ", serial), ("early_stop=False", full)):
         print(f"{name}: kinds " + ", ".join(
             f"{k} {int(np.sum(resp.kind == k))}" for k in np.unique(resp.kind))
@@ -123,7 +140,12 @@ def simulated_map(loop, size, control_points, sections):
     print("\n## 2. the same map on 2 processes (wall time)")
     _, t_wall = _timed(lambda: simulated_frequency_response(model, omega, amplitude))
     print(f"serial, wall time:                               {t_wall:7.1f} s")
+    def warm(executor):
+        # a long-lived pool or cluster has its imports and kernels loaded
+        simulated_frequency_response(model, omega[:4], amplitude[:4], executor=executor)
+
     with ProcessPoolExecutor(2) as pool:
+        warm(pool)
         pooled, t_pool = _timed(lambda: simulated_frequency_response(
             model, omega, amplitude, executor=pool))
     print(f"ProcessPoolExecutor(2), default chunks:         {t_pool:7.1f} s  ratio "
@@ -137,6 +159,7 @@ def simulated_map(loop, size, control_points, sections):
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                           dashboard_address=":0") as cluster, Client(cluster) as client:
             executor = client.get_executor()
+            warm(executor)
             on_dask, t_dask = _timed(lambda: simulated_frequency_response(
                 model, omega, amplitude, executor=executor))
         print(f"dask LocalCluster(2 procs), default chunks:     {t_dask:7.1f} s  ratio "
@@ -206,26 +229,41 @@ def against_solve_ivp(size=10, periods=40):
         return np.array(ends)
 
     reference = exact()
-    hand, t_hand = _timed(lambda: by_hand(1e-8, 50), clock=time.process_time)
+    scale = np.maximum(np.abs(reference), 1.0)
 
-    def fast():
+    def error(ends):
+        return np.max(np.abs(ends - reference) / scale, axis=1)
+
+    def fast(steps=None):
         ends = np.empty((grid_w.size, 2))
         for w in omega:
             at = grid_w == w
             run = simulate_sinusoid(model, w, grid_r[at],
-                                    [0.0, periods * 2 * np.pi / w])
+                                    [0.0, periods * 2 * np.pi / w],
+                                    steps_per_period=steps)
             ends[at] = run.states[:, :, -1].T
         return ends
-    ours, t_ours = _timed(fast, clock=time.process_time)
-    scale = np.maximum(np.abs(reference), 1.0)
-    for name, ends, seconds in (
-            ("solve_ivp (RK45, rtol = atol = 1e-8, max_step T/50)", hand, t_hand),
-            ("avsat fast backend (simulate_sinusoid, per frequency)", ours, t_ours)):
-        error = np.max(np.abs(ends - reference) / scale, axis=1)
-        print(f"{name}: {seconds / grid_w.size * 1e3:6.1f} ms/case; error of "
-              f"(v~, p) after {periods} periods: median {np.median(error):.1e}, "
-              f"max {error.max():.1e}")
-    print(f"ratio solve_ivp / avsat: {t_hand / t_ours:.1f}")
+
+    rows = []
+    for name, run in (
+            ("solve_ivp (RK45, rtol = atol = 1e-8, max_step T/50)",
+             lambda: by_hand(1e-8, 50)),
+            ("solve_ivp (RK45, rtol = atol = 1e-10, max_step T/50)",
+             lambda: by_hand(1e-10, 50)),
+            ("avsat fast backend (simulate_sinusoid, per frequency)", fast),
+            ("avsat, steps_per_period=64", lambda: fast(64))):
+        ends, seconds = _timed(run, clock=time.process_time)
+        rows.append((name, seconds / grid_w.size, error(ends)))
+    for name, seconds, err in rows:
+        print(f"{name}: {seconds * 1e3:7.2f} ms/case; error of (v~, p) after "
+              f"{periods} periods: median {np.median(err):.1e}, max {err.max():.1e}")
+    (_, hand8, err8), (_, hand10, err10), (_, ours, err_ours), (_, coarse, err64) = rows
+    print(f"ratio solve_ivp(1e-8) / avsat default: {hand8 / ours:.1f} (avsat's median "
+          f"error {np.median(err8) / np.median(err_ours):.0f} times smaller)")
+    print(f"at equal accuracy: solve_ivp(1e-10) / avsat default {hand10 / ours:.1f} "
+          f"(median errors {np.median(err10):.1e} and {np.median(err_ours):.1e}); "
+          f"solve_ivp(1e-8) / avsat at 64 steps {hand8 / coarse:.1f} (median errors "
+          f"{np.median(err8):.1e} and {np.median(err64):.1e})")
 
 
 def platoon_sweep():

@@ -64,7 +64,7 @@ def test_the_compiled_step_equals_the_numpy_step(name):
 
 
 def test_loops_of_one_structure_share_a_kernel():
-    # the structure: which coefficients are 0, +1, -1 or other, which limits finite
+    # the structure: which coefficients are nonzero, which limits are finite
     first = plan_for(CarFollowingModel(1.3, 2.0, 1.4, accel_limits=(-5, 5)).view)
     other = plan_for(CarFollowingModel(0.4, 1.1, 1.7, accel_limits=(-2, 3)).view)
     one_sided = plan_for(CarFollowingModel(1.3, 2.0, 1.4, accel_limits=(-INF, 5)).view)

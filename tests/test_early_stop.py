@@ -11,10 +11,12 @@ import pytest
 from avsat import CarFollowingModel, periodic_orbits
 from avsat import steady_state as ss
 from avsat.early_stop import (
+    FIRST_CHECK,
     LAST_CHECK,
     MAX_EXAMINATIONS,
     NEUTRAL_TOLERANCE,
     EarlyVerdicts,
+    first_check,
 )
 from avsat.scenarios import default_model
 from avsat.simulate import frequency_sweep, simulated_frequency_response
@@ -147,3 +149,14 @@ def test_the_platoon_simulation_checks_early_stop_too():
     with pytest.raises(TypeError, match="early_stop must be True or False"):
         Platoon([BOTH]).amplitude_profile(OMEGA[2:], 5.0, method="simulation",
                                           early_stop=1)
+
+
+def test_the_first_check_waits_where_the_budget_allows():
+    assert first_check(400) == FIRST_CHECK == 75
+    assert first_check(100) == 50
+    assert first_check(60) == 25
+    assert first_check(10) == 25
+    # a stuck case is not examined before the first check
+    verdicts = EarlyVerdicts(BOTH, 1, rtol=1e-5, max_periods=400)
+    _stuck_checks(verdicts, OMEGA[2], 5.0, np.zeros((2, 1)), checks=2)
+    assert verdicts.examined == 0

@@ -9,8 +9,9 @@ command. Each input must either
 * return a documented result (finite where finite is documented, within the
   documented range), with no RuntimeWarning,
 
-each example within a deadline. The default run has a few hundred
-examples; the ``slow`` marker runs more.
+each example within a deadline (but for the simulations, whose work a
+budget bounds). The default run has a few hundred examples; the ``slow``
+marker runs more.
 """
 
 import contextlib
@@ -370,7 +371,9 @@ log_uniform = st.floats(-9, 9).map(lambda e: 10.0 ** e)
 small_budget = 2e6      # weighed steps: a run of ~8000 steps at most
 
 
-@settings(max_examples=60, **SETTINGS)
+# No deadline: the budget bounds each run's work, and the first example of a
+# loop structure may include compiling its kernel (avsat.compiled).
+@settings(max_examples=60, **{**SETTINGS, "deadline": None})
 @given(kd=log_uniform, delay=st.one_of(st.just(0.0), st.floats(-9, 0).map(
     lambda e: 10.0 ** e)), omega=log_uniform, periods=st.floats(0.01, 1e6))
 def test_simulation_is_refused_or_ends(kd, delay, omega, periods):
