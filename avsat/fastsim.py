@@ -606,6 +606,16 @@ class BatchIntegrator:
         per name of `names` (`Stage` names, in ``sums.signals`` order). The
         compiled step adds them up inside its loop; the numpy step samples
         and steps in turn. The sums are the same either way.
+
+        Examples
+        --------
+        >>> from avsat.scenarios import default_model
+        >>> from avsat.steady_state import PeriodSums
+        >>> run = BatchIntegrator(default_model(), [1.0], [2.0], 64)
+        >>> sums = PeriodSums(1, 64, ("p",))
+        >>> run.advance_summed(sums, ("p",))
+        >>> run.step_index, sums.count
+        (64, 64)
         """
         if self._kernel is not None:
             self._advance_compiled(sums.n_samples, tuple(names), sums)

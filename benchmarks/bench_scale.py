@@ -97,6 +97,11 @@ def simulated_map(loop, size, control_points, sections):
           f"backend, rtol 1e-5, max 400 periods; cpu_count={os.cpu_count()}")
     print(f"\n## 1. simulated_frequency_response on {size * size} points, serial "
           "(CPU time)")
+    # the loop's compiled kernels: built at first use on this machine (a few
+    # seconds), then loaded from the on-disk cache
+    _, t_warm = _timed(lambda: simulated_frequency_response(
+        model, omega[:4], amplitude[:4]), clock=time.process_time)
+    print(f"warm-up, a 4 x 4 map (loads or compiles the kernels): {t_warm:.1f} s")
     serial, t_serial = _timed(lambda: simulated_frequency_response(
         model, omega, amplitude), clock=time.process_time)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
