@@ -1,13 +1,18 @@
-"""One fast-backend step of a delay-free loop, compiled with numba (optional).
+"""The fast backend's steps of a delay-free loop, compiled with numba (optional).
 
 `avsat.fastsim.BatchIntegrator` takes each Runge-Kutta step with numpy over
 the whole batch, then redoes, in pieces split at the crossing times, the
-steps of the cases whose saturations switched. `step_kernel` gives a
-function that does the same arithmetic case by case in one compiled loop:
-the whole step, the sample at its end, and where a limit was crossed the
-same cubic root and the same pieces. No numpy temporaries are made per
-step, so its cost does not depend on how the process returns freed memory
-(dask's workers set ``MALLOC_TRIM_THRESHOLD_``, which slows numpy's large
+steps of the cases whose saturations switched. On a large batch some case
+switches in almost every step, and that redo (a few hundred numpy calls on a
+few cases) was most of a map's cost. `step_kernel` gives a function that
+does the same arithmetic case by case in one compiled loop: any number of
+steps per call (a whole period in `BatchIntegrator.advance_summed`), each
+with the sample at its end and, where a limit was crossed, the same cubic
+root and the same pieces, and the period sums of the watched signals added
+as it goes (`avsat.steady_state.PeriodSums`' sums, in the same order). It
+makes a few arrays per call, not hundreds of temporaries per step, so its
+cost does not depend on how the process returns freed memory (dask's
+workers set ``MALLOC_TRIM_THRESHOLD_``, which slowed the numpy step's large
 temporaries: see ``benchmarks/README.md``).
 
 How it is built
@@ -15,11 +20,11 @@ How it is built
     straight line of scalar operations per equation, the nonzero
     coefficients read from an array argument. Loops with the same
     structure (which coefficients are nonzero, which limits are finite,
-    which saturation inputs are states) share one kernel, whatever their
-    gains and limits. The source
-    goes into a file under `cache_directory`, so that numba's on-disk cache
-    keeps the machine code across processes (one compilation per structure
-    and machine, a few seconds).
+    which saturation inputs are states, which signals are summed) share one
+    kernel, whatever their gains and limits. The source goes into a file
+    under `cache_directory`, so that numba's on-disk cache keeps the machine
+    code across processes (one compilation per structure and machine, a few
+    seconds; a stale file of an older avsat is never read again).
 
 Numbers
     Every sum is taken in the order of `LoopPlan` (the order of its own
@@ -506,6 +511,17 @@ def step_kernel(plan, watched=()):
         `record`, the states and derivatives at k, ..., k + count into
         ``record_x``, ``record_dx`` (n_states, n_cases, count + 1). Returns
         the number of split steps.
+
+    Examples
+    --------
+    Two loops that differ only in their gains and limits share a kernel:
+
+    >>> from avsat import CarFollowingModel
+    >>> from avsat.loopplan import plan_for
+    >>> first = CarFollowingModel(1.3, 2.0, 1.4, accel_limits=(-5.0, 5.0))
+    >>> other = CarFollowingModel(0.4, 1.1, 1.7, accel_limits=(-2.0, 3.0))
+    >>> step_kernel(plan_for(first.view)) is step_kernel(plan_for(other.view))
+    True
     """
     if numba is None:
         raise ImportError("the compiled step needs numba "
