@@ -362,9 +362,9 @@ class BatchIntegrator:
                       for j, (seconds, name) in enumerate(zip(
                           view.delays, view.delay_names, strict=True))]
         self._events(bool(switch_bends))
-        self._kernel = self._compiled_tables(compiled)
+        self._kernel = self._chosen_kernel(compiled)
 
-    def _compiled_tables(self, compiled):
+    def _chosen_kernel(self, compiled):
         """The compiled step and its arguments, or None for the numpy step."""
         if compiled is False:
             return None

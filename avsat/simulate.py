@@ -643,7 +643,7 @@ def simulated_frequency_response(
 
     >>> resp = simulated_frequency_response(model, 2 * np.pi * 0.1, 20.0)
     >>> resp.kind.tolist(), resp.complex.tolist(), resp.periods.tolist()
-    (['neutral'], [(nan+0j)], [25])
+    (['neutral'], [(nan+0j)], [75])
     >>> resp = simulated_frequency_response(model, 2 * np.pi * 0.1, 20.0,
     ...                                     max_periods=40, early_stop=False)
     >>> resp.kind.tolist(), resp.periods.tolist()

@@ -57,6 +57,9 @@ class Watch:
         `avsat.steady_state.PeriodSums` signal names: ``'p'``, ``'x<i>'``
         per monitored state, ``'r<k>'`` per delay input, and ``'cmd'`` for
         the acceleration command when it is not a delay input.
+    stage_names : tuple of str
+        The same signals by `avsat.loopplan.Stage` name: ``'p'``, the state
+        labels, the delay inputs, the acceleration command.
     accel_key : str or None
         Summary key of the acceleration command's first harmonic.
     """
@@ -78,7 +81,8 @@ class Watch:
             names.append("cmd")
             self.accel_key = "cmd_harmonic"
         self.names = tuple(names)
-        #: The same signals by `avsat.loopplan.Stage` name (`fast_values`).
+        #: The same signals by `avsat.loopplan.Stage` name, in `names` order
+        #: (what `BatchIntegrator.advance_summed` samples).
         self.stage_names = ("p", *(view.state_labels[i] for i in self.states),
                             *view.delay_inputs,
                             *((self.command,) if "cmd" in self.names else ()))
@@ -105,13 +109,6 @@ class Watch:
             ratio = np.abs(X) / np.abs(T)[:, None]
         ratio = np.where(np.isfinite(ratio) & (ratio > 0), ratio, 1.0)
         return [(f"x{i}", ratio[:, i]) for i in self.states]
-
-    def fast_values(self, stage):
-        """The watched signals of a `avsat.loopplan.Stage`, in `names` order."""
-        values = [stage["p"], *(stage.x[i] for i in self.states), *stage.r]
-        if "cmd" in self.names:
-            values.append(stage[self.command])
-        return values
 
 
 def _accel_command(loop):
