@@ -36,9 +36,12 @@ Numbers
     values never depend on its batch.
 
 Scope
-    Loops without delays, evaluated through their `LoopPlan`. A loop with a
-    delay (its delay lines record kinks and arrivals across steps) and a
-    seed model whose `evaluate` is redefined take the numpy step.
+    Loops without delays, evaluated through their `LoopPlan`, whose kernel
+    is short enough to compile in seconds (`worth_compiling`: the
+    single-vehicle loops, not a platoon's string, unless ``compiled=True``).
+    A loop with a delay (its delay lines record kinks and arrivals across
+    steps) and a seed model whose `evaluate` is redefined take the numpy
+    step.
 
 numba is an optional dependency (``pip install "avsat[compiled]"``, and in
 the test extra); `available` says whether it can be imported, and
@@ -58,8 +61,8 @@ import numpy as np
 
 from .delayline import MIN_PIECE
 
-__all__ = ["available", "by_default", "cache_directory", "kernel_arguments",
-           "period_sums", "step_kernel"]
+__all__ = ["DEFAULT_MAX_LINES", "available", "by_default", "cache_directory",
+           "kernel_arguments", "period_sums", "step_kernel", "worth_compiling"]
 
 try:
     import numba
@@ -73,6 +76,23 @@ _KERNELS = {}
 def available():
     """True where numba can be imported (the compiled step can run)."""
     return numba is not None
+
+
+#: The longest kernel source compiled unless asked for (``compiled=True``).
+#: Compiling takes longer than the lines grow: on this machine, loaded, a
+#: 700-line kernel (a 2-vehicle platoon) took 23 s and a 2,500-line one
+#: (ten vehicles) 131 s, against a few seconds for the 400-550 lines of the
+#: single-vehicle loops; a larger loop takes the numpy step by default.
+DEFAULT_MAX_LINES = 600
+
+
+def worth_compiling(plan):
+    """Whether a delay-free loop's kernel is small enough to compile unasked.
+
+    Its source, without watched signals, has at most `DEFAULT_MAX_LINES`
+    lines.
+    """
+    return _source(_Writer(plan), _switches(plan)).count("\n") <= DEFAULT_MAX_LINES
 
 
 def by_default():

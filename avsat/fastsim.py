@@ -293,9 +293,10 @@ class BatchIntegrator:
     compiled : bool, optional
         Take each step with the compiled kernel of `avsat.compiled` (the same
         arithmetic case by case, equal to the numpy step to rounding). By
-        default it is used where numba is installed and the loop has no
-        delay (unless ``AVSAT_COMPILED=0`` is set); True asks for it (an
-        error where it cannot run), False keeps the numpy step.
+        default it is used where numba is installed, the loop has no delay
+        and its kernel compiles in seconds (`avsat.compiled.worth_compiling`),
+        unless ``AVSAT_COMPILED=0`` is set; True asks for it (an error where
+        it cannot run), False keeps the numpy step.
 
     Attributes
     ----------
@@ -375,7 +376,9 @@ class BatchIntegrator:
                        "numpy step")
         if reason is None and not compiled_step.available():
             reason = "numba is not installed (pip install 'avsat[compiled]')"
-        if reason is None and (compiled or compiled_step.by_default()):
+        if reason is None and (compiled or (compiled_step.by_default()
+                                            and compiled_step.worth_compiling(
+                                                self.plan))):
             self._kernels = {}
             return self._compiled_kernel(())
         if compiled:

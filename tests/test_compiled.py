@@ -191,3 +191,14 @@ def test_a_summed_period_equals_sampling_each_step():
     assert_allclose(x_fast, x_slow, rtol=0, atol=AGREEMENT * 40.0)
     for key in fast:
         assert_allclose(fast[key], slow[key], rtol=0, atol=AGREEMENT * 40.0)
+
+
+def test_a_platoon_string_takes_the_numpy_step_unless_asked():
+    from avsat.scenarios import string_unstable_platoon
+
+    platoon, _, _ = string_unstable_platoon(n_vehicles=10, num=2)
+    plan = plan_for(platoon.string_loop.view)
+    assert not compiled.worth_compiling(plan)
+    assert compiled.worth_compiling(plan_for(LOOPS["seed, both limits"].view))
+    run = BatchIntegrator(platoon.string_loop.loop, [1.0], [2.0], 64)
+    assert run._kernel is None
