@@ -210,15 +210,10 @@ class _Writer:
 
     def _watch(self, name):
         """A signal of `LoopPlan.signal`: ``(kind, index)`` or a row of terms."""
-        derived = self.plan._derived.get(name)
-        if derived is not None:
-            if derived[0] in ("e", "r"):
-                raise ValueError(f"{name!r} is a delay signal: the loop has none")
-            return derived
-        terms = self.plan._signal_terms.get(name)
-        if terms is None:
-            raise KeyError(f"{name!r} is not a signal of the loop")
-        return ("row", self._row(terms))
+        kind, index = self.plan.signal_source(name)
+        if kind in ("e", "r"):
+            raise ValueError(f"{name!r} is a delay signal: the loop has none")
+        return (kind, self._row(index)) if kind == "row" else (kind, index)
 
     def signal(self, w, x, leader, y, u, dx):
         """The expression of watched signal w at a stage (name prefixes)."""

@@ -323,6 +323,30 @@ class LoopPlan:
     def knows(self, name):
         return name in self._derived or name in self._signal_terms
 
+    def signal_source(self, name):
+        """Where a named signal comes from: ``(kind, index)`` or ``('row', terms)``.
+
+        ``kind`` is a `Stage` array (``'x'``, ``'dx'``, ``'y'``, ``'u'``,
+        ``'e'``, ``'r'`` or ``'leader'``) and ``index`` its row; a signal of
+        the view's `signal_rows` is a row of ``(slot, coefficient)`` terms
+        over the value slots (states, leader, saturation outputs, delay
+        outputs), summed left to right.
+
+        Examples
+        --------
+        >>> from avsat.scenarios import default_model
+        >>> plan = plan_for(default_model(accel=True).view)
+        >>> plan.signal_source("p"), plan.signal_source("a_cmd")
+        (('x', 1), ('y', 0))
+        """
+        derived = self._derived.get(name)
+        if derived is not None:
+            return derived
+        terms = self._signal_terms.get(name)
+        if terms is None:
+            raise KeyError(f"{name!r} is not a signal of the loop")
+        return ("row", terms)
+
     def signal(self, stage, name):
         """A named signal of a `Stage` (see `Stage`)."""
         derived = self._derived.get(name)
