@@ -55,6 +55,7 @@ import math
 import os
 import sys
 import tempfile
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -62,7 +63,8 @@ import numpy as np
 from .delayline import MIN_PIECE
 
 __all__ = ["DEFAULT_MAX_LINES", "available", "by_default", "cache_directory",
-           "kernel_arguments", "period_sums", "step_kernel", "worth_compiling"]
+           "kernel_arguments", "kernel_source", "period_sums", "step_kernel",
+           "worth_compiling"]
 
 try:
     import numba
@@ -71,6 +73,8 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
 
 #: Kernels built in this process, by source.
 _KERNELS = {}
+#: Kernel sources per plan, by watched signals (`kernel_source`).
+_SOURCES = weakref.WeakKeyDictionary()
 
 
 def available():
@@ -92,7 +96,7 @@ def worth_compiling(plan):
     Its source, without watched signals, has at most `DEFAULT_MAX_LINES`
     lines.
     """
-    return _source(_Writer(plan), _switches(plan)).count("\n") <= DEFAULT_MAX_LINES
+    return kernel_source(plan).count("\n") <= DEFAULT_MAX_LINES
 
 
 def by_default():
@@ -367,7 +371,6 @@ def _source(writer, switches):
     body += writer.states("F", "dx1[{a}, c]", pad)
     body += [f"{' ' * pad}YB{i}, UB{i} = y1[{i}, c], u1[{i}, c]" for i in range(m)]
     body.append(" " * pad + "if record:")
-    body.append(" " * pad + "    pass")
     for a in range(n):
         body.append(f"{' ' * pad}    record_x[{a}, c, s] = X{a}")
         body.append(f"{' ' * pad}    record_dx[{a}, c, s] = F{a}")
@@ -403,7 +406,6 @@ def _source(writer, switches):
     for i in range(m):
         body.append(f"{' ' * pad}y1[{i}, c], u1[{i}, c] = YE{i}, UE{i}")
     body.append("    if record:")
-    body.append("        pass")
     for a in range(n):
         body.append(f"        record_x[{a}, :, count] = x1[{a}]")
         body.append(f"        record_dx[{a}, :, count] = dx1[{a}]")
@@ -429,7 +431,6 @@ def _split_source(writer, switches, end):
         body += writer.states("H", f"{w[0]} * X{{a}} + {w[1]} * hc * F{{a}} + "
                               f"{w[2]} * E{{a}} + {w[3]} * hc * FE{{a}}", 0)
         body.append("if direct:")
-        body.append("    pass")
         for i, state in enumerate(input_state):
             value = "0.0" if state is None else f"H{state}"
             body.append(f"    I{third}_{i} = {value}")
@@ -467,6 +468,20 @@ if C{s}:
     # the resampled grid point (`BatchIntegrator._resample`)
     body += writer.evaluate("E", end, "YE", "UE", "FE", 0)
     return body
+
+
+def kernel_source(plan, watched=()):
+    """The kernel's Python source for a plan and watched signals (kept per plan).
+
+    Both `worth_compiling` and `step_kernel` read it; written once per
+    integrator's plan rather than at every batch.
+    """
+    sources = _SOURCES.setdefault(plan, {})
+    watched = tuple(watched)
+    source = sources.get(watched)
+    if source is None:
+        source = sources[watched] = _source(_Writer(plan, watched), _switches(plan))
+    return source
 
 
 def _switches(plan):
@@ -543,7 +558,7 @@ def step_kernel(plan, watched=()):
                           "(pip install 'avsat[compiled]')")
     if plan.q:
         raise ValueError("the compiled step is for loops without delays")
-    source = _source(_Writer(plan, watched), _switches(plan))
+    source = kernel_source(plan, watched)
     kernel = _KERNELS.get(source)
     if kernel is None:
         kernel = _KERNELS[source] = _load(source)
