@@ -26,14 +26,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from collections.abc import Callable, Sequence
+    from collections.abc import Callable, Mapping, Sequence
     from concurrent.futures import Executor
 
     import numpy.typing as npt
 
     from .progress import CountingExecutor
 
-__all__ = ["executor_workers", "interleaved_chunks", "map_chunks", "split_chunks"]
+__all__ = ["executor_workers", "interleaved_chunks", "map_chunks", "map_columns",
+           "split_chunks"]
 
 
 def executor_workers(executor: Executor | CountingExecutor | object) -> int:
@@ -139,6 +140,23 @@ def interleaved_chunks(
     return [slice(start, n_items, count) for start in range(count)]
 
 
+def _chunk_parts(function, arrays, executor, chunk_size, args, interleave):
+    """``(parts, slices, n_items)``: `function` applied to each chunk."""
+    arrays = [np.asarray(a) for a in arrays]
+    n_items = len(arrays[0]) if arrays else 0
+    if any(len(a) != n_items for a in arrays):
+        raise ValueError("arrays must all have the same length")
+    chunks = interleaved_chunks if interleave else split_chunks
+    slices = chunks(n_items, executor=executor, chunk_size=chunk_size)
+    if executor is None:
+        parts = [function(*(a[s] for a in arrays), *args) for s in slices]
+    else:
+        futures = [executor.submit(function, *(a[s] for a in arrays), *args)
+                   for s in slices]
+        parts = [future.result() for future in futures]
+    return parts, slices, n_items
+
+
 def map_chunks(
     function: Callable[..., Sequence[Any]],
     arrays: Sequence[npt.ArrayLike],
@@ -174,6 +192,10 @@ def map_chunks(
     list
         One result per point, in grid order.
 
+    See Also
+    --------
+    map_columns : the same for results that are arrays over the points.
+
     Examples
     --------
     >>> import numpy as np
@@ -184,19 +206,68 @@ def map_chunks(
     >>> [float(v) for v in out]
     [1.0, 2.0, 3.0, 4.0, 5.0]
     """
-    arrays = [np.asarray(a) for a in arrays]
-    n_items = len(arrays[0]) if arrays else 0
-    if any(len(a) != n_items for a in arrays):
-        raise ValueError("arrays must all have the same length")
-    chunks = interleaved_chunks if interleave else split_chunks
-    slices = chunks(n_items, executor=executor, chunk_size=chunk_size)
-    if executor is None:
-        parts = [function(*(a[s] for a in arrays), *args) for s in slices]
-    else:
-        futures = [executor.submit(function, *(a[s] for a in arrays), *args)
-                   for s in slices]
-        parts = [future.result() for future in futures]
+    parts, slices, n_items = _chunk_parts(function, arrays, executor, chunk_size,
+                                          args, interleave)
     results: list[Any] = [None] * n_items
     for part, where in zip(parts, slices, strict=True):
         results[where] = list(part)
     return results
+
+
+def map_columns(
+    function: Callable[..., Mapping[str, npt.ArrayLike]],
+    arrays: Sequence[npt.ArrayLike],
+    *,
+    executor: Executor | CountingExecutor | None = None,
+    chunk_size: int | None = None,
+    args: tuple[Any, ...] = (),
+    interleave: bool = False,
+) -> dict[str, npt.NDArray[Any]]:
+    """`map_chunks` for a function whose result is a table of arrays.
+
+    Where each point's result is a few numbers, a chunk returns them as
+    columns: a dict of arrays whose first axis runs over the chunk's points.
+    A process or a cluster then moves a handful of arrays per chunk, where a
+    list of per-point tuples of numpy scalars costs about 0.1 ms per point
+    to pickle and unpickle (more than the simulation of many points).
+
+    Parameters
+    ----------
+    function : callable
+        Top-level function; as for `map_chunks`, but it returns a dict of
+        arrays, each of length the chunk's number of points along its first
+        axis, with the same keys, trailing shapes and dtypes for every chunk.
+    arrays, executor, chunk_size, args, interleave
+        As for `map_chunks`.
+
+    Returns
+    -------
+    dict of ndarray
+        Each column over the whole grid, in grid order; empty for an empty
+        grid.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from concurrent.futures import ThreadPoolExecutor
+    >>> def table(x):
+    ...     return {"square": x**2, "pair": np.stack([x, -x], axis=1)}
+    >>> with ThreadPoolExecutor(2) as pool:
+    ...     out = map_columns(table, [np.arange(5.0)], executor=pool, chunk_size=2,
+    ...                       interleave=True)
+    >>> out["square"].tolist(), out["pair"].shape
+    ([0.0, 1.0, 4.0, 9.0, 16.0], (5, 2))
+    """
+    parts, slices, n_items = _chunk_parts(function, arrays, executor, chunk_size,
+                                          args, interleave)
+    if not parts:
+        return {}
+    first = {key: np.asarray(value) for key, value in parts[0].items()}
+    columns = {key: np.empty((n_items, *value.shape[1:]), dtype=value.dtype)
+               for key, value in first.items()}
+    for part, where in zip(parts, slices, strict=True):
+        if set(part) != set(columns):
+            raise ValueError("every chunk must return the same columns")
+        for key, value in part.items():
+            columns[key][where] = value
+    return columns

@@ -67,7 +67,7 @@ from . import steady_state as ss
 from .budget import SimulationWork, check_steps, simulation_work
 from .early_stop import EarlyVerdicts, checked_flag
 from .fastsim import BatchIntegrator, hermite, steps_per_period
-from .parallel import executor_workers, map_chunks
+from .parallel import executor_workers, map_columns
 from .platoon_string import StringLoop
 from .simulate_runs import Watch, leader_signals
 
@@ -418,11 +418,14 @@ def _neutral_string(verdicts, monitors, status, run):
 
 
 def _steady_state_chunk(omega, amplitude, string, settings):
-    """Top-level chunk function for `avsat.parallel.map_chunks`: per case a tuple."""
+    """Top-level chunk function for `avsat.parallel.map_columns`.
+
+    Each of `_RESULT_KEYS` as a (n_cases, n_vehicles) array (cases first).
+    """
     with np.errstate(over="ignore", invalid="ignore"):   # diverging cases are flagged
         out = _steady_states(string, np.asarray(omega, dtype=float),
                              np.asarray(amplitude, dtype=float), settings)
-    return [tuple(out[key][:, i] for key in _RESULT_KEYS) for i in range(len(omega))]
+    return {key: np.swapaxes(out[key], 0, 1) for key in _RESULT_KEYS}
 
 
 def simulated_profile(
@@ -502,11 +505,10 @@ def simulated_profile(
         # One chunk per worker: a batch costs about as much as its slowest
         # case (per-step overhead), so more chunks would repeat that cost.
         chunk_size = max(1, -(-omega.size // executor_workers(executor)))
-    points = map_chunks(_steady_state_chunk, [omega, leader], executor=executor,
+    cases = map_columns(_steady_state_chunk, [omega, leader], executor=executor,
                         chunk_size=chunk_size, args=(platoon.string_loop, settings),
                         interleave=True)
-    columns = {key: np.stack([point[i] for point in points], axis=1)
-               for i, key in enumerate(_RESULT_KEYS)}
+    columns = {key: np.swapaxes(value, 0, 1) for key, value in cases.items()}
     status = columns["status"]
     periodic = status == ss.PERIODIC
     harmonic = np.where(periodic, columns["harmonic"], np.nan)

@@ -56,7 +56,7 @@ from .balance import (
     role_table,
 )
 from .budget import check_grid
-from .parallel import map_chunks
+from .parallel import map_chunks, map_columns
 from .stability import MARGINAL_TOLERANCE, _loop_is_stable
 
 if TYPE_CHECKING:
@@ -479,14 +479,16 @@ def _explicit_points(omega, amplitude, model, method):
     loop; saturated when any bounded saturation's input exceeds its linear
     range there.
     """
-    t, accel, velocity, saturated = _explicit_arrays(omega, amplitude, model,
-                                                     method)[0]
-    return list(zip(t.tolist(), accel.tolist(), velocity.tolist(), saturated.tolist(),
+    columns = _explicit_arrays(omega, amplitude, model, method)
+    return list(zip(*(columns[key].tolist() for key in _EXPLICIT_COLUMNS),
                     strict=True))
 
 
+_EXPLICIT_COLUMNS = ("response", "accel_amplitude", "velocity_amplitude", "saturated")
+
+
 def _explicit_arrays(omega, amplitude, model, method):
-    """`_explicit_points` as one ``[(F, B_a, B_v, saturated)]`` of arrays per chunk."""
+    """`_explicit_points` as columns (`_EXPLICIT_COLUMNS`), for `map_columns`."""
     t, y, role = _linear_phasors(model, omega)
     view = model.view
     reach = amplitude[:, None] * np.abs(y)
@@ -497,12 +499,7 @@ def _explicit_arrays(omega, amplitude, model, method):
     saturated = (reach > edges).any(axis=1) if view.m else np.zeros(omega.size, bool)
     accel = amplitude * np.abs(role["accel"])
     velocity = amplitude * np.abs(role["velocity"])
-    return [(t, accel, velocity, saturated)]
-
-
-def _explicit_chunk(omega, amplitude, model, method):
-    """``(F, B_a, B_v)`` per point of 'linear' or 'df_approx' (`_explicit_points`)."""
-    return [point[:3] for point in _explicit_points(omega, amplitude, model, method)]
+    return dict(zip(_EXPLICIT_COLUMNS, (t, accel, velocity, saturated), strict=True))
 
 
 def _idf_chunk(omega, amplitude, model, options):
@@ -681,14 +678,10 @@ def frequency_response(
                             chunk_size=chunk_size, args=(model, options))
         fields = _assemble_idf(points, shape, biases=method == "didf")
     else:
-        chunks = map_chunks(_explicit_arrays, flat, executor=executor,
-                            chunk_size=chunk_size, args=(model, method))
-        values, accel, velocity, saturated = (
-            np.concatenate(x).reshape(shape) for x in zip(*chunks, strict=True))
-        fields = dict(response=values, candidates=None,
-                      multivalued=np.zeros(shape, dtype=bool),
-                      accel_amplitude=accel, velocity_amplitude=velocity,
-                      saturated=saturated)
+        columns = map_columns(_explicit_arrays, flat, executor=executor,
+                              chunk_size=chunk_size, args=(model, method))
+        fields = {key: value.reshape(shape) for key, value in columns.items()}
+        fields.update(candidates=None, multivalued=np.zeros(shape, dtype=bool))
     if r.ndim == 0:
         fields = {k: (v[0] if v is not None else None) for k, v in fields.items()}
     if method in ("linear", "df_approx"):

@@ -55,7 +55,7 @@ from . import simulate_runs as runs
 from . import steady_state as ss
 from .budget import check_steps, resolve_budget, simulation_work
 from .early_stop import checked_flag
-from .parallel import executor_workers, map_chunks
+from .parallel import executor_workers, map_columns
 from .progress import CountingExecutor, ProgressBar
 from .response import NonlinearFrequencyResponse
 from .simulate_runs import (
@@ -426,24 +426,12 @@ def simulate_sinusoid(
 
 def _steady_state_chunk(omega, amplitude, state, history, model, settings,
                         progress=None):
-    """Top-level chunk function for `avsat.parallel.map_chunks`."""
+    """Top-level chunk function for `avsat.parallel.map_columns`."""
     engine = (runs.fast_steady_states if settings["backend"] == "fast"
               else runs.control_steady_states)
-    results = engine(model, np.asarray(omega, dtype=float),
-                     np.asarray(amplitude, dtype=float), np.asarray(state, dtype=float),
-                     np.asarray(history, dtype=complex), settings, progress)
-    keys = sorted(results)
-    return [tuple(results[key][i] for key in keys) for i in range(omega.size)]
-
-
-def _unpack(points, n_states, n_delays):
-    template = runs.empty_results(0, n_states, n_delays)
-    keys = sorted(template)
-    if not points:
-        return template
-    columns = list(zip(*points, strict=True))
-    return {key: np.asarray(column, dtype=template[key].dtype)
-            for key, column in zip(keys, columns, strict=True)}
+    return engine(model, np.asarray(omega, dtype=float),
+                  np.asarray(amplitude, dtype=float), np.asarray(state, dtype=float),
+                  np.asarray(history, dtype=complex), settings, progress)
 
 
 def _run_cases(model, omega, amplitude, state, history, settings, *, executor,
@@ -453,19 +441,19 @@ def _run_cases(model, omega, amplitude, state, history, settings, *, executor,
     arrays = [omega, amplitude, state, history]
     with ProgressBar(n, "avsat: simulated", enabled=progress) as bar:
         if executor is None:
-            points = map_chunks(_steady_state_chunk, arrays, chunk_size=chunk_size,
-                                args=(model, settings, bar if progress else None),
-                                interleave=True)
+            columns = map_columns(_steady_state_chunk, arrays, chunk_size=chunk_size,
+                                  args=(model, settings, bar if progress else None),
+                                  interleave=True)
         else:
             if chunk_size is None and settings["backend"] == "fast":
                 # One batch per worker: a batch costs less per case the larger
                 # it is, and dealt out in turn the batches cost about the same.
                 chunk_size = max(1, -(-n // executor_workers(executor)))
             pool = CountingExecutor(executor, bar) if progress else executor
-            points = map_chunks(_steady_state_chunk, arrays, executor=pool,
-                                chunk_size=chunk_size, args=(model, settings),
-                                interleave=True)
-    return _unpack(points, model.view.n_states, model.view.q)
+            columns = map_columns(_steady_state_chunk, arrays, executor=pool,
+                                  chunk_size=chunk_size, args=(model, settings),
+                                  interleave=True)
+    return columns or runs.empty_results(0, model.view.n_states, model.view.q)
 
 
 def _settings(model, backend, *, rtol, max_periods, max_order, steps_per_period_,
@@ -576,13 +564,13 @@ def simulated_frequency_response(
         backend `steps_per_period` is the number of output samples per period
         (default 256).
     executor : concurrent.futures.Executor, optional
-        Fan the grid out in chunks (`avsat.parallel.map_chunks`); the result
+        Fan the grid out in chunks (`avsat.parallel.map_columns`); the result
         equals the serial one bit for bit.
     chunk_size : int, optional
         Points per chunk. Default with an executor: one chunk per worker for
         the fast backend (a batch costs less per case the larger it is),
         about four per worker for the control backend. The points are dealt
-        out to the chunks in turn (``interleave=True`` of `map_chunks`), so
+        out to the chunks in turn (``interleave=True`` of `map_columns`), so
         each chunk samples the whole grid and they cost about the same.
     progress : bool, optional
         A tqdm bar of the cases done, on stderr (`avsat.progress`); off by
@@ -729,7 +717,7 @@ def _sweep_chunk(amplitude, state, history, model, omega, direction, settings,
                  progress=None):
     """Top-level chunk function of `frequency_sweep`: sweeps of a few amplitudes.
 
-    Returns one dict per amplitude, of arrays over `omega` (increasing).
+    Returns a dict of (amplitudes, omega) arrays, omega increasing.
     """
     engine = (runs.fast_steady_states if settings["backend"] == "fast"
               else runs.control_steady_states)
@@ -744,8 +732,8 @@ def _sweep_chunk(amplitude, state, history, model, omega, direction, settings,
         columns[index] = res
         state, history = res["state_end"], np.nan_to_num(res["delay_history"])
     keys = [key for key in columns[0] if key != "cycle"]
-    return [{key: np.array([columns[i][key][row] for i in range(omega.size)])
-             for key in keys} for row in range(amplitude.size)]
+    return {key: np.stack([columns[i][key] for i in range(omega.size)], axis=1)
+            for key in keys}
 
 
 def frequency_sweep(
@@ -803,7 +791,7 @@ max_step, solver_options, pade_order, progress
         more a steady state than the one after 25), and reach the same
         steady state only where theirs is unique, to `rtol`.
     executor : concurrent.futures.Executor, optional
-        Fan the amplitudes out in chunks (`avsat.parallel.map_chunks`), each
+        Fan the amplitudes out in chunks (`avsat.parallel.map_columns`), each
         chunk its own set of sweeps; the result equals the serial one bit for
         bit (a case never depends on the other cases of its batch).
     chunk_size : int, optional
@@ -851,18 +839,17 @@ max_step, solver_options, pade_order, progress
     with ProgressBar(w.size * amplitudes.size, "avsat: swept",
                      enabled=progress) as bar:
         if executor is None:
-            rows = map_chunks(_sweep_chunk, arrays, chunk_size=chunk_size,
-                              args=(model, w, direction, settings,
-                                    bar if progress else None))
+            stack = map_columns(_sweep_chunk, arrays, chunk_size=chunk_size,
+                                args=(model, w, direction, settings,
+                                      bar if progress else None))
         else:
             if chunk_size is None:
                 chunk_size = max(1, -(-amplitudes.size // executor_workers(executor)))
             pool = (CountingExecutor(executor, bar, cases_per_point=w.size)
                     if progress else executor)
-            rows = map_chunks(_sweep_chunk, arrays, executor=pool,
-                              chunk_size=chunk_size,
-                              args=(model, w, direction, settings), interleave=True)
-    stack = {key: np.stack([row[key] for row in rows]) for key in rows[0]}
+            stack = map_columns(_sweep_chunk, arrays, executor=pool,
+                                chunk_size=chunk_size,
+                                args=(model, w, direction, settings), interleave=True)
     status = stack["status"]
     converged = status == ss.PERIODIC
 

@@ -6,7 +6,7 @@ from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from avsat.parallel import executor_workers, map_chunks, split_chunks
+from avsat.parallel import executor_workers, map_chunks, map_columns, split_chunks
 
 
 def _square_plus(x, y, offset):
@@ -34,6 +34,39 @@ def test_map_chunks_serial_thread_process_identical():
                                chunk_size=7)
     assert serial == threaded == processed
     assert len(serial) == 101
+
+
+def _table(x, y, offset):
+    return {"sum": x + y + offset, "pair": np.stack([x, y], axis=1),
+            "sign": x > 0}
+
+
+def test_map_columns_serial_thread_process_identical():
+    """Columns come back in grid order, whatever the chunks and executor."""
+    rng = np.random.default_rng(2)
+    x, y = rng.normal(size=101), rng.normal(size=101)
+    expected = _table(x, y, 0.5)
+    with ThreadPoolExecutor(2) as threads, ProcessPoolExecutor(2) as processes:
+        runs = [map_columns(_table, [x, y], args=(0.5,)),
+                map_columns(_table, [x, y], args=(0.5,), executor=threads,
+                            chunk_size=10),
+                map_columns(_table, [x, y], args=(0.5,), executor=processes,
+                            chunk_size=7, interleave=True)]
+    for run in runs:
+        assert set(run) == set(expected)
+        for key, value in expected.items():
+            assert run[key].dtype == value.dtype
+            assert np.array_equal(run[key], value)
+
+
+def test_map_columns_empty_grid_and_mismatched_chunks():
+    assert map_columns(_table, [np.ones(0), np.ones(0)], args=(0,)) == {}
+
+    def uneven(x):
+        return {"a": x} if x[0] == 0 else {"b": x}
+
+    with pytest.raises(ValueError, match="same columns"):
+        map_columns(uneven, [np.arange(4.0)], chunk_size=2)
 
 
 def test_map_chunks_length_mismatch():
