@@ -275,7 +275,21 @@ class SteadyStateMonitor:
                           for name, ratio in monitored]
         self.rtol = float(rtol)
         self.max_order = int(max_order)
-        self._history: list[dict[str, npt.NDArray[Any]]] = []
+        # The signals the test reads, one row each of a window's complex
+        # array (a mean's imaginary part is 0): a batch that drops its decided
+        # cases then subsets a few arrays, not one per signal and window.
+        self._keys = ["p_harmonic", "p_mean"] + [
+            name + suffix for name, _ in self.monitored
+            for suffix in ("_harmonic", "_mean")]
+        self._row = {key: row for row, key in enumerate(self._keys)}
+        # The latest max_order windows, and for each of the latest
+        # 3 max_order windows its changes against the max_order windows
+        # before it (row lag - 1; NaN before there were lag of them). Each
+        # change is computed once, when its window arrives, where every
+        # period's test reads up to 3 lag of them per lag.
+        self._lags = max(self.max_order, 1)
+        self._windows: list[npt.NDArray[np.complex128]] = []
+        self._changes: list[npt.NDArray[np.float64]] = []
         self.periods = 0
         n = self.omega.size
         self.status = np.zeros(n, dtype=np.int8)
@@ -290,50 +304,60 @@ class SteadyStateMonitor:
         self.change = self.change[keep]
         self.last_change = self.last_change[keep]
         self.monitored = [(name, ratio[keep]) for name, ratio in self.monitored]
-        self._history = [{key: value[keep] for key, value in item.items()}
-                         for item in self._history]
+        self._windows = [window[:, keep] for window in self._windows]
+        self._changes = [changes[:, keep] for changes in self._changes]
 
     def _difference(self, newer, older):
-        p1 = np.abs(newer["p_harmonic"])
+        row = self._row
+        first, mean = row["p_harmonic"], row["p_mean"]
+        p1 = np.abs(newer[first])
         scale_p = np.maximum(p1, 1e-12 * self.amplitude)
-        changes = [np.abs(newer["p_harmonic"] - older["p_harmonic"]) / scale_p,
-                   np.abs(newer["p_mean"] - older["p_mean"]) / scale_p]
+        changes = [np.abs(newer[first] - older[first]) / scale_p,
+                   np.abs(newer[mean].real - older[mean].real) / scale_p]
         for name, ratio in self.monitored:
-            harmonic, mean = name + "_harmonic", name + "_mean"
+            harmonic, mean = row[name + "_harmonic"], row[name + "_mean"]
             scale = np.maximum.reduce([np.abs(newer[harmonic]), ratio * p1,
                                        1e-12 * self.amplitude * ratio])
             changes += [np.abs(newer[harmonic] - older[harmonic]) / scale,
-                        np.abs(newer[mean] - older[mean]) / scale]
+                        np.abs(newer[mean].real - older[mean].real) / scale]
         return np.maximum.reduce(changes)
+
+    def _add_window(self, summary):
+        """Keep the window just completed and its changes against the earlier."""
+        window = np.array([summary[key] for key in self._keys], dtype=complex)
+        changes = np.full((self._lags, self.omega.size), np.nan)
+        for lag in range(1, min(self._lags, len(self._windows)) + 1):
+            changes[lag - 1] = self._difference(window, self._windows[-lag])
+        self._windows.append(window)
+        self._changes.append(changes)
+        if len(self._windows) > self._lags:
+            del self._windows[0]
+        if len(self._changes) > 3 * self._lags:
+            del self._changes[0]
 
     def _settled(self, lag):
         """(passes, extrapolated change) for lag `lag`, over all its phases."""
-        hist = self._history
-        if len(hist) < 4 * lag:
+        if self.periods < 4 * lag:
             return np.zeros(self.omega.size, dtype=bool), np.full(self.omega.size,
                                                                   np.inf)
+        end = len(self._changes)
         # Changes of the last three groups of `lag` windows, each the max
-        # over the `lag` phases of the cycle.
-        groups = []
-        for group in range(3):
-            newest = len(hist) - 1 - group * lag
-            groups.append(np.maximum.reduce([
-                self._difference(hist[newest - phase], hist[newest - phase - lag])
-                for phase in range(lag)]))
-        d0, d1, d2 = groups
+        # over the `lag` phases of the cycle (newest group first).
+        d0, d1, d2 = (np.maximum.reduce([
+            changes[lag - 1]
+            for changes in self._changes[end - (group + 1) * lag:end - group * lag]])
+            for group in range(3))
         with np.errstate(divide="ignore", invalid="ignore"):
             ratios = np.maximum(np.where(d0 == 0, 0.0, d0 / d1),
                                 np.where(d1 == 0, 0.0, d1 / d2))
-        rho = np.clip(np.nan_to_num(ratios, nan=1.0, posinf=1.0), 0.0, _RHO_MAX)
+        # NaN and +inf count as no contraction (np.nan_to_num, slower)
+        rho = np.clip(np.where(ratios < np.inf, ratios, 1.0), 0.0, _RHO_MAX)
         extrapolated = d0 / (1 - rho)
         return extrapolated <= self.rtol, extrapolated
 
     def update(self, summary: dict[str, npt.NDArray[Any]]) -> npt.NDArray[np.bool_]:
         """Add the window just completed; returns the mask of cases now decided."""
-        self._history.append(summary)
-        keep = 4 * max(self.max_order, 1) + 1
-        if len(self._history) > keep:
-            del self._history[0]
+        self._add_window(summary)
         self.periods += 1
         running = self.status == RUNNING
         size = np.maximum(np.abs(summary["p_harmonic"]), np.abs(summary["p_mean"]))
@@ -347,8 +371,8 @@ class SteadyStateMonitor:
         self.status[now] = PERIODIC
         self.order[now] = 1
         running &= ~now
-        if len(self._history) > 1:
-            self.last_change = self._difference(self._history[-1], self._history[-2])
+        if self.periods > 1:
+            self.last_change = self._changes[-1][0]
         if running.any():
             distinct = self.last_change > _SUBHARMONIC_MARGIN * self.rtol
             for lag in range(2, self.max_order + 1):
@@ -362,19 +386,31 @@ class SteadyStateMonitor:
     def recent(self, key: str, count: int) -> npt.NDArray[Any]:
         """The last `count` windows' ``summary[key]``, oldest first.
 
+        Parameters
+        ----------
+        key : str
+            A signal the monitor tests: ``'p_harmonic'``, ``'p_mean'``, or a
+            monitored signal's ``'_harmonic'`` or ``'_mean'``.
+        count : int
+            Windows wanted.
+
         Returns
         -------
         ndarray
-            Shaped ``(n_cases, count)``; NaN for windows not (or no longer)
-            kept. The monitor keeps ``4 max_order + 1`` windows, so a whole
-            subharmonic cycle is always there once it is recognised.
+            Shaped ``(n_cases, count)``, complex for a harmonic and real for
+            a mean; NaN for windows not (or no longer) kept. The monitor keeps
+            `max_order` windows, so a whole subharmonic cycle is there once it
+            is recognised.
         """
-        kept = self._history[-count:] if count > 0 else []
+        if key not in self._row:
+            raise KeyError(f"the monitor keeps {self._keys}, not {key!r}")
+        harmonic = key.endswith("_harmonic")
         out = np.full((self.omega.size, count), np.nan,
-                      dtype=np.result_type(*(item[key] for item in kept), float)
-                      if kept else float)
-        for column, item in enumerate(kept, start=count - len(kept)):
-            out[:, column] = item[key]
+                      dtype=complex if harmonic else float)
+        kept = self._windows[-count:] if count > 0 else []
+        for column, window in enumerate(kept, start=count - len(kept)):
+            value = window[self._row[key]]
+            out[:, column] = value if harmonic else value.real
         return out
 
     def give_up(self) -> None:

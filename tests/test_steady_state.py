@@ -160,10 +160,15 @@ def test_recent_windows_hold_the_subharmonic_cycle():
     recent = monitor.recent("p_harmonic", 3)
     assert recent.shape == (1, 3)
     assert_allclose(recent[0], np.roll(cycle, 2 - last), rtol=0, atol=0)
-    # More windows than seen (all of them still kept): NaN before the first.
-    assert monitor.periods <= 4 * monitor.max_order + 1
-    padded = monitor.recent("p_harmonic", monitor.periods + 2)
+    # More windows than kept (max_order of them): NaN before the first kept.
+    kept = monitor.max_order
+    padded = monitor.recent("p_harmonic", kept + 2)
     assert np.isnan(padded[0, :2]).all() and np.isfinite(padded[0, 2:]).all()
+    assert_allclose(padded[0, -3:], recent[0], rtol=0, atol=0)
+    # Means are real; a signal the monitor does not test is refused.
+    assert monitor.recent("p_mean", 2).dtype == float
+    with pytest.raises(KeyError, match="keeps"):
+        monitor.recent("p_power", 2)
 
 
 # -- named signals (any loop) ----------------------------------------------------
