@@ -33,8 +33,17 @@ if TYPE_CHECKING:
 
     from .progress import CountingExecutor
 
-__all__ = ["executor_workers", "interleaved_chunks", "map_chunks", "map_columns",
-           "split_chunks"]
+__all__ = ["BATCHES_PER_WORKER", "executor_workers", "interleaved_chunks", "map_chunks",
+           "map_columns", "split_chunks"]
+
+#: Chunks per worker of the batched simulators (`avsat.simulate`'s fast
+#: backend and `frequency_sweep`). A batch costs less per case the larger it
+#: is (each chunk pays the per-period cost of its slowest case), so few; but
+#: more than one, so that the executor hands work out as its workers come
+#: free and a slow or busy worker does not hold the whole run's last chunk.
+#: On the 200 x 200 benchmark map, 2 per worker is as fast as 1 on 2
+#: processes and on a dask cluster, and 4 costs about 3 %.
+BATCHES_PER_WORKER = 2
 
 
 def executor_workers(executor: Executor | CountingExecutor | object) -> int:
@@ -84,6 +93,7 @@ def split_chunks(
     *,
     executor: Executor | CountingExecutor | None = None,
     chunk_size: int | None = None,
+    per_worker: int = 4,
 ) -> list[slice]:
     """Slices that cut ``range(n_items)`` into contiguous chunks.
 
@@ -92,10 +102,12 @@ def split_chunks(
     n_items : int
         Number of grid points.
     executor : concurrent.futures.Executor, optional
-        When given and `chunk_size` is not, about four chunks per worker
-        (`executor_workers`).
+        When given and `chunk_size` is not, about `per_worker` chunks per
+        worker (`executor_workers`).
     chunk_size : int, optional
         Points per chunk.
+    per_worker : int, optional
+        Chunks per worker when `chunk_size` is not given (default 4).
 
     Returns
     -------
@@ -112,7 +124,10 @@ def split_chunks(
         if executor is None:
             chunk_size = n_items
         else:
-            chunk_size = max(1, -(-n_items // (4 * executor_workers(executor))))
+            if per_worker < 1:
+                raise ValueError(f"per_worker must be >= 1, got {per_worker}")
+            chunk_size = max(1, -(-n_items // (per_worker
+                                               * executor_workers(executor))))
     chunk_size = int(chunk_size)
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
@@ -125,6 +140,7 @@ def interleaved_chunks(
     *,
     executor: Executor | CountingExecutor | None = None,
     chunk_size: int | None = None,
+    per_worker: int = 4,
 ) -> list[slice]:
     """Strided slices that deal ``range(n_items)`` out to the chunks in turn.
 
@@ -136,18 +152,21 @@ def interleaved_chunks(
     >>> interleaved_chunks(10, chunk_size=4)
     [slice(0, 10, 3), slice(1, 10, 3), slice(2, 10, 3)]
     """
-    count = len(split_chunks(n_items, executor=executor, chunk_size=chunk_size))
+    count = len(split_chunks(n_items, executor=executor, chunk_size=chunk_size,
+                             per_worker=per_worker))
     return [slice(start, n_items, count) for start in range(count)]
 
 
-def _chunk_parts(function, arrays, executor, chunk_size, args, interleave):
+def _chunk_parts(function, arrays, executor, chunk_size, args, interleave,
+                 per_worker):
     """``(parts, slices, n_items)``: `function` applied to each chunk."""
     arrays = [np.asarray(a) for a in arrays]
     n_items = len(arrays[0]) if arrays else 0
     if any(len(a) != n_items for a in arrays):
         raise ValueError("arrays must all have the same length")
     chunks = interleaved_chunks if interleave else split_chunks
-    slices = chunks(n_items, executor=executor, chunk_size=chunk_size)
+    slices = chunks(n_items, executor=executor, chunk_size=chunk_size,
+                    per_worker=per_worker)
     if executor is None:
         parts = [function(*(a[s] for a in arrays), *args) for s in slices]
     else:
@@ -165,6 +184,7 @@ def map_chunks(
     chunk_size: int | None = None,
     args: tuple[Any, ...] = (),
     interleave: bool = False,
+    per_worker: int = 4,
 ) -> list[Any]:
     """Apply ``function(*chunk_arrays, *args)`` to chunks of aligned 1-D arrays.
 
@@ -186,6 +206,9 @@ def map_chunks(
         Deal the points out in turn (`interleaved_chunks`) instead of in
         contiguous runs (`split_chunks`); the results are in grid order
         either way.
+    per_worker : int, optional
+        Chunks per worker of `executor` when `chunk_size` is not given
+        (default 4). The executor hands them out as its workers come free.
 
     Returns
     -------
@@ -207,7 +230,7 @@ def map_chunks(
     [1.0, 2.0, 3.0, 4.0, 5.0]
     """
     parts, slices, n_items = _chunk_parts(function, arrays, executor, chunk_size,
-                                          args, interleave)
+                                          args, interleave, per_worker)
     results: list[Any] = [None] * n_items
     for part, where in zip(parts, slices, strict=True):
         results[where] = list(part)
@@ -222,6 +245,7 @@ def map_columns(
     chunk_size: int | None = None,
     args: tuple[Any, ...] = (),
     interleave: bool = False,
+    per_worker: int = 4,
 ) -> dict[str, npt.NDArray[Any]]:
     """`map_chunks` for a function whose result is a table of arrays.
 
@@ -237,7 +261,7 @@ def map_columns(
         Top-level function; as for `map_chunks`, but it returns a dict of
         arrays, each of length the chunk's number of points along its first
         axis, with the same keys, trailing shapes and dtypes for every chunk.
-    arrays, executor, chunk_size, args, interleave
+    arrays, executor, chunk_size, args, interleave, per_worker
         As for `map_chunks`.
 
     Returns
@@ -259,7 +283,7 @@ def map_columns(
     ([0.0, 1.0, 4.0, 9.0, 16.0], (5, 2))
     """
     parts, slices, n_items = _chunk_parts(function, arrays, executor, chunk_size,
-                                          args, interleave)
+                                          args, interleave, per_worker)
     if not parts:
         return {}
     first = {key: np.asarray(value) for key, value in parts[0].items()}

@@ -67,7 +67,7 @@ from . import steady_state as ss
 from .budget import SimulationWork, check_steps, simulation_work
 from .early_stop import EarlyVerdicts, checked_flag
 from .fastsim import BatchIntegrator, hermite, steps_per_period
-from .parallel import executor_workers, map_columns
+from .parallel import map_columns
 from .platoon_string import StringLoop
 from .simulate_runs import Watch, leader_signals
 
@@ -501,13 +501,12 @@ def simulated_profile(
     settings = _settings(platoon.models, **options)
     _check_budget(platoon, omega, settings["max_periods"], settings, max_steps,
                   "amplitude_profile(method='simulation')")
-    if executor is not None and chunk_size is None:
-        # One chunk per worker: a batch costs about as much as its slowest
-        # case (per-step overhead), so more chunks would repeat that cost.
-        chunk_size = max(1, -(-omega.size // executor_workers(executor)))
+    # One chunk per worker: a string takes the numpy step (`avsat.compiled`),
+    # whose batch costs about as much as its slowest case (per-step
+    # overhead), so more chunks would repeat that cost.
     cases = map_columns(_steady_state_chunk, [omega, leader], executor=executor,
                         chunk_size=chunk_size, args=(platoon.string_loop, settings),
-                        interleave=True)
+                        interleave=True, per_worker=1)
     columns = {key: np.swapaxes(value, 0, 1) for key, value in cases.items()}
     status = columns["status"]
     periodic = status == ss.PERIODIC

@@ -55,7 +55,7 @@ from . import simulate_runs as runs
 from . import steady_state as ss
 from .budget import check_steps, resolve_budget, simulation_work
 from .early_stop import checked_flag
-from .parallel import executor_workers, map_columns
+from .parallel import BATCHES_PER_WORKER, map_columns
 from .progress import CountingExecutor, ProgressBar
 from .response import NonlinearFrequencyResponse
 from .simulate_runs import (
@@ -445,14 +445,13 @@ def _run_cases(model, omega, amplitude, state, history, settings, *, executor,
                                   args=(model, settings, bar if progress else None),
                                   interleave=True)
         else:
-            if chunk_size is None and settings["backend"] == "fast":
-                # One batch per worker: a batch costs less per case the larger
-                # it is, and dealt out in turn the batches cost about the same.
-                chunk_size = max(1, -(-n // executor_workers(executor)))
+            # Few batches for the fast backend (`BATCHES_PER_WORKER`); dealt
+            # out in turn, they cost about the same.
+            per_worker = BATCHES_PER_WORKER if settings["backend"] == "fast" else 4
             pool = CountingExecutor(executor, bar) if progress else executor
             columns = map_columns(_steady_state_chunk, arrays, executor=pool,
                                   chunk_size=chunk_size, args=(model, settings),
-                                  interleave=True)
+                                  interleave=True, per_worker=per_worker)
     return columns or runs.empty_results(0, model.view.n_states, model.view.q)
 
 
@@ -567,11 +566,13 @@ def simulated_frequency_response(
         Fan the grid out in chunks (`avsat.parallel.map_columns`); the result
         equals the serial one bit for bit.
     chunk_size : int, optional
-        Points per chunk. Default with an executor: one chunk per worker for
-        the fast backend (a batch costs less per case the larger it is),
-        about four per worker for the control backend. The points are dealt
-        out to the chunks in turn (``interleave=True`` of `map_columns`), so
-        each chunk samples the whole grid and they cost about the same.
+        Points per chunk. Default with an executor: two chunks per worker
+        for the fast backend (`avsat.parallel.BATCHES_PER_WORKER`: a batch
+        costs less per case the larger it is, and the executor hands the
+        chunks out as its workers come free), about four per worker for the
+        control backend. The points are dealt out to the chunks in turn
+        (``interleave=True`` of `map_columns`), so each chunk samples the
+        whole grid and they cost about the same.
     progress : bool, optional
         A tqdm bar of the cases done, on stderr (`avsat.progress`); off by
         default.
@@ -795,8 +796,9 @@ max_step, solver_options, pade_order, progress
         chunk its own set of sweeps; the result equals the serial one bit for
         bit (a case never depends on the other cases of its batch).
     chunk_size : int, optional
-        Amplitudes per chunk. Default with an executor: one chunk per worker
-        (`avsat.parallel.executor_workers`).
+        Amplitudes per chunk. Default with an executor: two chunks per
+        worker (`avsat.parallel.BATCHES_PER_WORKER`), where there are that
+        many amplitudes.
     max_steps : float, optional
         Budget of integration steps, as for `simulated_frequency_response`;
         a sweep steps its frequencies one after another, each a batch of the
@@ -843,13 +845,12 @@ max_step, solver_options, pade_order, progress
                                 args=(model, w, direction, settings,
                                       bar if progress else None))
         else:
-            if chunk_size is None:
-                chunk_size = max(1, -(-amplitudes.size // executor_workers(executor)))
             pool = (CountingExecutor(executor, bar, cases_per_point=w.size)
                     if progress else executor)
             stack = map_columns(_sweep_chunk, arrays, executor=pool,
                                 chunk_size=chunk_size,
-                                args=(model, w, direction, settings), interleave=True)
+                                args=(model, w, direction, settings), interleave=True,
+                                per_worker=BATCHES_PER_WORKER)
     status = stack["status"]
     converged = status == ss.PERIODIC
 

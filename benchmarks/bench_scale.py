@@ -15,9 +15,10 @@ states). Sections:
    the periods the verdicts took and the peak resident memory; then once
    more with the numpy step (``AVSAT_COMPILED=0``) where numba is
    installed, which must give the same result.
-2. On a `ProcessPoolExecutor(2)` (default chunks: one per worker, the points
-   dealt out in turn) and, if dask is installed, on a
-   `dask.distributed.LocalCluster` of 2 worker processes; both must equal
+2. On a `ProcessPoolExecutor(2)` (default chunks: two per worker, the points
+   dealt out in turn, handed out as the workers come free; then one chunk
+   per worker) and, if dask is installed, on a
+   `dask.distributed.LocalCluster` of 2 worker processes; all must equal
    the serial result. Each is warmed first with a 4 x 4 map (imports and
    compiled kernels loaded in the workers, as in a long-lived pool).
 3. python-control's own route (backend 'control', `control.input_output_response`
@@ -149,13 +150,18 @@ def simulated_map(loop, size, control_points, sections):
         # a long-lived pool or cluster has its imports and kernels loaded
         simulated_frequency_response(model, omega[:4], amplitude[:4], executor=executor)
 
+    half = -(-omega.size * amplitude.size // 2)
     with ProcessPoolExecutor(2) as pool:
         warm(pool)
         pooled, t_pool = _timed(lambda: simulated_frequency_response(
             model, omega, amplitude, executor=pool))
+        one, t_one = _timed(lambda: simulated_frequency_response(
+            model, omega, amplitude, executor=pool, chunk_size=half))
     print(f"ProcessPoolExecutor(2), default chunks:         {t_pool:7.1f} s  ratio "
           f"serial/pool {t_wall / t_pool:.2f}  (identical result: "
           f"{_same(serial, pooled)})")
+    print(f"ProcessPoolExecutor(2), one chunk per worker:   {t_one:7.1f} s  ratio "
+          f"serial/pool {t_wall / t_one:.2f}  (identical result: {_same(serial, one)})")
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:

@@ -6,7 +6,14 @@ from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from avsat.parallel import executor_workers, map_chunks, map_columns, split_chunks
+from avsat.parallel import (
+    BATCHES_PER_WORKER,
+    executor_workers,
+    interleaved_chunks,
+    map_chunks,
+    map_columns,
+    split_chunks,
+)
 
 
 def _square_plus(x, y, offset):
@@ -21,6 +28,52 @@ def test_split_chunks():
         assert len(split_chunks(80, executor=pool)) == 8
     with pytest.raises(ValueError, match="chunk_size"):
         split_chunks(4, chunk_size=0)
+
+
+def test_chunks_per_worker():
+    with ThreadPoolExecutor(2) as pool:
+        assert len(split_chunks(80, executor=pool, per_worker=2)) == 4
+        assert len(interleaved_chunks(80, executor=pool, per_worker=1)) == 2
+        with pytest.raises(ValueError, match="per_worker"):
+            split_chunks(80, executor=pool, per_worker=0)
+    # Without an executor there is one chunk, whatever per_worker says.
+    assert split_chunks(80, per_worker=3) == [slice(0, 80)]
+
+
+class _Recording(ThreadPoolExecutor):
+    """A thread pool that counts the chunks submitted to it."""
+
+    def __init__(self, workers):
+        super().__init__(workers)
+        self.submitted = 0
+
+    def submit(self, *args, **kwargs):
+        self.submitted += 1
+        return super().submit(*args, **kwargs)
+
+
+def test_simulators_default_to_batches_per_worker():
+    """The fast simulators hand BATCHES_PER_WORKER chunks to each worker; the
+    platoon simulation one (its string takes the numpy step)."""
+    from avsat.platoon import Platoon
+    from avsat.scenarios import default_model
+    from avsat.simulate import frequency_sweep, simulated_frequency_response
+
+    model = default_model()
+    with _Recording(2) as pool:
+        simulated_frequency_response(model, [0.6, 1.2], [1.0, 2.0, 3.0, 4.0],
+                                     executor=pool, max_periods=8,
+                                     steps_per_period=32)
+        assert pool.submitted == 2 * BATCHES_PER_WORKER
+    with _Recording(2) as pool:
+        frequency_sweep(model, [0.6, 1.2], [1.0, 2.0, 3.0, 4.0], executor=pool,
+                        max_periods=8, steps_per_period=32)
+        assert pool.submitted == 2 * BATCHES_PER_WORKER
+    with _Recording(2) as pool:
+        Platoon([model, model]).amplitude_profile(
+            [0.6, 1.2, 1.8, 2.4], 1.0, method="simulation", executor=pool,
+            max_periods=8, steps_per_period=32)
+        assert pool.submitted == 2
 
 
 def test_map_chunks_serial_thread_process_identical():
