@@ -24,7 +24,11 @@ How it is built
     kernel, whatever their gains and limits. The source goes into a file
     under `cache_directory`, so that numba's on-disk cache keeps the machine
     code across processes (one compilation per structure and machine, a few
-    seconds; a stale file of an older avsat is never read again).
+    seconds). Each use marks the kernel (a ``.used`` file beside the source,
+    whose own time numba's cache checks); a kernel unused for
+    `KERNEL_MAX_AGE_DAYS` (the source of an older avsat, or of a loop
+    structure no longer run) is removed with its machine code the next
+    time a new kernel is written.
 
 Numbers
     Every sum is taken in the order of `LoopPlan` (the order of its own
@@ -55,6 +59,7 @@ import math
 import os
 import sys
 import tempfile
+import time
 import weakref
 from pathlib import Path
 
@@ -62,8 +67,9 @@ import numpy as np
 
 from .delayline import MIN_PIECE
 
-__all__ = ["DEFAULT_MAX_LINES", "available", "by_default", "cache_directory",
-           "kernel_arguments", "kernel_source", "period_sums", "step_kernel",
+__all__ = ["DEFAULT_MAX_LINES", "KERNEL_MAX_AGE_DAYS", "available", "by_default",
+           "cache_directory", "kernel_arguments", "kernel_source", "period_sums",
+           "prune_kernels", "step_kernel",
            "worth_compiling"]
 
 try:
@@ -88,6 +94,9 @@ def available():
 #: (ten vehicles) 131 s, against a few seconds for the 400-550 lines of the
 #: single-vehicle loops; a larger loop takes the numpy step by default.
 DEFAULT_MAX_LINES = 600
+
+#: Days a cached kernel may go unused before it is removed (`prune_kernels`).
+KERNEL_MAX_AGE_DAYS = 30
 
 
 def worth_compiling(plan):
@@ -490,6 +499,50 @@ def _switches(plan):
             for bound in (s.lower, s.upper) if math.isfinite(bound)]
 
 
+def prune_kernels(folder, max_age_days=KERNEL_MAX_AGE_DAYS, *, now=None):
+    """Remove the cached kernels unused for `max_age_days`, with numba's files.
+
+    A kernel's use touches its ``.used`` file (not the source: numba's cache
+    compares the source's time), so what is removed is the source of an
+    older avsat, or of a loop structure not run for that long. Files that
+    cannot be removed are left.
+
+    Parameters
+    ----------
+    folder : path-like
+        The kernels' folder (``cache_directory() / 'kernels'``).
+    max_age_days : float, optional
+        Default `KERNEL_MAX_AGE_DAYS`.
+    now : float, optional
+        The time [s since the epoch] to measure ages from (default: now).
+
+    Returns
+    -------
+    list of str
+        The names of the kernels removed.
+    """
+    folder = Path(folder)
+    limit = (time.time() if now is None else now) - 86400.0 * max_age_days
+    removed = []
+    for path in folder.glob("avsat_kernel_*.py"):
+        marker = path.with_suffix(".used")
+        try:
+            last = max(path.stat().st_mtime,
+                       marker.stat().st_mtime if marker.exists() else -math.inf)
+            if last >= limit:
+                continue
+            path.unlink()
+        except OSError:
+            continue
+        removed.append(path.stem)
+        for leftover in [marker, *(folder / "__pycache__").glob(f"{path.stem}.*")]:
+            try:
+                leftover.unlink(missing_ok=True)
+            except OSError:
+                pass
+    return removed
+
+
 def _load(source):
     """The module of a kernel's source: from the cache directory, else in memory."""
     digest = hashlib.sha1(source.encode()).hexdigest()[:16]
@@ -504,6 +557,8 @@ def _load(source):
                                              suffix=".tmp") as handle:
                 handle.write(source)
             os.replace(handle.name, path)
+            prune_kernels(folder)
+        path.with_suffix(".used").touch()   # marks the use (`prune_kernels`)
     except OSError:
         namespace = {}
         # no writable cache: compiled in memory, once per process

@@ -1,6 +1,7 @@
 """The compiled step (avsat.compiled) against the numpy step it replaces."""
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -122,6 +123,37 @@ def test_the_kernel_source_is_kept_in_the_cache_directory(monkeypatch, tmp_path)
     sources = list((tmp_path / "kernels").glob("avsat_kernel_*.py"))
     assert len(sources) == 1
     assert "def advance(" in sources[0].read_text()
+    # its use is marked beside it, not on the source (numba checks its time)
+    assert sources[0].with_suffix(".used").exists()
+
+
+def test_kernels_unused_for_long_are_pruned(tmp_path):
+    """A kernel whose source and use mark are older than the age limit goes,
+    with numba's files of it; a recently used one stays, however old its
+    source."""
+    day = 86400.0
+    now = 1e9
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+    for name, source_age, use_age in (("avsat_kernel_old", 40, 35),
+                                      ("avsat_kernel_used", 40, 2),
+                                      ("avsat_kernel_new", 1, None)):
+        source = tmp_path / f"{name}.py"
+        source.write_text("def advance(): pass\n")
+        os.utime(source, (now - source_age * day,) * 2)
+        if use_age is not None:
+            marker = source.with_suffix(".used")
+            marker.touch()
+            os.utime(marker, (now - use_age * day,) * 2)
+        (cache / f"{name}.advance-1.py311.nbi").write_text("index")
+    removed = compiled.prune_kernels(tmp_path, 30, now=now)
+    assert removed == ["avsat_kernel_old"]
+    assert sorted(p.name for p in tmp_path.glob("*.py")) == [
+        "avsat_kernel_new.py", "avsat_kernel_used.py"]
+    assert not (tmp_path / "avsat_kernel_old.used").exists()
+    assert sorted(p.name.split(".")[0] for p in cache.iterdir()) == [
+        "avsat_kernel_new", "avsat_kernel_used"]
+    assert compiled.prune_kernels(tmp_path, 30, now=now) == []
 
 
 def test_an_unwritable_cache_compiles_in_memory(monkeypatch, tmp_path):
