@@ -69,8 +69,7 @@ from .delayline import MIN_PIECE
 
 __all__ = ["DEFAULT_MAX_LINES", "KERNEL_MAX_AGE_DAYS", "available", "by_default",
            "cache_directory", "kernel_arguments", "kernel_source", "period_sums",
-           "prune_kernels", "step_kernel",
-           "worth_compiling"]
+           "prune_kernels", "step_kernel", "worth_compiling"]
 
 try:
     import numba

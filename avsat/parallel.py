@@ -13,6 +13,13 @@ simulated maps: the points that take longest to settle sit together, at
 low frequency and large amplitude) the chunks cost about the same, and
 none is left running alone at the end. The simulators use it by default.
 
+With an executor and no `chunk_size`, there are `per_worker` chunks per
+worker (4 by default; the batched simulators take `BATCHES_PER_WORKER`),
+submitted at once, so the executor hands each to the next worker that
+comes free. `map_columns` is `map_chunks` for chunks whose results are
+arrays over their points: a process or a cluster then moves a few arrays
+per chunk rather than one Python object per point.
+
 A `concurrent.futures.ProcessPoolExecutor` uses the cores of one machine. For
 a cluster, pass ``dask.distributed.Client(...).get_executor()`` (install the
 ``avsat[distributed]`` extra); dask is never required.
@@ -41,8 +48,9 @@ __all__ = ["BATCHES_PER_WORKER", "executor_workers", "interleaved_chunks", "map_
 #: is (each chunk pays the per-period cost of its slowest case), so few; but
 #: more than one, so that the executor hands work out as its workers come
 #: free and a slow or busy worker does not hold the whole run's last chunk.
-#: On the 200 x 200 benchmark map, 2 per worker is as fast as 1 on 2
-#: processes and on a dask cluster, and 4 costs about 3 %.
+#: On the 200 x 200 benchmark map (`benchmarks/bench_scale.py`), 2 per worker
+#: ran as fast as 1 on 2 processes and on a dask cluster, within the 5 %
+#: spread between runs, and 4 per worker about 6 % slower.
 BATCHES_PER_WORKER = 2
 
 
@@ -118,14 +126,14 @@ def split_chunks(
     >>> split_chunks(10, chunk_size=4)
     [slice(0, 4, None), slice(4, 8, None), slice(8, 10, None)]
     """
+    if per_worker < 1:
+        raise ValueError(f"per_worker must be >= 1, got {per_worker}")
     if n_items <= 0:
         return []
     if chunk_size is None:
         if executor is None:
             chunk_size = n_items
         else:
-            if per_worker < 1:
-                raise ValueError(f"per_worker must be >= 1, got {per_worker}")
             chunk_size = max(1, -(-n_items // (per_worker
                                                * executor_workers(executor))))
     chunk_size = int(chunk_size)

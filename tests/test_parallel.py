@@ -38,6 +38,8 @@ def test_chunks_per_worker():
             split_chunks(80, executor=pool, per_worker=0)
     # Without an executor there is one chunk, whatever per_worker says.
     assert split_chunks(80, per_worker=3) == [slice(0, 80)]
+    with pytest.raises(ValueError, match="per_worker"):
+        interleaved_chunks(80, per_worker=0)
 
 
 class _Recording(ThreadPoolExecutor):
