@@ -68,8 +68,8 @@ import numpy as np
 from .delayline import MIN_PIECE
 
 __all__ = ["DEFAULT_MAX_LINES", "KERNEL_MAX_AGE_DAYS", "available", "by_default",
-           "cache_directory", "kernel_arguments", "kernel_source", "period_sums",
-           "prune_kernels", "step_kernel", "worth_compiling"]
+           "cache_directory", "checked_choice", "kernel_arguments", "kernel_source",
+           "period_sums", "prune_kernels", "step_kernel", "worth_compiling"]
 
 try:
     import numba
@@ -114,6 +114,47 @@ def by_default():
     ``AVSAT_COMPILED=0`` (for example to time the numpy step).
     """
     return available() and os.environ.get("AVSAT_COMPILED", "1").strip() != "0"
+
+
+def checked_choice(compiled, view=None):
+    """The ``compiled`` argument of the simulators, checked early.
+
+    Parameters
+    ----------
+    compiled : None, True or False
+        None (the default) takes the kernel where numba is installed, the
+        loop has no delay and its kernel compiles in seconds
+        (`worth_compiling`), unless ``AVSAT_COMPILED=0``; True takes it
+        whatever its size; False takes the numpy step.
+    view : avsat.loopview.LoopView, optional
+        The loop's view: True is refused for a loop with delays.
+
+    Returns
+    -------
+    None or bool
+
+    Raises
+    ------
+    ValueError
+        For anything else, and for True where it cannot run.
+
+    Examples
+    --------
+    >>> checked_choice(False), checked_choice(None)
+    (False, None)
+    """
+    if compiled is None:
+        return None
+    if not isinstance(compiled, (bool, np.bool_)):
+        raise ValueError(f"compiled must be None, True or False, not {compiled!r}")
+    if not compiled:
+        return False
+    if not available():
+        raise ValueError("compiled=True needs numba (pip install 'avsat[compiled]')")
+    if view is not None and view.q:
+        raise ValueError("compiled=True cannot run here: a loop with a delay takes "
+                         "the numpy step")
+    return True
 
 
 def cache_directory():

@@ -434,8 +434,9 @@ class Platoon:
             ``marginal_tolerance`` (see
             `avsat.oscillation_candidates`); other DF methods: the keywords of
             `avsat.frequency_response`. Simulation: ``rtol``, ``max_periods``,
-            ``max_order``, ``early_stop``, ``steps_per_period``, ``max_step``
-            (see `avsat.platoon_sim.simulated_profile`).
+            ``max_order``, ``early_stop``, ``steps_per_period``, ``max_step``,
+            ``max_steps``, ``compiled`` (see
+            `avsat.platoon_sim.simulated_profile`).
 
         Returns
         -------

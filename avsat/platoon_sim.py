@@ -65,6 +65,7 @@ import numpy as np
 
 from . import steady_state as ss
 from .budget import SimulationWork, check_steps, simulation_work
+from .compiled import checked_choice
 from .early_stop import EarlyVerdicts, checked_flag
 from .fastsim import BatchIntegrator, hermite, steps_per_period
 from .parallel import map_columns
@@ -261,7 +262,12 @@ class _VehicleWatch:
 
 
 def _settings(models, *, rtol=DEFAULT_RTOL, max_periods=DEFAULT_MAX_PERIODS,
-              max_order=4, steps_per_period=None, max_step=None, early_stop=True):
+              max_order=4, steps_per_period=None, max_step=None, early_stop=True,
+              compiled=None):
+    compiled = checked_choice(compiled)
+    if compiled and any(model.view.q for model in models):
+        raise ValueError("compiled=True cannot run here: a string with a delay takes "
+                         "the numpy step")
     rtol = float(rtol)
     if not 0 < rtol < 1:
         raise ValueError(f"rtol must be in (0, 1), got {rtol!r}")
@@ -283,7 +289,7 @@ def _settings(models, *, rtol=DEFAULT_RTOL, max_periods=DEFAULT_MAX_PERIODS,
     return {"rtol": rtol, "max_periods": int(max_periods), "max_order": int(max_order),
             "steps_per_period": None if steps_per_period is None
             else int(steps_per_period), "max_step": max_step,
-            "early_stop": checked_flag(early_stop)}
+            "early_stop": checked_flag(early_stop), "compiled": compiled}
 
 
 def _check_budget(platoon, omega, periods, settings, max_steps, what):
@@ -331,7 +337,8 @@ def _steady_states(string, omega, amplitude, settings):
                                       max_step=settings["max_step"])
     for count in np.unique(counts):
         rows = np.flatnonzero(counts == count)
-        run = BatchIntegrator(string.loop, omega[rows], amplitude[rows], count)
+        run = BatchIntegrator(string.loop, omega[rows], amplitude[rows], count,
+                              compiled=settings["compiled"])
         monitors = [ss.SteadyStateMonitor(omega[rows], amplitude[rows],
                                           rtol=settings["rtol"],
                                           max_order=settings["max_order"],
@@ -476,6 +483,13 @@ def simulated_profile(
     max_steps : float, optional
         Work budget, as for `simulate_platoon` (each frequency may run all
         `max_periods`).
+    compiled : None, True or False, optional
+        The string's steps in the compiled kernel of `avsat.compiled` (the
+        same results). None (the default) takes it only where the kernel
+        compiles in seconds (`avsat.compiled.worth_compiling`: at most 600
+        lines, which a string of several vehicles exceeds), True always (a
+        long kernel compiles once per machine and structure: a ten-truck
+        string's took 90-130 s), False never.
 
     Returns
     -------
@@ -491,7 +505,7 @@ def simulated_profile(
     from .platoon_response import PlatoonResponse
 
     unknown = set(options) - {"rtol", "max_periods", "max_order", "steps_per_period",
-                              "max_step", "max_steps", "early_stop"}
+                              "max_step", "max_steps", "early_stop", "compiled"}
     if unknown:
         raise TypeError(f"amplitude_profile(method='simulation') got unexpected "
                         f"keyword(s) {sorted(unknown)}")
@@ -541,6 +555,7 @@ def simulate_platoon(
     steps_per_period: int | None = None,
     max_step: float | None = None,
     max_steps: float | None = None,
+    compiled: bool | None = None,
 ) -> ct.TimeResponseData:
     """Time response of the whole string to ``p_lead = R sin(omega t)``, from rest.
 
@@ -563,6 +578,8 @@ def simulate_platoon(
         Work budget (default `avsat.budget.MAX_STEPS`): a run estimated past
         it, its costliest vehicle's steps times the number of vehicles, is
         refused with a `ValueError` that names what drives it.
+    compiled : None, True or False, optional
+        As for `Platoon.amplitude_profile` with ``method='simulation'``.
 
     Returns
     -------
@@ -604,7 +621,7 @@ def simulate_platoon(
     if not (math.isfinite(r) and r >= 0):
         raise ValueError(f"amplitude must be finite and >= 0 [m], got {amplitude!r}")
     settings = _settings(platoon.models, steps_per_period=steps_per_period,
-                         max_step=max_step)
+                         max_step=max_step, compiled=compiled)
     if timepts is None:
         if not (math.isfinite(periods) and periods > 0):
             raise ValueError(f"periods must be finite and > 0, got {periods!r}")
@@ -622,7 +639,7 @@ def simulate_platoon(
     count = int(platoon_steps_per_period(models, [w],
                                          minimum=settings["steps_per_period"],
                                          max_step=settings["max_step"])[0])
-    run = BatchIntegrator(string.loop, [w], [r], count)
+    run = BatchIntegrator(string.loop, [w], [r], count, compiled=settings["compiled"])
     last = math.ceil(t[-1] / run.step[0]) + 1
     record_x, record_dx, record_r = run.recorded(last)
     record_x, record_dx = record_x[:, 0], record_dx[:, 0]

@@ -51,6 +51,7 @@ from typing import TYPE_CHECKING, Any
 import control as ct
 import numpy as np
 
+from . import compiled as compiled_step
 from . import simulate_runs as runs
 from . import steady_state as ss
 from .budget import check_steps, resolve_budget, simulation_work
@@ -137,8 +138,11 @@ def _backend(backend):
 
 
 def _options(model, backend, *, steps_per_period_, max_step, solver_options,
-             pade_order):
+             pade_order, compiled=None):
     """Validated integration options as a plain (picklable) dict."""
+    if compiled is not None and backend != "fast":
+        raise ValueError("compiled applies to backend='fast' only")
+    compiled = compiled_step.checked_choice(compiled, model.view)
     if steps_per_period_ is not None:
         if (not isinstance(steps_per_period_, (int, np.integer))
                 or isinstance(steps_per_period_, bool) or steps_per_period_ < 8):
@@ -163,7 +167,8 @@ def _options(model, backend, *, steps_per_period_, max_step, solver_options,
     if not (isinstance(pade_order, (int, np.integer)) and pade_order >= 1):
         raise ValueError(f"pade_order must be an integer >= 1, got {pade_order!r}")
     return {"backend": backend, "steps_per_period": steps_per_period_,
-            "max_step": max_step, "solver": solver, "pade_order": int(pade_order)}
+            "max_step": max_step, "solver": solver, "pade_order": int(pade_order),
+            "compiled": compiled}
 
 
 def _initial_arrays(loop, initial_state, accel_history, shape, delay_history=None):
@@ -266,6 +271,7 @@ def simulate_sinusoid(
     max_step: float | None = None,
     solver_options: dict[str, Any] | None = None,
     pade_order: int = DEFAULT_PADE_ORDER,
+    compiled: bool | None = None,
     max_steps: float | None = None,
 ) -> ct.TimeResponseData:
     """Time response of the loop to the leader ``p_lead = R sin(omega t)``.
@@ -313,6 +319,13 @@ def simulate_sinusoid(
         ``atol``, ``input_points_per_period``).
     pade_order : int, optional
         Control backend with delay: order of the Padé approximant (default 6).
+    compiled : None, True or False, optional
+        Fast backend: take the steps in the compiled kernel of
+        `avsat.compiled` (same results; see `avsat.compiled.checked_choice`).
+        None (the default) does where numba is installed, the loop has no
+        delay and its kernel compiles in seconds
+        (`avsat.compiled.worth_compiling`), unless ``AVSAT_COMPILED=0``;
+        True always (an error where it cannot); False never.
     max_steps : float, optional
         Budget of integration steps (default `avsat.budget.MAX_STEPS`, 1e10;
         ``math.inf`` for none). The work is estimated before the run
@@ -381,7 +394,7 @@ def simulate_sinusoid(
                          "do not broadcast together") from None
     options = _options(model, backend, steps_per_period_=steps_per_period,
                        max_step=max_step, solver_options=solver_options,
-                       pade_order=pade_order)
+                       pade_order=pade_order, compiled=compiled)
     state0, history = _initial_arrays(model, initial_state, accel_history, shape,
                                       delay_history)
     w_all = np.broadcast_to(w, shape).ravel()
@@ -456,10 +469,10 @@ def _run_cases(model, omega, amplitude, state, history, settings, *, executor,
 
 
 def _settings(model, backend, *, rtol, max_periods, max_order, steps_per_period_,
-              max_step, solver_options, pade_order, early_stop=False):
+              max_step, solver_options, pade_order, early_stop=False, compiled=None):
     settings = _options(model, backend, steps_per_period_=steps_per_period_,
                         max_step=max_step, solver_options=solver_options,
-                        pade_order=pade_order)
+                        pade_order=pade_order, compiled=compiled)
     rtol = float(rtol)
     if not (0 < rtol < 1):
         raise ValueError(f"rtol must be in (0, 1), got {rtol!r}")
@@ -506,6 +519,7 @@ def simulated_frequency_response(
     max_step: float | None = None,
     solver_options: dict[str, Any] | None = None,
     pade_order: int = DEFAULT_PADE_ORDER,
+    compiled: bool | None = None,
     executor: Executor | None = None,
     chunk_size: int | None = None,
     progress: bool = False,
@@ -558,7 +572,7 @@ def simulated_frequency_response(
         whole budget. Every run that settles gives the same result either
         way; see `avsat.early_stop` (a loop with delays is never stopped
         early). False runs every unsettled point to `max_periods`.
-    steps_per_period, max_step, solver_options, pade_order
+    steps_per_period, max_step, solver_options, pade_order, compiled
         Integration settings; see `simulate_sinusoid`. For the control
         backend `steps_per_period` is the number of output samples per period
         (default 256).
@@ -642,7 +656,8 @@ def simulated_frequency_response(
     settings = _settings(model, _backend(backend), rtol=rtol, max_periods=max_periods,
                          max_order=max_order, steps_per_period_=steps_per_period,
                          max_step=max_step, solver_options=solver_options,
-                         pade_order=pade_order, early_stop=early_stop)
+                         pade_order=pade_order, early_stop=early_stop,
+                         compiled=compiled)
     grid_w = np.broadcast_to(w, shape).ravel()
     grid_r = np.broadcast_to(r[..., None] if r.ndim else r, shape).ravel()
     resolve_budget(max_steps, 0, "max_steps")
@@ -753,6 +768,7 @@ def frequency_sweep(
     max_step: float | None = None,
     solver_options: dict[str, Any] | None = None,
     pade_order: int = DEFAULT_PADE_ORDER,
+    compiled: bool | None = None,
     executor: Executor | None = None,
     chunk_size: int | None = None,
     progress: bool = False,
@@ -783,7 +799,7 @@ def frequency_sweep(
         States at the first frequency visited (``model.view.state_labels``
         along the last axis; default rest).
     rtol, max_periods, max_order, early_stop, backend, steps_per_period, \
-max_step, solver_options, pade_order, progress
+max_step, solver_options, pade_order, compiled, progress
         As for `simulated_frequency_response`. A sweep hands each
         frequency's final state on to the next, so with `early_stop` a
         point stopped early as 'neutral' hands on its state at the stop:
@@ -829,7 +845,8 @@ max_step, solver_options, pade_order, progress
     settings = _settings(model, _backend(backend), rtol=rtol, max_periods=max_periods,
                          max_order=max_order, steps_per_period_=steps_per_period,
                          max_step=max_step, solver_options=solver_options,
-                         pade_order=pade_order, early_stop=early_stop)
+                         pade_order=pade_order, early_stop=early_stop,
+                         compiled=compiled)
     amplitudes = np.atleast_1d(r)
     check_steps(simulation_work(model, np.repeat(w, amplitudes.size),
                                 settings["max_periods"], backend=settings["backend"],

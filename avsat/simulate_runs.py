@@ -209,7 +209,8 @@ def fast_trajectories(loop, omega, amplitude, state, history, timepts, options,
     for count, rows in _batches(loop, omega, options):
         run = BatchIntegrator(loop, omega[rows], amplitude[rows], count,
                               initial_state=state[rows].T,
-                              delay_history=history[rows].T)
+                              delay_history=history[rows].T,
+                              compiled=options.get("compiled"))
         last = math.ceil(float(np.max(timepts[-1] / run.step))) + 1
         record_x, record_dx, record_r = run.recorded(last)
         position = timepts[None, :] / run.step[:, None]
@@ -238,7 +239,8 @@ def fast_steady_states(loop, omega, amplitude, state, history, settings, progres
     for count, rows in _batches(loop, omega, settings):
         run = BatchIntegrator(loop, omega[rows], amplitude[rows], count,
                               initial_state=state[rows].T,
-                              delay_history=history[rows].T)
+                              delay_history=history[rows].T,
+                              compiled=settings.get("compiled"))
         monitor = ss.SteadyStateMonitor(omega[rows], amplitude[rows],
                                         rtol=settings["rtol"],
                                         max_order=settings["max_order"],

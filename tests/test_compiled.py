@@ -234,3 +234,46 @@ def test_a_platoon_string_takes_the_numpy_step_unless_asked():
     assert compiled.worth_compiling(plan_for(LOOPS["seed, both limits"].view))
     run = BatchIntegrator(platoon.string_loop.loop, [1.0], [2.0], 64)
     assert run._kernel is None
+
+
+def test_the_simulators_take_compiled(monkeypatch):
+    """``compiled=`` of the public simulators: the same numbers either way,
+    refused early where it does not apply."""
+    from avsat.platoon import Platoon
+    from avsat.simulate import frequency_sweep, simulate_sinusoid
+
+    model = default_model(accel=True, velocity=True)
+    w, r = [0.6, 1.2], [5.0, 20.0]
+    runs = [simulated_frequency_response(model, w, r, compiled=choice, max_periods=60)
+            for choice in (None, True, False)]
+    for run in runs[1:]:
+        assert_array_equal(run.complex, runs[0].complex)
+        assert_array_equal(run.periods, runs[0].periods)
+    sweeps = [frequency_sweep(model, w, 5.0, compiled=choice, max_periods=60)
+              for choice in (True, False)]
+    assert_array_equal(sweeps[0].complex, sweeps[1].complex)
+    traces = [simulate_sinusoid(model, 1.0, 20.0, compiled=choice, periods=3)
+              for choice in (True, False)]
+    assert_allclose(traces[0].states, traces[1].states, rtol=0, atol=1e-12 * 20.0)
+    platoon = Platoon([model, model])
+    profiles = [platoon.amplitude_profile(w, 2.0, method="simulation", compiled=choice,
+                                          steps_per_period=64, max_periods=20)
+                for choice in (True, False)]
+    assert_array_equal(profiles[0].amplitude, profiles[1].amplitude)
+    assert platoon.simulate(1.0, 2.0, periods=1, compiled=True).states.shape[0] == 4
+    for bad in (1, "yes"):
+        with pytest.raises(ValueError, match="None, True or False"):
+            simulated_frequency_response(model, w, r, compiled=bad)
+    with pytest.raises(ValueError, match="backend='fast'"):
+        simulated_frequency_response(model, w, r, compiled=True, backend="control")
+    delayed = default_model(accel=True, actuation_delay=0.2)
+    with pytest.raises(ValueError, match="delay"):
+        simulated_frequency_response(delayed, w, r, compiled=True)
+    with pytest.raises(ValueError, match="delay"):
+        Platoon([delayed, model]).amplitude_profile(w, 2.0, method="simulation",
+                                                    compiled=True)
+    # False and None still run the numpy step on such a loop
+    simulated_frequency_response(delayed, w, r, compiled=False, max_periods=8)
+    monkeypatch.setattr(compiled, "numba", None)
+    with pytest.raises(ValueError, match="needs numba"):
+        simulated_frequency_response(model, w, r, compiled=True)
