@@ -31,7 +31,9 @@ states). Sections:
    rounding); avsat with its default steps and with 64 steps per period,
    so that each side is also compared at equal accuracy.
 5. A platoon sweep (scenario (b), ten trucks, 49 frequencies, simulated)
-   serially and on 2 processes (seed loop only).
+   serially and on 2 processes (seed loop only), with the numpy step (the
+   default for a string), then serially with ``compiled=True`` (the
+   string's kernel compiled once per machine, or loaded from the cache).
 
 All times are CPU seconds of this process (``time.process_time``) for the
 serial runs and wall-clock seconds for the parallel ones, whose ratio is the
@@ -302,6 +304,14 @@ def platoon_sweep():
     print(f"ProcessPoolExecutor(2): {t_pool:7.1f} s  ratio serial/pool "
           f"{t_serial / t_pool:.2f}  (one chunk per worker, dealt out in turn; "
           f"identical result: {same})")
+    _, t_load = _timed(lambda: platoon.amplitude_profile(omega[:2], amplitude,
+                                                         compiled=True, **options))
+    kernel, t_kernel = _timed(lambda: platoon.amplitude_profile(
+        omega, amplitude, compiled=True, **options))
+    same = np.array_equal(serial.amplitude, kernel.amplitude, equal_nan=True)
+    print(f"compiled=True, serial:  {t_kernel:7.1f} s  ratio numpy step/kernel "
+          f"{t_serial / t_kernel:.2f}  (identical result: {same}; the string's "
+          f"kernel compiled or loaded first, in {t_load:.1f} s)")
     _, t_cascade = _timed(lambda: platoon.amplitude_profile(omega, amplitude))
     print(f"IDF cascade, serial:    {t_cascade:7.2f} s")
 
