@@ -116,7 +116,7 @@ def by_default():
     return available() and os.environ.get("AVSAT_COMPILED", "1").strip() != "0"
 
 
-def checked_choice(compiled, view=None):
+def checked_choice(compiled, delayed=False):
     """The ``compiled`` argument of the simulators, checked early.
 
     Parameters
@@ -126,8 +126,9 @@ def checked_choice(compiled, view=None):
         loop has no delay and its kernel compiles in seconds
         (`worth_compiling`), unless ``AVSAT_COMPILED=0``; True takes it
         whatever its size; False takes the numpy step.
-    view : avsat.loopview.LoopView, optional
-        The loop's view: True is refused for a loop with delays.
+    delayed : bool, optional
+        Whether the loop (or a vehicle of the string) has a delay: True is
+        refused there.
 
     Returns
     -------
@@ -151,7 +152,7 @@ def checked_choice(compiled, view=None):
         return False
     if not available():
         raise ValueError("compiled=True needs numba (pip install 'avsat[compiled]')")
-    if view is not None and view.q:
+    if delayed:
         raise ValueError("compiled=True cannot run here: a loop with a delay takes "
                          "the numpy step")
     return True

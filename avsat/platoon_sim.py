@@ -264,10 +264,8 @@ class _VehicleWatch:
 def _settings(models, *, rtol=DEFAULT_RTOL, max_periods=DEFAULT_MAX_PERIODS,
               max_order=4, steps_per_period=None, max_step=None, early_stop=True,
               compiled=None):
-    compiled = checked_choice(compiled)
-    if compiled and any(model.view.q for model in models):
-        raise ValueError("compiled=True cannot run here: a string with a delay takes "
-                         "the numpy step")
+    compiled = checked_choice(compiled,
+                              delayed=any(model.view.q for model in models))
     rtol = float(rtol)
     if not 0 < rtol < 1:
         raise ValueError(f"rtol must be in (0, 1), got {rtol!r}")

@@ -142,7 +142,7 @@ def _options(model, backend, *, steps_per_period_, max_step, solver_options,
     """Validated integration options as a plain (picklable) dict."""
     if compiled is not None and backend != "fast":
         raise ValueError("compiled applies to backend='fast' only")
-    compiled = compiled_step.checked_choice(compiled, model.view)
+    compiled = compiled_step.checked_choice(compiled, delayed=model.view.q > 0)
     if steps_per_period_ is not None:
         if (not isinstance(steps_per_period_, (int, np.integer))
                 or isinstance(steps_per_period_, bool) or steps_per_period_ < 8):
