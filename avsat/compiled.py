@@ -87,10 +87,11 @@ def available():
     return numba is not None
 
 
-#: The longest kernel source compiled unless asked for (``compiled=True``).
-#: Compiling takes longer than the lines grow: on this machine, loaded, a
-#: 700-line kernel (a 2-vehicle platoon) took 23 s and a 2,500-line one
-#: (ten vehicles) 131 s, against a few seconds for the 400-550 lines of the
+#: The longest kernel source (written out) compiled unless asked for
+#: (``compiled=True``). Compiling takes longer than the lines grow: on this
+#: machine, loaded, a 700-line kernel (a 2-vehicle platoon) took 23 s and a
+#: 2,500-line one (ten vehicles) 131 s (76 s idle, 44 s in the called form of
+#: `kernel_source`), against a few seconds for the 250-550 lines of the
 #: single-vehicle loops; a larger loop takes the numpy step by default.
 DEFAULT_MAX_LINES = 600
 
@@ -101,10 +102,11 @@ KERNEL_MAX_AGE_DAYS = 30
 def worth_compiling(plan):
     """Whether a delay-free loop's kernel is small enough to compile unasked.
 
-    Its source, without watched signals, has at most `DEFAULT_MAX_LINES`
-    lines.
+    Its source written out, without watched signals, has at most
+    `DEFAULT_MAX_LINES` lines (a longer one is compiled in the called form,
+    `kernel_source`, but even so takes tens of seconds).
     """
-    return kernel_source(plan).count("\n") <= DEFAULT_MAX_LINES
+    return _written_lines(plan) <= DEFAULT_MAX_LINES
 
 
 def by_default():
@@ -252,8 +254,9 @@ period_sums = (numba.njit(cache=True)(_period_sums) if numba is not None
 class _Writer:
     """Scalar source of a plan's equations, with variable names per stage."""
 
-    def __init__(self, plan, watched=()):
+    def __init__(self, plan, watched=(), called=False):
         self.plan = plan
+        self.called = called
         self.n, self.m = plan.n_states, plan.m
         self.gains = []          # coefficient values in order of appearance
         self.rows = [self._row(terms) for terms in plan.y_terms]
@@ -314,7 +317,41 @@ class _Writer:
         return name
 
     def evaluate(self, x, leader, y, u, dx, indent):
-        """Lines computing y, u, dx (name prefixes) from states x and a leader."""
+        """Lines computing y, u, dx (name prefixes) from states x and a leader.
+
+        Written out, or in the called form one call of the kernel's `stage`
+        function (`stage_source`).
+        """
+        if self.called:
+            outputs = ([f"{y}{i}" for i in range(self.m)]
+                       + [f"{u}{i}" for i in range(self.m)]
+                       + [f"{dx}{a}" for a in range(self.n)])
+            inputs = [f"{x}{a}" for a in range(self.n)] + list(leader)
+            return [f"{' ' * indent}{', '.join(outputs)} = stage("
+                    f"{', '.join(inputs)}, gains, lower, upper)"]
+        return self._written(x, leader, y, u, dx, indent)
+
+    def stage_source(self):
+        """The called form's `stage` function: `evaluate`'s lines, written
+        out once (the same operations, so the same numbers)."""
+        states = ", ".join(f"s{a}" for a in range(self.n))
+        lines = ["", "", "@njit(cache=True, error_model='numpy')",
+                 f"def stage({states}, lp, lv, la, gains, lower, upper):"]
+        used = sorted({g for row in self.rows + self.dx_rows for _, g in row})
+        lines += [f"    g{g} = gains[{g}]" for g in used]
+        for i, (low, high) in enumerate(self.finite):
+            if low:
+                lines.append(f"    lo{i} = lower[{i}]")
+            if high:
+                lines.append(f"    hi{i} = upper[{i}]")
+        lines += self._written("s", ("lp", "lv", "la"), "y", "u", "d", 4)
+        outputs = ([f"y{i}" for i in range(self.m)] + [f"u{i}" for i in range(self.m)]
+                   + [f"d{a}" for a in range(self.n)])
+        lines.append(f"    return {', '.join(outputs)}")
+        return lines
+
+    def _written(self, x, leader, y, u, dx, indent):
+        """`evaluate`'s lines, written out."""
         name = self._namer(x, leader, u)
         pad = " " * indent
         lines = []
@@ -460,6 +497,8 @@ def _source(writer, switches):
         body.append(f"        record_x[{a}, :, count] = x1[{a}]")
         body.append(f"        record_dx[{a}, :, count] = dx1[{a}]")
     body.append("    return splits")
+    if writer.called:
+        body += writer.stage_source()
     return "\n".join(body) + "\n"
 
 
@@ -520,18 +559,34 @@ if C{s}:
     return body
 
 
-def kernel_source(plan, watched=()):
+def kernel_source(plan, watched=(), *, called=None):
     """The kernel's Python source for a plan and watched signals (kept per plan).
 
     Both `worth_compiling` and `step_kernel` read it; written once per
     integrator's plan rather than at every batch.
+
+    A kernel of more than `DEFAULT_MAX_LINES` lines written out (a platoon's
+    string) is written in the called form by default (``called=None``): the
+    equations once, in a `stage` function that every evaluation calls. The
+    operations are the same, so are the numbers; numba compiles it in about
+    half the time (a ten-truck string: 44 s against 76-88 s), and it ran
+    that string's 49-frequency sweep as fast (2.9-3.0 s either way).
     """
     sources = _SOURCES.setdefault(plan, {})
     watched = tuple(watched)
-    source = sources.get(watched)
+    if called is None:
+        called = _written_lines(plan) > DEFAULT_MAX_LINES
+    key = (watched, bool(called))
+    source = sources.get(key)
     if source is None:
-        source = sources[watched] = _source(_Writer(plan, watched), _switches(plan))
+        source = sources[key] = _source(_Writer(plan, watched, called=bool(called)),
+                                        _switches(plan))
     return source
+
+
+def _written_lines(plan):
+    """Lines of the plan's kernel written out, without watched signals."""
+    return kernel_source(plan, called=False).count("\n")
 
 
 def _switches(plan):

@@ -487,7 +487,7 @@ def simulated_profile(
         compiles in seconds (`avsat.compiled.worth_compiling`: at most 600
         lines, which a string of several vehicles exceeds), True always (a
         long kernel compiles once per machine and structure: a ten-truck
-        string's took 76-131 s, and then ran a 49-frequency sweep 4.6 times
+        string's took 44 s, and then ran a 49-frequency sweep 4.6 times
         faster), False never.
 
     Returns

@@ -2,6 +2,7 @@
 
 import math
 import os
+import weakref
 
 import numpy as np
 import pytest
@@ -154,6 +155,23 @@ def test_kernels_unused_for_long_are_pruned(tmp_path):
     assert sorted(p.name.split(".")[0] for p in cache.iterdir()) == [
         "avsat_kernel_new", "avsat_kernel_used"]
     assert compiled.prune_kernels(tmp_path, 30, now=now) == []
+
+
+def test_a_long_kernel_takes_the_called_form(monkeypatch):
+    """Past DEFAULT_MAX_LINES the equations go into one `stage` function that
+    every evaluation calls: the same operations, the same numbers."""
+    model = LOOPS["lag, jerk and feed-forward"]
+    reference = _two_periods(model)
+    plan = plan_for(model.view)
+    assert "def stage(" not in compiled.kernel_source(plan)
+    monkeypatch.setattr(compiled, "DEFAULT_MAX_LINES", 10)
+    monkeypatch.setattr(compiled, "_SOURCES", weakref.WeakKeyDictionary())
+    monkeypatch.setattr(compiled, "_KERNELS", {})
+    source = compiled.kernel_source(plan)
+    assert "def stage(" in source
+    assert source.count("\n") < compiled.kernel_source(plan, called=False).count("\n")
+    assert not compiled.worth_compiling(plan)
+    assert_array_equal(_two_periods(model), reference)
 
 
 def test_an_unwritable_cache_compiles_in_memory(monkeypatch, tmp_path):
