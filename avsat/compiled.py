@@ -323,13 +323,16 @@ class _Writer:
         function (`stage_source`).
         """
         if self.called:
-            outputs = ([f"{y}{i}" for i in range(self.m)]
-                       + [f"{u}{i}" for i in range(self.m)]
-                       + [f"{dx}{a}" for a in range(self.n)])
             inputs = [f"{x}{a}" for a in range(self.n)] + list(leader)
-            return [f"{' ' * indent}{', '.join(outputs)} = stage("
+            return [f"{' ' * indent}{self._outputs(y, u, dx)} = stage("
                     f"{', '.join(inputs)}, gains, lower, upper)"]
         return self._written(x, leader, y, u, dx, indent)
+
+    def _outputs(self, y, u, dx):
+        """What one evaluation gives, in `stage`'s order: y's, u's, then dx's."""
+        return ", ".join([f"{y}{i}" for i in range(self.m)]
+                         + [f"{u}{i}" for i in range(self.m)]
+                         + [f"{dx}{a}" for a in range(self.n)])
 
     def stage_source(self):
         """The called form's `stage` function: `evaluate`'s lines, written
@@ -345,9 +348,7 @@ class _Writer:
             if high:
                 lines.append(f"    hi{i} = upper[{i}]")
         lines += self._written("s", ("lp", "lv", "la"), "y", "u", "d", 4)
-        outputs = ([f"y{i}" for i in range(self.m)] + [f"u{i}" for i in range(self.m)]
-                   + [f"d{a}" for a in range(self.n)])
-        lines.append(f"    return {', '.join(outputs)}")
+        lines.append(f"    return {self._outputs('y', 'u', 'd')}")
         return lines
 
     def _written(self, x, leader, y, u, dx, indent):
