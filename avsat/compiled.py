@@ -67,9 +67,10 @@ import numpy as np
 
 from .delayline import MIN_PIECE
 
-__all__ = ["DEFAULT_MAX_LINES", "KERNEL_MAX_AGE_DAYS", "available", "by_default",
-           "cache_directory", "checked_choice", "kernel_arguments", "kernel_source",
-           "period_sums", "prune_kernels", "step_kernel", "worth_compiling"]
+__all__ = ["DEFAULT_MAX_LINES", "DELAYED", "KERNEL_MAX_AGE_DAYS", "available",
+           "by_default", "cache_directory", "checked_choice", "kernel_arguments",
+           "kernel_source", "period_sums", "prune_kernels", "step_kernel",
+           "worth_compiling"]
 
 try:
     import numba
@@ -118,8 +119,12 @@ def by_default():
     return available() and os.environ.get("AVSAT_COMPILED", "1").strip() != "0"
 
 
-def checked_choice(compiled, delayed=False):
-    """The ``compiled`` argument of the simulators, checked early.
+#: Why a loop with a delay takes the numpy step (`checked_choice`).
+DELAYED = "a loop with a delay takes the numpy step"
+
+
+def checked_choice(compiled, refused=None):
+    """The ``compiled`` argument of the simulators and integrators, checked.
 
     Parameters
     ----------
@@ -128,22 +133,24 @@ def checked_choice(compiled, delayed=False):
         loop has no delay and its kernel compiles in seconds
         (`worth_compiling`), unless ``AVSAT_COMPILED=0``; True takes it
         whatever its size; False takes the numpy step.
-    delayed : bool, optional
-        Whether the loop (or a vehicle of the string) has a delay: True is
-        refused there.
+    refused : str, optional
+        Why this loop must take the numpy step (`DELAYED` for a loop, or a
+        vehicle of a string, with a delay); True is refused with it.
 
     Returns
     -------
     None or bool
+        `compiled`; True only where the kernel can run.
 
     Raises
     ------
     ValueError
-        For anything else, and for True where it cannot run.
+        For anything else, and for True where the kernel cannot run (no
+        numba, or `refused`).
 
     Examples
     --------
-    >>> checked_choice(False), checked_choice(None)
+    >>> checked_choice(False), checked_choice(None, refused=DELAYED)
     (False, None)
     """
     if compiled is None:
@@ -152,11 +159,10 @@ def checked_choice(compiled, delayed=False):
         raise ValueError(f"compiled must be None, True or False, not {compiled!r}")
     if not compiled:
         return False
-    if not available():
-        raise ValueError("compiled=True needs numba (pip install 'avsat[compiled]')")
-    if delayed:
-        raise ValueError("compiled=True cannot run here: a loop with a delay takes "
-                         "the numpy step")
+    if refused is None and not available():
+        refused = "numba is not installed (pip install 'avsat[compiled]')"
+    if refused is not None:
+        raise ValueError(f"compiled=True cannot run here: {refused}")
     return True
 
 

@@ -367,22 +367,14 @@ class BatchIntegrator:
 
     def _chosen_kernel(self, compiled):
         """The compiled step and its arguments, or None for the numpy step."""
-        if compiled is False:
-            return None
-        if compiled not in (None, True):
-            raise ValueError(f"compiled must be None, True or False, not {compiled!r}")
         reason = (None if isinstance(self.plan, LoopPlan) and not self.lines
                   else "a loop with a delay, or a redefined evaluate, takes the "
                        "numpy step")
-        if reason is None and not compiled_step.available():
-            reason = "numba is not installed (pip install 'avsat[compiled]')"
-        if reason is None and (compiled or (compiled_step.by_default()
-                                            and compiled_step.worth_compiling(
-                                                self.plan))):
+        choice = compiled_step.checked_choice(compiled, refused=reason)
+        if choice or (choice is None and reason is None and compiled_step.by_default()
+                      and compiled_step.worth_compiling(self.plan)):
             self._kernels = {}
             return self._compiled_kernel(())
-        if compiled:
-            raise ValueError(f"compiled=True cannot run here: {reason}")
         return None
 
     def _compiled_kernel(self, watched):

@@ -65,7 +65,7 @@ import numpy as np
 
 from . import steady_state as ss
 from .budget import SimulationWork, check_steps, simulation_work
-from .compiled import checked_choice
+from .compiled import DELAYED, checked_choice
 from .early_stop import EarlyVerdicts, checked_flag
 from .fastsim import BatchIntegrator, hermite, steps_per_period
 from .parallel import map_columns
@@ -264,8 +264,8 @@ class _VehicleWatch:
 def _settings(models, *, rtol=DEFAULT_RTOL, max_periods=DEFAULT_MAX_PERIODS,
               max_order=4, steps_per_period=None, max_step=None, early_stop=True,
               compiled=None):
-    compiled = checked_choice(compiled,
-                              delayed=any(model.view.q for model in models))
+    delayed = any(model.view.q for model in models)
+    compiled = checked_choice(compiled, refused=DELAYED if delayed else None)
     rtol = float(rtol)
     if not 0 < rtol < 1:
         raise ValueError(f"rtol must be in (0, 1), got {rtol!r}")

@@ -142,7 +142,8 @@ def _options(model, backend, *, steps_per_period_, max_step, solver_options,
     """Validated integration options as a plain (picklable) dict."""
     if compiled is not None and backend != "fast":
         raise ValueError("compiled applies to backend='fast' only")
-    compiled = compiled_step.checked_choice(compiled, delayed=model.view.q > 0)
+    compiled = compiled_step.checked_choice(
+        compiled, refused=compiled_step.DELAYED if model.view.q else None)
     if steps_per_period_ is not None:
         if (not isinstance(steps_per_period_, (int, np.integer))
                 or isinstance(steps_per_period_, bool) or steps_per_period_ < 8):

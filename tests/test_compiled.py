@@ -172,6 +172,7 @@ def test_a_long_kernel_takes_the_called_form(monkeypatch):
     assert source.count("\n") < compiled.kernel_source(plan, called=False).count("\n")
     assert not compiled.worth_compiling(plan)
     assert_array_equal(_two_periods(model), reference)
+    assert source in compiled._KERNELS   # the called form is what ran
 
 
 def test_an_unwritable_cache_compiles_in_memory(monkeypatch, tmp_path):
@@ -272,7 +273,7 @@ def test_the_simulators_take_compiled(monkeypatch):
     assert_array_equal(sweeps[0].complex, sweeps[1].complex)
     traces = [simulate_sinusoid(model, 1.0, 20.0, compiled=choice, periods=3)
               for choice in (True, False)]
-    assert_allclose(traces[0].states, traces[1].states, rtol=0, atol=1e-12 * 20.0)
+    assert_allclose(traces[0].states, traces[1].states, rtol=0, atol=AGREEMENT * 20.0)
     platoon = Platoon([model, model])
     profiles = [platoon.amplitude_profile(w, 2.0, method="simulation", compiled=choice,
                                           steps_per_period=64, max_periods=20)
@@ -293,5 +294,5 @@ def test_the_simulators_take_compiled(monkeypatch):
     # False and None still run the numpy step on such a loop
     simulated_frequency_response(delayed, w, r, compiled=False, max_periods=8)
     monkeypatch.setattr(compiled, "numba", None)
-    with pytest.raises(ValueError, match="needs numba"):
+    with pytest.raises(ValueError, match="numba is not installed"):
         simulated_frequency_response(model, w, r, compiled=True)
