@@ -1,66 +1,88 @@
 """Early verdicts for steady-state runs that cannot settle (``early_stop=True``).
 
 A simulated steady state is recognised when the per-period harmonics stop
-changing (`avsat.steady_state`). Some runs never get there: at low
-frequency and large leader amplitude the seed's loop winds up against both
-of its limits, and its exact periodic orbits are *neutral* (a Floquet
-multiplier of modulus 1, see `avsat.orbits`). The run then drifts along the
-family of orbits by metres per period, without contracting, until its
-period budget (400 by default) is spent. Such points are a few per cent of a
-map, but each batch that holds one pays for all of its periods.
+changing (`avsat.steady_state`). Some runs never get there within their
+period budget (400 by default): at low frequency and large leader amplitude
+the seed's loop winds up against both of its limits, and its exact periodic
+orbits are *neutral* (Floquet multipliers of modulus 1, see `avsat.orbits`);
+a loop with actuator lag turns about an *unstable* orbit there; and near
+either, some runs contract onto an attracting orbit too slowly to settle in
+the budget. Such points are a few per cent of a map, but each batch that
+holds one pays for all of its periods.
 
-`EarlyVerdicts` stops them early, and only on proof, never on a guess from a
-slow contraction (a contraction estimate alone gives up on points that do
-settle, slowly). Every `CHECK_EVERY` periods from `FIRST_CHECK` to
-`LAST_CHECK`, a running case is examined when
+`EarlyVerdicts` stops them early, and only on the exact orbit that holds the
+run, never on a guess from a slow contraction (a contraction estimate alone
+gives up on points that do settle, slowly). Every `CHECK_EVERY` periods
+from `FIRST_CHECK` to `LAST_CHECK`, a running case is examined when
 
-1. *it is not contracting*: its relative change per period (the monitor's
-   lag-1 change) is above `rtol` and has not halved over the last `WINDOW`
-   periods, so it is
-   contracting by a factor above ``0.5 ** (1 / WINDOW)`` per period, if at
-   all; cheap, and only a filter: the verdict needs the next two points;
-2. *an exact orbit holds it*: Newton's method on the exact period map
-   (`avsat.piecewise`, `avsat.orbit_search`), started from the run's state at
-   the end of the period (leader phase 0), converges to a period-1 orbit
-   within `ORBIT_RADIUS` of that state (in `avsat.orbit_search.state_scale`
-   units), and the largest modulus of its Floquet multipliers is within
-   `NEUTRAL_TOLERANCE` (1e-3) of 1: no perturbation of the orbit decays;
-   but no multiplier of that modulus may lie within `SUBHARMONIC_ANGLE` of
-   a k-th root of unity, 2 <= k <= ``max_order`` (-1, ``exp(+-2 pi j /
-   3)``, ``+-j``), where subharmonic orbits branch off, on which a run may
-   still settle: the seed's map has period-3 points whose orbit has
-   multipliers at 120.1 degrees and whose runs take 150-380 periods to
-   lock on. What is left is windup (a multiplier at +1, a family of
-   orbits along which the run drifts) and turning about the orbit (a
-   complex pair elsewhere on the unit circle);
-3. *it cannot settle in the budget*: near that orbit no perturbation decays
-   faster than ``rho = max(|mu|_max, 1 - NEUTRAL_TOLERANCE)`` per period, so
-   the change can at best fall to ``change * rho ** remaining`` by the end of
-   the budget; the verdict needs that to stay above `rtol`, where the
-   monitor would call the run settled.
+1. *it is stuck*: its relative change per period (the monitor's lag-1
+   change) is above `rtol`, has not halved over the last `WINDOW` periods,
+   and would not fall to `rtol` within the budget at the rate it fell over
+   them; cheap, and only a filter (it can withhold a verdict, never give
+   one);
+2. *an exact orbit holds it*: Newton's method on the exact period map P
+   (`avsat.piecewise`, `avsat.orbit_search`), started from the run's state
+   x at the end of the period (leader phase 0), converges to a period-1
+   orbit within `ORBIT_RADIUS` of x (in `avsat.orbit_search.state_scale`
+   units). Its Floquet multipliers mu (largest modulus first) decide:
 
-A case passing all three is *neutral*: kind ``'neutral'`` (code
-`avsat.steady_state.NEUTRAL`), no F (as for any run that did not settle),
-the periods it ran, and the multiplier behind the verdict. A case
-that fails 2 or 3 runs on as before. It is examined again at a later check
-while it stays stuck, at most `MAX_EXAMINATIONS` times in all, and never
-again once Newton has found it near an orbit that is not neutral (an
-attracting one, on which the run settles or contracts too slowly to, or an
-unstable one, as the windup orbits of a loop with actuator lag): the same
-orbit would be found again. After
-`LAST_CHECK` a case runs to its budget. These limits only bound the cost
-(a Newton solve on a ten-vehicle string costs a tenth of a second): they
-can withhold a verdict, never give one. A run
-that does settle is never touched: a case's trajectory never depends on
-the other cases of its batch, so every settled point gives the same value,
-kind and periods under either setting (checked over a 200 x 200 map in
-``benchmarks/bench_scale.py``, and in the tests).
+   - ``| |mu|_max - 1 | <= NEUTRAL_TOLERANCE`` (1e-3): no perturbation of
+     the orbit decays; the change can at best fall to ``change * rho **
+     remaining`` by the end of the budget, ``rho = max(|mu|_max, 1 -
+     NEUTRAL_TOLERANCE)``, and where that stays above `rtol` the run is
+     **neutral**: windup (a multiplier at +1, a family of orbits along
+     which the run drifts) or turning about the orbit (a complex pair on
+     the unit circle: the seed's period map preserves area where a limit
+     holds the loop all period, since every saturated mode of its loop has
+     zero divergence; there no orbit attracts);
+   - ``|mu|_max > 1 + NEUTRAL_TOLERANCE`` with a complex pair: the run turns
+     about an unstable orbit and cannot settle on it: **quasi-periodic**
+     (an invariant circle of the period map, or a lock of an order above
+     ``max_order``, which the monitor cannot call settled either). A real
+     unstable multiplier gets no verdict: along it the run leaves the orbit
+     and may settle elsewhere;
+   - ``|mu|_max < 1 - NEUTRAL_TOLERANCE``: the orbit attracts, and the run
+     is **slow** where even the fastest decay the linearised map allows
+     (`EarlyVerdicts._too_slow`) leaves its change above `rtol` at the end
+     of the budget;
+3. *no subharmonic orbit can catch it*: where a multiplier of modulus near
+   or above 1 lies within `SUBHARMONIC_ANGLE` of a k-th root of unity, 2 <=
+   k <= ``max_order`` (-1, ``exp(+-2 pi j / 3)``, ``+-j``), an orbit of
+   period k branches off, on which the run may still lock (the seed's map
+   has period-3 orbits beside a period-1 orbit turning by 120.1 degrees,
+   whose runs take 150-380 periods to lock on). Newton's method on the
+   period-k map P^k from x then looks for it; where it finds an orbit
+   within `ORBIT_RADIUS` that is not a period-1 orbit and attracts, the
+   run gets no verdict. On the seed's and the lagged loop's 200 x 200 maps
+   every run that locks on after period 100 (21 of them) is found so: at
+   period 100 each is within 2.3e-3 of its attracting period-3 orbit.
+
+A case passing all three gets its kind (codes `avsat.steady_state.NEUTRAL`,
+`~avsat.steady_state.QUASI_PERIODIC`, `~avsat.steady_state.SLOW`), no F (as
+for any run that did not settle), the periods it ran, and the multiplier
+of largest modulus of the orbit behind the verdict. A case that fails runs
+on as before. It is examined again at a later check while it stays stuck,
+at most `MAX_EXAMINATIONS` times in all, and never again once Newton has
+found it near an orbit that gives no verdict (an attracting one on which it
+can still settle, an unstable one with a real multiplier, a subharmonic
+lock): the same orbit would be found again. After `LAST_CHECK` a case runs
+to its budget. These limits only bound the cost (a Newton solve on a
+ten-vehicle string costs a tenth of a second): they can withhold a
+verdict, never give one. A run that does settle is never touched: a case's
+trajectory never depends on the other cases of its batch, so every settled
+point gives the same value, kind and periods under either setting (checked
+over 200 x 200 maps of both loops in ``benchmarks/bench_scale.py``, and in
+the tests).
+
+Soundness is that of the orbits: each verdict rests on an exact orbit near
+the run and its multipliers, and on the linearised map about it, not on how
+fast the run itself happened to change. It does not exclude an attractor
+far from the run, which no local computation can.
 
 Diverged runs (harmonics not finite, or above 1e8 R) are stopped by the
-monitor itself, with or without early verdicts. A run that is stuck near an
-unstable orbit (torus, subharmonic or chaotic motion) gets no early verdict:
-none of those can be proved cheaply from one state, so it runs its budget
-and ends ``'not settled'``.
+monitor itself, with or without early verdicts. A run far from every
+period-1 orbit (chaotic motion, or a torus about no orbit Newton reaches)
+gets no early verdict: it runs its budget and ends ``'not settled'``.
 
 The exact period map needs a loop without delays: on a loop with delays
 (a delay-differential equation) no case is examined, and the runs go to
@@ -110,9 +132,12 @@ SUBHARMONIC_ANGLE = 0.1
 _NEWTON = {"tol": 1e-11, "max_iterations": 10}
 #: Newton solves per case at most.
 MAX_EXAMINATIONS = 2
-#: What `EarlyVerdicts._neutral_orbit` returns for an orbit found near the
-#: run that is not neutral (the case is not examined again).
-_NOT_NEUTRAL = "not neutral"
+#: A period-k orbit whose one-period step moves it farther than this (in
+#: `avsat.orbit_search.state_scale` units) is not a period-1 orbit.
+_DISTINCT = 1e-6
+#: What `EarlyVerdicts._examine` returns for a run that will get no verdict
+#: (the case is not examined again).
+_GIVE_UP = "give up"
 
 
 def checked_flag(early_stop: object) -> bool:
@@ -145,7 +170,7 @@ def first_check(max_periods: int) -> int:
 
 
 class EarlyVerdicts:
-    """Neutral verdicts for a batch of steady-state runs (see the module).
+    """Early verdicts for a batch of steady-state runs (see the module).
 
     Parameters
     ----------
@@ -164,11 +189,14 @@ class EarlyVerdicts:
     ----------
     active : bool
         False for a loop with delays: nothing is ever examined.
+    code : ndarray of int
+        Per case, the `avsat.steady_state` code of its verdict (NEUTRAL,
+        QUASI_PERIODIC or SLOW); RUNNING for the others.
     multiplier : ndarray of complex
-        Per case, the Floquet multiplier of largest modulus of the orbit
-        behind its neutral verdict (+1 for windup; a complex pair on the
-        unit circle where the run turns about the orbit); NaN for the
-        others.
+        Per case, the Floquet multiplier of largest modulus of the period-1
+        orbit behind its verdict (+1 for windup; one of a complex pair on
+        the unit circle where the run turns about a neutral orbit, outside
+        it for quasi-periodic, inside for slow); NaN for the others.
     examined : int
         Cases examined with Newton's method so far (a case checked twice
         counts twice).
@@ -193,13 +221,17 @@ class EarlyVerdicts:
         self.rtol = float(rtol)
         self.max_periods = int(max_periods)
         self.reference = np.full(size, np.nan)
-        # Examinations left per case (0 once found near an orbit not neutral).
+        # Examinations left per case (0 once found near an orbit that gives
+        # no verdict).
         self.left = np.full(size, MAX_EXAMINATIONS)
         self.multiplier = np.full(size, np.nan, dtype=complex)
+        self.code = np.full(size, ss.RUNNING)
         self.examined = 0
-        self._subharmonic_angles = np.array(sorted(
-            {2 * np.pi * j / k for k in range(2, int(max_order) + 1)
-             for j in range(1, k // 2 + 1)}))
+        self.max_order = int(max_order)
+        # (k, angle) of the k-th roots of unity but 1, angles in [0, pi]
+        self._subharmonic_angles = sorted(
+            {(k, 2 * np.pi * j / k) for k in range(2, self.max_order + 1)
+             for j in range(1, k // 2 + 1)})
         self._maps: dict[float, Any] = {}
 
     def select(self, keep: npt.NDArray[np.bool_] | npt.NDArray[np.intp]) -> None:
@@ -207,12 +239,15 @@ class EarlyVerdicts:
         self.reference = self.reference[keep]
         self.left = self.left[keep]
         self.multiplier = self.multiplier[keep]
+        self.code = self.code[keep]
 
     def update(self, periods: int, running: npt.NDArray[np.bool_],
                change: npt.NDArray[np.float64], omega: npt.NDArray[np.float64],
                amplitude: npt.NDArray[np.float64],
                state: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
-        """After a period's monitor update: the mask of the neutral cases.
+        """After a period's monitor update: the mask of the cases given a verdict.
+
+        Their kinds (`avsat.steady_state` codes) are in `code`.
 
         Parameters
         ----------
@@ -228,76 +263,145 @@ class EarlyVerdicts:
         state : ndarray, shape (n_states, n_cases)
             The loop's states at the end of the period (leader phase 0).
         """
-        neutral = np.zeros(running.shape, dtype=bool)
+        decided = np.zeros(running.shape, dtype=bool)
         if not self.active or periods > LAST_CHECK:
-            return neutral
+            return decided
         if (periods + WINDOW) % CHECK_EVERY == 0:
             self.reference = np.array(change, dtype=float)
         remaining = self.max_periods - periods
         if (periods % CHECK_EVERY or remaining <= 0
                 or periods < first_check(self.max_periods)):
-            return neutral
-        with np.errstate(invalid="ignore"):
+            return decided
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            # not halved over the window, nor on course to settle at its rate
             stuck = (running & (self.left > 0) & np.isfinite(change)
-                     & (change > self.rtol) & (change > 0.5 * self.reference))
+                     & (change > self.rtol) & (change > 0.5 * self.reference)
+                     & (change * (change / self.reference) ** (remaining / WINDOW)
+                        > self.rtol))
         for case in np.flatnonzero(stuck):
             self.left[case] -= 1
-            multiplier = self._neutral_orbit(float(omega[case]),
-                                             float(amplitude[case]), state[:, case],
-                                             float(change[case]), remaining)
-            if multiplier is _NOT_NEUTRAL:
+            found = self._examine(float(omega[case]), float(amplitude[case]),
+                                  state[:, case], float(change[case]), remaining)
+            if found is _GIVE_UP:
                 self.left[case] = 0
-            elif multiplier is not None:
-                neutral[case] = True
-                self.multiplier[case] = multiplier
-        return neutral
+            elif found is not None:
+                decided[case] = True
+                self.code[case], self.multiplier[case] = found
+        return decided
 
     def mark(self, monitor: ss.SteadyStateMonitor, omega: npt.NDArray[np.float64],
              amplitude: npt.NDArray[np.float64],
              state: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
-        """`update` for one loop's monitor, whose neutral cases it marks."""
-        neutral = self.update(monitor.periods, monitor.status == ss.RUNNING,
+        """`update` for one loop's monitor, whose decided cases it marks."""
+        decided = self.update(monitor.periods, monitor.status == ss.RUNNING,
                               monitor.last_change, omega, amplitude, state)
-        monitor.status[neutral] = ss.NEUTRAL
-        return neutral
+        monitor.status[decided] = self.code[decided]
+        return decided
 
-    def _period_map(self, omega):
+    def _period_map(self, omega, periods=1):
         from .piecewise import PiecewiseLinearLoop
 
-        found = self._maps.get(omega)
+        key = (omega, periods)
+        found = self._maps.get(key)
         if found is None:
-            found = self._maps[omega] = PiecewiseLinearLoop(self.loop, omega)
+            found = self._maps[key] = PiecewiseLinearLoop(self.loop, omega,
+                                                          periods=periods)
         return found
 
-    def _neutral_orbit(self, omega, amplitude, x, change, remaining):
-        """The largest multiplier of the neutral orbit that holds x.
-
-        None where there is none; `_NOT_NEUTRAL` where Newton found an orbit
-        near x that is not neutral (attracting or unstable).
-        """
-        if not np.all(np.isfinite(x)):
-            return None
-        self.examined += 1
-        period_map = self._period_map(omega)
+    def _orbit_near(self, omega, amplitude, x, periods=1):
+        """(orbit state, its multipliers, largest first) of the period-`periods`
+        map, by Newton from x; None unless it converges within `ORBIT_RADIUS`."""
+        period_map = self._period_map(omega, periods)
         shot = orbit_search._newton(period_map, x, amplitude, **_NEWTON)
         if not shot.converged:
             return None
         scale = orbit_search.state_scale(period_map, amplitude)
         if np.linalg.norm((shot.state - x) / scale) > ORBIT_RADIUS:
             return None
-        multipliers = np.array(orbit_search._multipliers(
-            orbit_search.monodromy(period_map, shot.run)))
-        modulus = abs(multipliers[0])
-        if abs(modulus - 1.0) > NEUTRAL_TOLERANCE:
-            return _NOT_NEUTRAL
-        # Where a multiplier on the unit circle is a k-th root of unity
-        # (2 <= k <= max_order: -1, exp(+-2 pi j / 3), +-j) a subharmonic
-        # orbit branches off, on which the run may still settle, slowly.
-        critical = multipliers[np.abs(multipliers) >= 1.0 - NEUTRAL_TOLERANCE]
-        angles = np.abs(np.angle(critical))[:, None]
-        if np.any(np.abs(angles - self._subharmonic_angles) <= SUBHARMONIC_ANGLE):
+        monodromy = orbit_search.monodromy(period_map, shot.run)
+        return shot.state, monodromy, np.array(orbit_search._multipliers(monodromy))
+
+    def _examine(self, omega, amplitude, x, change, remaining):
+        """(kind code, multiplier) of the verdict on a stuck run at x.
+
+        None where there is none yet; `_GIVE_UP` where there will be none.
+        """
+        if not np.all(np.isfinite(x)):
             return None
+        self.examined += 1
+        near = self._orbit_near(omega, amplitude, x)
+        if near is None:
+            return None
+        orbit, monodromy, multipliers = near
+        modulus = abs(multipliers[0])
+        if modulus < 1.0 - NEUTRAL_TOLERANCE:
+            return self._too_slow(x, orbit, monodromy, multipliers, change, remaining)
+        unstable = modulus > 1.0 + NEUTRAL_TOLERANCE
+        # Only a run turning about an unstable orbit (a complex pair) stays
+        # near it; along a real unstable direction it leaves, and may settle.
+        if unstable and multipliers[0].imag == 0.0:
+            return _GIVE_UP
+        # Where a multiplier on or outside the unit circle is near a k-th
+        # root of unity a subharmonic orbit of order k branches off, on
+        # which the run may still lock: the verdict needs none near the run
+        # to attract.
+        if self._lock(omega, amplitude, x, self._resonances(multipliers)):
+            return _GIVE_UP
+        if unstable:
+            return ss.QUASI_PERIODIC, complex(multipliers[0])
         rho = max(modulus, 1.0 - NEUTRAL_TOLERANCE)
         if change * rho ** remaining <= self.rtol:
             return None
-        return complex(multipliers[0])
+        return ss.NEUTRAL, complex(multipliers[0])
+
+    def _too_slow(self, x, orbit, monodromy, multipliers, change, remaining):
+        """The verdict 'slow' on a run at x near an attracting orbit, or `_GIVE_UP`.
+
+        In the linearised map ``dx -> M dx`` the run's deviation
+        ``x - orbit = sum_i c_i v_i`` (M's eigenvectors) changes by
+        ``sum_i c_i (mu_i - 1) mu_i ** n v_i`` in period n; with ``w_i = |c_i
+        (mu_i - 1)|`` that change cannot shrink below ``max_i w_i |mu_i| **
+        remaining / (kappa ||w||)`` of its size now within the budget, kappa
+        the condition number of the eigenvectors. Settling at any lag needs
+        the deviation itself to fall to about `rtol`: a lag-m test
+        extrapolates its change ``|mu^m - 1| |dx|`` by ``1 / (1 - rho)``,
+        rho the contraction it sees, about ``|mu|^m``, and ``|mu^m - 1| >=
+        1 - |mu|^m``; the change now is ``|mu - 1| |dx| <= 2 |dx|``. So the
+        run cannot settle in the budget where ``change`` times that bound,
+        halved, stays above `rtol`.
+        """
+        values, vectors = np.linalg.eig(monodromy)
+        kappa = np.linalg.cond(vectors)
+        weights = np.abs(np.linalg.solve(vectors, x - orbit) * (values - 1.0))
+        size = np.linalg.norm(weights)
+        if not (np.isfinite(kappa) and np.isfinite(change) and size > 0):
+            return _GIVE_UP
+        bound = np.max(weights * np.abs(values) ** remaining) / (kappa * size)
+        if change * bound / 2 <= self.rtol:
+            return _GIVE_UP
+        return ss.SLOW, complex(multipliers[0])
+
+    def _resonances(self, multipliers):
+        """The orders k (2 <= k <= max_order) with a multiplier of modulus
+        near or above 1 within `SUBHARMONIC_ANGLE` of a k-th root of unity."""
+        critical = multipliers[np.abs(multipliers) >= 1.0 - NEUTRAL_TOLERANCE]
+        angles = np.abs(np.angle(critical))
+        return sorted({k for k, root in self._subharmonic_angles
+                       for angle in angles if abs(angle - root) <= SUBHARMONIC_ANGLE})
+
+    def _lock(self, omega, amplitude, x, orders):
+        """Whether an attracting orbit of period k, for a k in `orders`, lies
+        near x and is not a period-1 orbit."""
+        for k in orders:
+            near = self._orbit_near(omega, amplitude, x, periods=k)
+            if near is None:
+                continue
+            orbit, _, multipliers = near
+            if abs(multipliers[0]) >= 1.0 - NEUTRAL_TOLERANCE:
+                continue
+            one = self._period_map(omega)
+            step = one.propagate(orbit, amplitude).final_state[:one.n_states] - orbit
+            scale = orbit_search.state_scale(one, amplitude)
+            if np.linalg.norm(step / scale) > _DISTINCT:
+                return True
+        return False

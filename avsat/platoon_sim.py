@@ -366,7 +366,7 @@ def _steady_states(string, omega, amplitude, settings):
                 monitor.update(summary)
             status = np.stack([monitor.status for monitor in monitors])
             if verdicts is not None:
-                status = _neutral_string(verdicts, monitors, status, run)
+                status = _string_verdicts(verdicts, monitors, status, run)
             decided = (np.all(status != ss.RUNNING, axis=0)
                        | np.any(status == ss.DIVERGED, axis=0))
             if period == settings["max_periods"] - 1:
@@ -404,8 +404,9 @@ def _steady_states(string, omega, amplitude, settings):
     return out
 
 
-def _neutral_string(verdicts, monitors, status, run):
-    """Mark the vehicles still running in a neutral string (`avsat.early_stop`).
+def _string_verdicts(verdicts, monitors, status, run):
+    """Mark the vehicles still running in a string given a verdict
+    (`avsat.early_stop`).
 
     The string is one loop: its exact orbit is checked once per case, with
     the largest change over the vehicles still running.
@@ -413,12 +414,13 @@ def _neutral_string(verdicts, monitors, status, run):
     running = status == ss.RUNNING
     changes = np.stack([monitor.last_change for monitor in monitors])
     change = np.max(np.where(running, changes, -np.inf), axis=0)
-    neutral = verdicts.update(monitors[0].periods, running.any(axis=0), change,
+    decided = verdicts.update(monitors[0].periods, running.any(axis=0), change,
                               run.omega, run.amplitude, run.x)
-    if not neutral.any():
+    if not decided.any():
         return status
     for monitor in monitors:
-        monitor.status[neutral & (monitor.status == ss.RUNNING)] = ss.NEUTRAL
+        now = decided & (monitor.status == ss.RUNNING)
+        monitor.status[now] = verdicts.code[now]
     return np.stack([monitor.status for monitor in monitors])
 
 
@@ -466,8 +468,9 @@ def simulated_profile(
         Largest subharmonic order recognised (default 4).
     early_stop : bool, optional
         Stop a frequency early where the string is proved unable to settle
-        (default True): held by a neutral exact orbit of the whole string,
-        its vehicles still running end ``'neutral'`` within 100 periods
+        (default True): by the exact orbit of the whole string that holds
+        it, its vehicles still running end ``'neutral'``,
+        ``'quasi-periodic'`` or ``'slow'`` within 100 periods
         (`avsat.early_stop`; never on a string with delays). A frequency at
         which the whole string settles gives the same result either way; at
         one stopped early, the vehicles that had settled report their
@@ -495,7 +498,8 @@ def simulated_profile(
     PlatoonResponse
         ``method='simulation'``. Values are NaN where a vehicle did not reach
         a periodic steady state (``converged`` False; ``kind`` says what
-        happened: 'subharmonic', 'not settled', 'diverged' or 'neutral'). Extra arrays
+        happened: 'subharmonic', 'not settled', 'diverged', or an early
+        verdict: 'neutral', 'quasi-periodic', 'slow'). Extra arrays
         (n_vehicles, n_omega): ``kind``, ``subharmonic_order``, ``thd``,
         ``dc_offset`` (mean of p [m]), ``peak_amplitude`` (half the
         peak-to-peak of p over the last period [m]), ``change``;

@@ -566,13 +566,16 @@ def simulated_frequency_response(
     max_order : int, optional
         Largest subharmonic order recognised (default 4).
     early_stop : bool, optional
-        Stop a run early where it is proved unable to settle (default
-        True): where the run is held by a neutral exact orbit (a windup
-        orbit, largest Floquet multiplier within 1e-3 of modulus 1) it ends
-        with kind ``'neutral'`` within 100 periods instead of running its
-        whole budget. Every run that settles gives the same result either
-        way; see `avsat.early_stop` (a loop with delays is never stopped
-        early). False runs every unsettled point to `max_periods`.
+        Stop a run early where the exact orbit that holds it shows that it
+        cannot settle in the budget (default True): it ends within 100
+        periods, instead of running its whole budget, with kind
+        ``'neutral'`` (the orbit's largest Floquet multiplier within 1e-3
+        of modulus 1: windup, or turning about it), ``'quasi-periodic'``
+        (turning about an unstable orbit) or ``'slow'`` (contracting onto
+        an attracting orbit too slowly to settle in the budget). Every run
+        that settles gives the same result either way; see
+        `avsat.early_stop` (a loop with delays is never stopped early).
+        False runs every unsettled point to `max_periods`.
     steps_per_period, max_step, solver_options, pade_order, compiled
         Integration settings; see `simulate_sinusoid`. For the control
         backend `steps_per_period` is the number of output samples per period
@@ -605,9 +608,10 @@ def simulated_frequency_response(
         ``method='simulation'``, shaped ``(n_amplitude, n_omega)`` (squeezed
         for a scalar amplitude), with ``converged`` and the extra arrays
         ``kind`` (str: 'periodic', 'subharmonic', 'not settled', 'diverged',
-        'neutral'), ``verdict_multiplier`` (complex; for 'neutral', the
-        Floquet multiplier of largest modulus of the exact orbit behind the
-        verdict; NaN otherwise),
+        or an early verdict: 'neutral', 'quasi-periodic', 'slow'),
+        ``verdict_multiplier`` (complex; for an early verdict, the Floquet
+        multiplier of largest modulus of the exact orbit behind it; NaN
+        otherwise),
         ``subharmonic_order`` (1 periodic, m for m-periodic, 0 otherwise),
         ``thd`` (total harmonic distortion of p), ``periods`` (periods
         simulated), ``dc_offset`` (mean of p [m]), ``change`` (last
@@ -803,7 +807,7 @@ def frequency_sweep(
 max_step, solver_options, pade_order, compiled, progress
         As for `simulated_frequency_response`. A sweep hands each
         frequency's final state on to the next, so with `early_stop` a
-        point stopped early as 'neutral' hands on its state at the stop:
+        point stopped early (an early verdict) hands on its state at the stop:
         the frequencies after it start elsewhere than with
         ``early_stop=False`` (the drifting state after 400 periods is no
         more a steady state than the one after 25), and reach the same

@@ -32,7 +32,8 @@ with lag m, over all m phases of the cycle, while consecutive periods still
 differ by more than ``100 rtol``. A case is *diverged* when its harmonics
 stop being finite or exceed ``1e8 R``. Otherwise it is still running, and
 once the period budget is spent, *not settled*; or, proved earlier by
-`avsat.early_stop` from its exact periodic orbit, *neutral*.
+`avsat.early_stop` from the exact periodic orbit that holds it, *neutral*,
+*quasi-periodic* or *slow*.
 """
 
 from __future__ import annotations
@@ -50,10 +51,13 @@ if TYPE_CHECKING:
 
 __all__ = ["KINDS", "PeriodSums", "SteadyStateMonitor", "response_from_sums"]
 
-RUNNING, PERIODIC, SUBHARMONIC, NOT_SETTLED, DIVERGED, NEUTRAL = range(6)
+RUNNING, PERIODIC, SUBHARMONIC, NOT_SETTLED, DIVERGED, NEUTRAL, SLOW, QUASI_PERIODIC = (
+    range(8))
 #: Names of the response kinds, indexed by the codes of `SteadyStateMonitor`
-#: ('neutral' is set by `avsat.early_stop`, never by the monitor itself).
-KINDS = ("running", "periodic", "subharmonic", "not settled", "diverged", "neutral")
+#: ('neutral', 'slow' and 'quasi-periodic' are set by `avsat.early_stop`,
+#: never by the monitor itself).
+KINDS = ("running", "periodic", "subharmonic", "not settled", "diverged", "neutral",
+         "slow", "quasi-periodic")
 
 #: Largest contraction per period that the extrapolation trusts.
 _RHO_MAX = 1 - 1e-3
@@ -244,8 +248,8 @@ class SteadyStateMonitor:
     ----------
     status : ndarray of int
         Per case: 0 running, 1 periodic, 2 subharmonic, 3 not settled,
-        4 diverged, 5 neutral (names in `KINDS`; 5 is set by
-        `avsat.early_stop.EarlyVerdicts`).
+        4 diverged, 5 neutral, 6 slow, 7 quasi-periodic (names in `KINDS`;
+        5-7 are set by `avsat.early_stop.EarlyVerdicts`).
     order : ndarray of int
         1 for periodic, m for subharmonic of order m, 0 otherwise.
     change : ndarray

@@ -10,8 +10,9 @@ states). Sections:
 1. Serially with early verdicts (``early_stop=True``, the default) and
    without (``early_stop=False``, every unsettled point runs 400 periods);
    the script checks that every point either gets the same kind, F and
-   periods in both runs, or a 'neutral' verdict where the full run did not
-   settle (a false verdict is one on a point that settles), and reports
+   periods in both runs, or an early verdict ('neutral', 'quasi-periodic'
+   or 'slow') where the full run did not settle (a false verdict is one on
+   a point that settles), and reports
    the periods the verdicts took and the peak resident memory; then once
    more with the numpy step (``AVSAT_COMPILED=0``) where numba is
    installed, which must give the same result.
@@ -79,16 +80,20 @@ def _loop_model(loop):
     return default_model(accel=True, velocity=True)
 
 
+#: The kinds of the early verdicts (`avsat.early_stop`).
+VERDICTS = ("neutral", "slow", "quasi-periodic")
+
+
 def _verdicts_checked(early, full):
     """Counts of a map with early verdicts against the same map without."""
-    neutral = early.kind == "neutral"
-    false = int(np.sum(neutral & (full.kind != "not settled")))
-    other = ~neutral
+    verdict = np.isin(early.kind, VERDICTS)
+    false = int(np.sum(verdict & (full.kind != "not settled")))
+    other = ~verdict
     same = (np.array_equal(early.kind[other], full.kind[other])
             and np.array_equal(early.complex[other], full.complex[other],
                                equal_nan=True)
             and np.array_equal(early.periods[other], full.periods[other]))
-    return neutral, false, same
+    return verdict, false, same
 
 
 def simulated_map(loop, size, control_points, sections):
@@ -131,16 +136,17 @@ def simulated_map(loop, size, control_points, sections):
         print(f"{name}: kinds " + ", ".join(
             f"{k} {int(np.sum(resp.kind == k))}" for k in np.unique(resp.kind))
             + f"; periods mean {resp.periods.mean():.1f}, max {resp.periods.max()}")
-    neutral, false, same = _verdicts_checked(serial, full)
-    if neutral.any():
-        print(f"verdicts: {int(neutral.sum())} neutral, within "
-              f"{periods[neutral].max()} periods (counts by period: " + ", ".join(
-                  f"{p}: {int(c)}" for p, c in zip(*np.unique(periods[neutral],
+    verdict, false, same = _verdicts_checked(serial, full)
+    if verdict.any():
+        print("verdicts: " + ", ".join(
+            f"{int(np.sum(serial.kind == k))} {k}" for k in VERDICTS) + ", within "
+              f"{periods[verdict].max()} periods (counts by period: " + ", ".join(
+                  f"{p}: {int(c)}" for p, c in zip(*np.unique(periods[verdict],
                                                               return_counts=True),
                                                     strict=True)) + ")")
     unsettled = int(np.sum(full.kind == "not settled"))
     print(f"of the {unsettled} points the full run leaves not settled, "
-          f"{int(np.sum(neutral))} got a verdict; false verdicts (on points that "
+          f"{int(np.sum(verdict))} got a verdict; false verdicts (on points that "
           f"settle within 400 periods): {false}; every other point identical "
           f"(kind, F, periods): {same}")
     if not sections & {2, 3}:

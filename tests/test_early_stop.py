@@ -1,8 +1,11 @@
 """Early verdicts of steady-state runs (avsat.early_stop): proved, never guessed.
 
 A run held by a neutral exact orbit stops within 100 periods with kind
-'neutral'; every run that settles gives the same result, bit for bit, with
-and without early verdicts; loops with delays are never stopped early.
+'neutral'; one turning about an unstable orbit as 'quasi-periodic'; one
+contracting onto an attracting orbit too slowly for the budget as 'slow';
+every run that settles gives the same result, bit for bit, with and without
+early verdicts, including runs that lock onto a subharmonic orbit late;
+loops with delays are never stopped early.
 """
 
 import numpy as np
@@ -15,6 +18,7 @@ from avsat.early_stop import (
     LAST_CHECK,
     MAX_EXAMINATIONS,
     NEUTRAL_TOLERANCE,
+    SUBHARMONIC_ANGLE,
     EarlyVerdicts,
     first_check,
 )
@@ -82,6 +86,65 @@ def test_a_frequency_sweep_stops_early_too():
     assert sweep.kind.tolist() == ["neutral", "neutral"]
     assert np.all(sweep.periods <= LAST_CHECK)
     assert np.all(np.abs(np.abs(sweep.verdict_multiplier) - 1) <= NEUTRAL_TOLERANCE)
+
+
+LAGGED = CarFollowingModel(1, 2, 1, accel_limits=(-5, 5), velocity_limits=(-10, 10),
+                           actuator_lag=0.3)
+#: Points of the 200 x 200 maps of benchmarks/bench_scale.py (0.1-0.5 Hz):
+#: (loop, frequency index, R [m]) -> kind with early verdicts, and periods.
+MAP_HZ = np.linspace(0.1, 0.5, 200)
+POINTS = {
+    # turning about a neutral orbit whose multipliers sit 1.2 degrees from
+    # exp(2 pi j / 3): no attracting period-3 orbit near the run
+    ("seed", 8, 28.4): ("neutral", 75),
+    # beside such an orbit, locks onto an attracting period-3 orbit
+    ("seed", 7, 29.4): ("subharmonic", 173),
+    # contracts by 0.990 per period onto an attracting orbit
+    ("seed", 2, 18.8): ("slow", 100),
+    # turns about an unstable orbit (|mu| = 1.010)
+    ("lagged", 0, 23.0): ("quasi-periodic", 75),
+    ("lagged", 0, 34.4): ("subharmonic", 233),
+    ("lagged", 0, 22.0): ("slow", 75),
+}
+
+
+@pytest.fixture(scope="module")
+def map_points():
+    runs = {}
+    for point in POINTS:
+        loop, index, amplitude = point
+        model = BOTH if loop == "seed" else LAGGED
+        omega = 2 * np.pi * MAP_HZ[index]
+        runs[point] = (simulated_frequency_response(model, omega, amplitude),
+                       simulated_frequency_response(model, omega, amplitude,
+                                                    early_stop=False))
+    return runs
+
+
+@pytest.mark.parametrize("point", list(POINTS), ids=lambda p: f"{p[0]}-{p[1]}-{p[2]}")
+def test_each_kind_of_verdict_on_the_maps(map_points, point):
+    early, full = map_points[point]
+    kind, periods = POINTS[point]
+    assert early.kind.tolist() == [kind]
+    assert early.periods.tolist() == [periods]
+    if kind == "subharmonic":
+        # settles under either setting, with the same result
+        assert full.kind.tolist() == [kind]
+        assert np.array_equal(early.final_state, full.final_state)
+        assert np.isnan(early.verdict_multiplier).all()
+        return
+    assert full.kind.tolist() == ["not settled"]
+    assert full.periods.tolist() == [400]
+    modulus = abs(early.verdict_multiplier[0])
+    if kind == "neutral":
+        assert abs(modulus - 1) <= NEUTRAL_TOLERANCE
+        angle = abs(np.angle(early.verdict_multiplier[0]))
+        assert abs(angle - 2 * np.pi / 3) <= SUBHARMONIC_ANGLE
+    elif kind == "quasi-periodic":
+        assert modulus > 1 + NEUTRAL_TOLERANCE
+        assert early.verdict_multiplier[0].imag != 0
+    else:
+        assert modulus < 1 - NEUTRAL_TOLERANCE
 
 
 def test_a_loop_with_a_delay_is_never_stopped_early():
