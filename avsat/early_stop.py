@@ -227,12 +227,11 @@ class EarlyVerdicts:
         self.multiplier = np.full(size, np.nan, dtype=complex)
         self.code = np.full(size, ss.RUNNING)
         self.examined = 0
-        self.max_order = int(max_order)
         # (k, angle) of the k-th roots of unity but 1, angles in [0, pi]
         self._subharmonic_angles = sorted(
-            {(k, 2 * np.pi * j / k) for k in range(2, self.max_order + 1)
+            {(k, 2 * np.pi * j / k) for k in range(2, int(max_order) + 1)
              for j in range(1, k // 2 + 1)})
-        self._maps: dict[float, Any] = {}
+        self._maps: dict[tuple[float, int], Any] = {}
 
     def select(self, keep: npt.NDArray[np.bool_] | npt.NDArray[np.intp]) -> None:
         """Keep only the cases in `keep` (index array or mask)."""
@@ -345,13 +344,13 @@ class EarlyVerdicts:
         # root of unity a subharmonic orbit of order k branches off, on
         # which the run may still lock: the verdict needs none near the run
         # to attract.
+        rho = max(modulus, 1.0 - NEUTRAL_TOLERANCE)
+        if not unstable and change * rho ** remaining <= self.rtol:
+            return None
         if self._lock(omega, amplitude, x, self._resonances(multipliers)):
             return _GIVE_UP
         if unstable:
             return ss.QUASI_PERIODIC, complex(multipliers[0])
-        rho = max(modulus, 1.0 - NEUTRAL_TOLERANCE)
-        if change * rho ** remaining <= self.rtol:
-            return None
         return ss.NEUTRAL, complex(multipliers[0])
 
     def _too_slow(self, x, orbit, monodromy, multipliers, change, remaining):

@@ -147,6 +147,18 @@ def test_each_kind_of_verdict_on_the_maps(map_points, point):
         assert modulus < 1 - NEUTRAL_TOLERANCE
 
 
+def test_the_subharmonic_check_is_what_keeps_a_locking_run_going(monkeypatch):
+    # The run that locks onto a period-3 orbit at period 173 turns, at period
+    # 75, about a neutral orbit near exp(2 pi j / 3): without the search for
+    # an attracting period-3 orbit near it, it would be called neutral.
+    omega = 2 * np.pi * MAP_HZ[7]
+    monkeypatch.setattr(EarlyVerdicts, "_lock", lambda *args: False)
+    blind = simulated_frequency_response(BOTH, omega, 29.4)
+    assert blind.kind.tolist() == ["neutral"]
+    assert abs(abs(np.angle(blind.verdict_multiplier[0])) - 2 * np.pi / 3) \
+        <= SUBHARMONIC_ANGLE
+
+
 def test_a_loop_with_a_delay_is_never_stopped_early():
     delayed = CarFollowingModel(1, 2, 1, accel_limits=(-5, 5),
                                 velocity_limits=(-10, 10), actuation_delay=0.2)
