@@ -123,14 +123,16 @@ WINDOW = 20
 #: Largest distance from the run's state to the orbit behind a verdict.
 ORBIT_RADIUS = 0.5
 #: A multiplier within this angle [rad] of a k-th root of unity (2 <= k <=
-#: max_order) may lead to a subharmonic lock: no verdict there.
+#: max_order) may lead to a subharmonic lock: the period-k map is searched
+#: for an attracting orbit near the run before a verdict there.
 SUBHARMONIC_ANGLE = 0.1
 #: Newton's settings on the period map: the tolerance of
 #: `avsat.periodic_orbits`, fewer iterations (from within `ORBIT_RADIUS` of a
 #: neutral orbit of the seed's map Newton converges in at most 5; a run far
 #: from any orbit should not cost 40).
 _NEWTON = {"tol": 1e-11, "max_iterations": 10}
-#: Newton solves per case at most.
+#: Examinations per case at most (each one Newton solve on the period map,
+#: and at a resonance one on each resonant period-k map).
 MAX_EXAMINATIONS = 2
 #: A period-k orbit whose one-period step moves it farther than this (in
 #: `avsat.orbit_search.state_scale` units) is not a period-1 orbit.
