@@ -242,7 +242,16 @@ class EarlyVerdicts:
         self.multiplier = self.multiplier[keep]
         self.code = self.code[keep]
 
-    def update(self, periods: int, running: npt.NDArray[np.bool_],
+    def admit(self, size: int) -> None:
+        """Append `size` new cases, which start their runs now."""
+        self.reference = np.concatenate([self.reference, np.full(size, np.nan)])
+        self.left = np.concatenate([self.left, np.full(size, MAX_EXAMINATIONS)])
+        self.multiplier = np.concatenate([self.multiplier,
+                                          np.full(size, np.nan, dtype=complex)])
+        self.code = np.concatenate([self.code, np.full(size, ss.RUNNING)])
+
+    def update(self, periods: int | npt.NDArray[np.int64],
+               running: npt.NDArray[np.bool_],
                change: npt.NDArray[np.float64], omega: npt.NDArray[np.float64],
                amplitude: npt.NDArray[np.float64],
                state: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
@@ -252,8 +261,9 @@ class EarlyVerdicts:
 
         Parameters
         ----------
-        periods : int
-            Periods completed.
+        periods : int or ndarray of int
+            Periods completed, for the batch or per case
+            (`SteadyStateMonitor.age`).
         running : ndarray of bool
             Cases still running.
         change : ndarray
@@ -265,24 +275,29 @@ class EarlyVerdicts:
             The loop's states at the end of the period (leader phase 0).
         """
         decided = np.zeros(running.shape, dtype=bool)
-        if not self.active or periods > LAST_CHECK:
+        periods = np.broadcast_to(np.asarray(periods, dtype=np.int64), running.shape)
+        if not self.active or periods.min(initial=LAST_CHECK + 1) > LAST_CHECK:
             return decided
-        if (periods + WINDOW) % CHECK_EVERY == 0:
-            self.reference = np.array(change, dtype=float)
+        at_reference = (periods + WINDOW) % CHECK_EVERY == 0
+        if at_reference.any():
+            self.reference = np.where(at_reference, np.asarray(change, dtype=float),
+                                      self.reference)
         remaining = self.max_periods - periods
-        if (periods % CHECK_EVERY or remaining <= 0
-                or periods < first_check(self.max_periods)):
+        due = ((periods % CHECK_EVERY == 0) & (remaining > 0) & (periods <= LAST_CHECK)
+               & (periods >= first_check(self.max_periods)))
+        if not due.any():
             return decided
         with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
             # not halved over the window, nor on course to settle at its rate
-            stuck = (running & (self.left > 0) & np.isfinite(change)
+            stuck = (due & running & (self.left > 0) & np.isfinite(change)
                      & (change > self.rtol) & (change > 0.5 * self.reference)
                      & (change * (change / self.reference) ** (remaining / WINDOW)
                         > self.rtol))
         for case in np.flatnonzero(stuck):
             self.left[case] -= 1
             found = self._examine(float(omega[case]), float(amplitude[case]),
-                                  state[:, case], float(change[case]), remaining)
+                                  state[:, case], float(change[case]),
+                                  int(remaining[case]))
             if found is _GIVE_UP:
                 self.left[case] = 0
             elif found is not None:
@@ -294,7 +309,7 @@ class EarlyVerdicts:
              amplitude: npt.NDArray[np.float64],
              state: npt.NDArray[np.float64]) -> npt.NDArray[np.bool_]:
         """`update` for one loop's monitor, whose decided cases it marks."""
-        decided = self.update(monitor.periods, monitor.status == ss.RUNNING,
+        decided = self.update(monitor.age, monitor.status == ss.RUNNING,
                               monitor.last_change, omega, amplitude, state)
         monitor.status[decided] = self.code[decided]
         return decided

@@ -799,6 +799,31 @@ class BatchIntegrator:
         for line in self.lines:
             line.select(keep)
 
+    def admit(self, other):
+        """Append the cases of `other`, a new integrator of the same loop.
+
+        Both must sit at the start of a leader period (`other` at t = 0):
+        the leader's phase is then the same, so `other`'s cases go on as if
+        they ran alone (case by case, the same arithmetic). A loop with
+        delays cannot admit, since its delay lines keep absolute times.
+        """
+        if self.lines or other.lines:
+            raise ValueError("a loop with delays cannot admit cases")
+        if (other.model is not self.model or other.n_steps != self.n_steps
+                or self.step_index % self.n_steps or other.step_index):
+            raise ValueError("admit() needs an integrator of the same loop and "
+                             "steps, both at the start of a period")
+        first, second = self.sample(), other.sample()
+        for name in ("omega", "amplitude", "_speed_amplitude", "_accel_amplitude",
+                     "step"):
+            setattr(self, name, np.concatenate([getattr(self, name),
+                                                getattr(other, name)]))
+        self.x = np.concatenate([self.x, other.x], axis=1)
+        self._sample = first.joined(second)
+        self._grid_leader = (None, None)
+        self._sides = None
+        self.splits += other.splits
+
     def delayed_outputs(self, times, inputs_grid):
         """Each delay's output at output times, interpolated as the integrator does.
 

@@ -201,6 +201,20 @@ class Stage:
             out._r = [v[keep] for v in self._r]
         return out
 
+    def joined(self, other):
+        """The stage of these cases followed by those of `other` (same plan)."""
+        def both(a, b):
+            return [np.concatenate([u, v], axis=-1) for u, v in zip(a, b, strict=True)]
+
+        leader = tuple(None if u is None else np.concatenate([u, v])
+                       for u, v in zip(self.leader, other.leader, strict=True))
+        x = np.concatenate([self.x, other.x], axis=1)
+        out = Stage(self.plan, x, np.concatenate([self.dx, other.dx], axis=1),
+                    both(self.y, other.y), both(self.u, other.u), leader,
+                    both(self.e, other.e), None)
+        out._values = self.plan.values(out.x, leader, out.u, out.e)
+        return out
+
     def update_rows(self, rows, fresh):
         """Write the values of `fresh` (a stage of the cases `rows`) into these rows.
 

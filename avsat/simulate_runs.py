@@ -26,7 +26,7 @@ from . import steady_state as ss
 from .early_stop import EarlyVerdicts
 from .fastsim import BatchIntegrator, hermite, steps_per_period
 
-__all__ = ["Watch", "control_steady_states", "control_trajectories",
+__all__ = ["BATCH_ROWS", "Watch", "control_steady_states", "control_trajectories",
            "empty_results", "fast_steady_states", "fast_trajectories"]
 
 #: Default settings of the control backend (see `avsat.simulate`).
@@ -36,6 +36,15 @@ CONTROL_SOLVER = {"method": "LSODA", "rtol": 1e-10, "atol": 1e-10,
 CONTROL_MAX_STEP_PER_PERIOD = 1 / 64
 #: Periods per call of `control.input_output_response` in a steady-state run.
 CONTROL_WINDOW_PERIODS = 4
+#: Rows of a fast steady-state batch, refilled from the waiting cases as its
+#: cases are decided: the working memory of a sweep is that of this many
+#: cases, however large its grid.
+BATCH_ROWS = 4096
+#: A batch takes waiting cases in once this fraction of its rows is free, so
+#: that they come in as a block of neighbouring grid points: runs of the same
+#: age side by side take the compiled step's branches alike (cases in random
+#: order cost it 15 % more on the seed's map).
+REFILL_PARTS = 4
 
 
 def leader_signals(names, omega, amplitude, t):
@@ -159,7 +168,7 @@ def _store(results, rows, monitor, summary, amplitude, state, picked, watch,
     results["dc_offset"][index] = np.where(periodic, summary["p_mean"][picked], np.nan)
     results["status"][index] = status
     results["order"][index] = monitor.order[picked]
-    results["periods"][index] = monitor.periods
+    results["periods"][index] = monitor.age[picked]
     results["change"][index] = monitor.change[picked]
     results["state_end"][index] = state[:, picked].T
     if verdicts is not None:
@@ -231,32 +240,49 @@ def fast_trajectories(loop, omega, amplitude, state, history, timepts, options,
     return out, states
 
 
+def _open_batch(loop, omega, amplitude, state, history, count, settings, watch):
+    """A batch of cases from rest: (integrator, monitor, early verdicts)."""
+    run = BatchIntegrator(loop, omega, amplitude, count, initial_state=state.T,
+                          delay_history=history.T, compiled=settings.get("compiled"))
+    monitor = ss.SteadyStateMonitor(omega, amplitude, rtol=settings["rtol"],
+                                    max_order=settings["max_order"],
+                                    monitored=watch.monitored(omega))
+    return run, monitor, _verdicts(loop, omega.size, settings)
+
+
 def fast_steady_states(loop, omega, amplitude, state, history, settings, progress):
-    """Run each case to its steady state with the fast backend (see the module)."""
+    """Run each case to its steady state with the fast backend (see the module).
+
+    The cases that share a step count run as one batch of at most
+    `BATCH_ROWS` rows (the whole group for a loop with delays, whose delay
+    lines keep absolute times). At the end of a period a batch drops its
+    decided cases and takes the next waiting ones into the freed rows; they
+    start at leader phase 0 like every run, so each case's trajectory and
+    verdict are those of a run on its own, whatever batch it shares.
+    """
     view = loop.view
     watch = Watch(loop)
     results = empty_results(omega.size, view.n_states, view.q, settings["max_order"])
-    for count, rows in _batches(loop, omega, settings):
-        run = BatchIntegrator(loop, omega[rows], amplitude[rows], count,
-                              initial_state=state[rows].T,
-                              delay_history=history[rows].T,
-                              compiled=settings.get("compiled"))
-        monitor = ss.SteadyStateMonitor(omega[rows], amplitude[rows],
-                                        rtol=settings["rtol"],
-                                        max_order=settings["max_order"],
-                                        monitored=watch.monitored(omega[rows]))
+    width = int(settings.get("batch_rows", BATCH_ROWS))
+    for count, group in _batches(loop, omega, settings):
+        size = group.size if view.q else min(width, group.size)
+        refill = max(1, size // REFILL_PARTS)
+        rows, waiting = group[:size], group[size:]
+        run, monitor, verdicts = _open_batch(loop, omega[rows], amplitude[rows],
+                                             state[rows], history[rows], count,
+                                             settings, watch)
         sums = ss.PeriodSums(rows.size, count, watch.names)
-        verdicts = _verdicts(loop, rows.size, settings)
-        for period in range(settings["max_periods"]):
+        while rows.size:
             sums.reset(rows.size)
             run.advance_summed(sums, watch.stage_names)
             summary = sums.summary()
             decided = monitor.update(summary)
             if verdicts is not None:
                 decided |= verdicts.mark(monitor, run.omega, run.amplitude, run.x)
-            if period == settings["max_periods"] - 1:
-                monitor.give_up()
-                decided = np.ones(rows.size, dtype=bool)
+            spent = monitor.age >= settings["max_periods"]
+            if spent.any():
+                monitor.give_up(spent)
+                decided |= spent
             if decided.any():
                 picked = np.flatnonzero(decided)
                 _store(results, rows, monitor, summary, run.amplitude, run.x, picked,
@@ -265,13 +291,29 @@ def fast_steady_states(loop, omega, amplitude, state, history, settings, progres
                     progress(picked.size)
                 keep = ~decided
                 rows = rows[keep]
-                if rows.size == 0:
-                    break
                 run.select(keep)
                 monitor.select(keep)
                 if verdicts is not None:
                     verdicts.select(keep)
+                if waiting.size and size - rows.size >= min(refill, waiting.size):
+                    rows, waiting = _admit(loop, rows, waiting, size - rows.size,
+                                           (omega, amplitude, state, history), count,
+                                           settings, watch, (run, monitor, verdicts))
     return results
+
+
+def _admit(loop, rows, waiting, free, cases, count, settings, watch, batch):
+    """Take up to `free` waiting cases into a batch: its (rows, waiting)."""
+    taken, waiting = waiting[:free], waiting[free:]
+    omega, amplitude, state, history = (values[taken] for values in cases)
+    new_run, new_monitor, _ = _open_batch(loop, omega, amplitude, state, history,
+                                          count, settings, watch)
+    run, monitor, verdicts = batch
+    run.admit(new_run)
+    monitor.admit(omega, amplitude, new_monitor.monitored)
+    if verdicts is not None:
+        verdicts.admit(taken.size)
+    return np.concatenate([rows, taken]), waiting
 
 
 def _verdicts(loop, size, settings):

@@ -258,7 +258,10 @@ class SteadyStateMonitor:
         Relative change of the latest window against the one before it
         (inf until there are two).
     periods : int
-        Windows seen.
+        Windows seen by the batch.
+    age : ndarray of int
+        Windows seen per case: `periods`, less the windows before a case
+        was admitted (`admit`).
     """
 
     def __init__(
@@ -300,6 +303,40 @@ class SteadyStateMonitor:
         self.order = np.zeros(n, dtype=np.int64)
         self.change = np.full(n, np.inf)
         self.last_change = np.full(n, np.inf)
+        self.age = np.zeros(n, dtype=np.int64)
+
+    def admit(self, omega: npt.ArrayLike, amplitude: npt.ArrayLike,
+              monitored: Sequence[tuple[str, npt.ArrayLike]] | None = None) -> None:
+        """Append new cases, which start their first window now.
+
+        `monitored` gives the same signals as the monitor's, with the new
+        cases' ratios. The windows before a case's admission are NaN for it
+        (as before a case's first windows), so its test and `recent` read
+        its own windows only: it is classified as if it ran alone.
+        """
+        omega = np.asarray(omega, dtype=float)
+        amplitude = np.asarray(amplitude, dtype=float)
+        n = omega.size
+        if monitored is None:
+            monitored = (("v", omega),)
+        names = [name for name, _ in self.monitored]
+        if [str(name) for name, _ in monitored] != names:
+            raise ValueError(f"admit() needs the monitored signals {names}")
+        self.monitored = [(name, np.concatenate([ratio, np.broadcast_to(
+            np.asarray(new, dtype=float), omega.shape)]))
+            for (name, ratio), (_, new) in zip(self.monitored, monitored, strict=True)]
+        self.omega = np.concatenate([self.omega, omega])
+        self.amplitude = np.concatenate([self.amplitude, amplitude])
+        self.status = np.concatenate([self.status, np.zeros(n, dtype=np.int8)])
+        self.order = np.concatenate([self.order, np.zeros(n, dtype=np.int64)])
+        self.change = np.concatenate([self.change, np.full(n, np.inf)])
+        self.last_change = np.concatenate([self.last_change, np.full(n, np.inf)])
+        self.age = np.concatenate([self.age, np.zeros(n, dtype=np.int64)])
+        self._windows = [np.concatenate([window, np.full((window.shape[0], n), np.nan)],
+                                        axis=1) for window in self._windows]
+        self._changes = [np.concatenate([changes, np.full((changes.shape[0], n),
+                                                          np.nan)], axis=1)
+                         for changes in self._changes]
 
     def select(self, keep: npt.NDArray[np.bool_] | npt.NDArray[np.intp]) -> None:
         """Keep only the cases in `keep` (index array or mask)."""
@@ -307,6 +344,7 @@ class SteadyStateMonitor:
         self.status, self.order = self.status[keep], self.order[keep]
         self.change = self.change[keep]
         self.last_change = self.last_change[keep]
+        self.age = self.age[keep]
         self.monitored = [(name, ratio[keep]) for name, ratio in self.monitored]
         self._windows = [window[:, keep] for window in self._windows]
         self._changes = [changes[:, keep] for changes in self._changes]
@@ -341,7 +379,8 @@ class SteadyStateMonitor:
 
     def _settled(self, lag):
         """(passes, extrapolated change) for lag `lag`, over all its phases."""
-        if self.periods < 4 * lag:
+        young = self.age < 4 * lag
+        if young.all():
             return np.zeros(self.omega.size, dtype=bool), np.full(self.omega.size,
                                                                   np.inf)
         end = len(self._changes)
@@ -357,12 +396,15 @@ class SteadyStateMonitor:
         # NaN and +inf count as no contraction (np.nan_to_num, slower)
         rho = np.clip(np.where(ratios < np.inf, ratios, 1.0), 0.0, _RHO_MAX)
         extrapolated = d0 / (1 - rho)
+        if young.any():
+            extrapolated = np.where(young, np.inf, extrapolated)
         return extrapolated <= self.rtol, extrapolated
 
     def update(self, summary: dict[str, npt.NDArray[Any]]) -> npt.NDArray[np.bool_]:
         """Add the window just completed; returns the mask of cases now decided."""
         self._add_window(summary)
         self.periods += 1
+        self.age += 1
         running = self.status == RUNNING
         size = np.maximum(np.abs(summary["p_harmonic"]), np.abs(summary["p_mean"]))
         finite = np.logical_and.reduce([np.isfinite(v) for v in summary.values()])
@@ -376,7 +418,8 @@ class SteadyStateMonitor:
         self.order[now] = 1
         running &= ~now
         if self.periods > 1:
-            self.last_change = self._changes[-1][0]
+            self.last_change = np.where(self.age > 1, self._changes[-1][0],
+                                        self.last_change)
         if running.any():
             distinct = self.last_change > _SUBHARMONIC_MARGIN * self.rtol
             for lag in range(2, self.max_order + 1):
@@ -417,6 +460,10 @@ class SteadyStateMonitor:
             out[:, column] = value if harmonic else value.real
         return out
 
-    def give_up(self) -> None:
-        """Mark every case still running as not settled (budget spent)."""
-        self.status[self.status == RUNNING] = NOT_SETTLED
+    def give_up(self, cases: npt.NDArray[np.bool_] | None = None) -> None:
+        """Mark the cases still running as not settled (budget spent).
+
+        `cases` (a mask) limits it to some; all by default.
+        """
+        running = self.status == RUNNING
+        self.status[running if cases is None else running & cases] = NOT_SETTLED

@@ -176,6 +176,7 @@ def test_a_contracting_run_is_not_examined():
     state = np.zeros((2, 1))
     for period in range(1, 26):
         monitor.periods = period
+        monitor.age[:] = period
         monitor.last_change = np.array([0.9 ** period])
         marked = verdicts.mark(monitor, np.array([1.0]), np.array([1.0]), state)
         assert not marked.any()
@@ -194,6 +195,7 @@ def _stuck_checks(verdicts, omega, amplitude, state, checks):
     marked = []
     for period in range(1, 25 * checks + 1):
         monitor.periods = period
+        monitor.age[:] = period
         monitor.last_change = np.array([1.0])
         marked.append(bool(verdicts.mark(monitor, np.array([omega]),
                                          np.array([amplitude]), state)[0]))

@@ -111,6 +111,39 @@ def test_case_does_not_depend_on_its_batch():
     assert_array_equal(alone.sample()["a"], batch.sample()["a"][:1])
 
 
+@pytest.mark.parametrize("compiled", [False, None])
+def test_admitted_cases_run_as_if_alone(compiled):
+    model = default_model(accel=True, velocity=True)
+    omega, amplitude = np.array([0.7, 1.9, 1.1]), np.array([25.0, 3.0, 9.0])
+    n_steps = 64
+    alone = [_run(model, omega[i:i + 1], amplitude[i:i + 1], n_steps,
+                  n_steps * (3 if i == 0 else 2), compiled=compiled)
+             for i in range(3)]
+    batch = _run(model, omega[:1], amplitude[:1], n_steps, n_steps, compiled=compiled)
+    batch.admit(BatchIntegrator(model, omega[1:], amplitude[1:], n_steps,
+                                compiled=compiled))
+    for _ in range(2 * n_steps):
+        batch.advance()
+    assert batch.size == 3 and batch.splits > 0
+    for i, run in enumerate(alone):
+        assert_array_equal(run.x[:, 0], batch.x[:, i])
+        assert_array_equal(run.sample()["a_cmd"], batch.sample()["a_cmd"][i:i + 1])
+
+
+def test_admit_refuses_what_cannot_run_on():
+    model = default_model(accel=True)
+    batch = _run(model, [1.0], [5.0], 64, 10)
+    with pytest.raises(ValueError, match="start of a period"):
+        batch.admit(BatchIntegrator(model, [1.0], [5.0], 64))
+    with pytest.raises(ValueError, match="same loop"):
+        _run(model, [1.0], [5.0], 64, 64).admit(
+            BatchIntegrator(model, [1.0], [5.0], 32))
+    delayed = CarFollowingModel(1, 2, 1, accel_limits=(-2, 3), actuation_delay=0.2)
+    with pytest.raises(ValueError, match="delays"):
+        BatchIntegrator(delayed, [1.0], [5.0], 512).admit(
+            BatchIntegrator(delayed, [1.0], [5.0], 512))
+
+
 def test_right_hand_side_is_model_evaluate():
     class Spy(CarFollowingModel):
         calls = 0

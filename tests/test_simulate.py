@@ -10,6 +10,7 @@ from loop_cases import composed_loop, two_delay_loop
 from numpy.testing import assert_allclose, assert_array_equal
 
 from avsat import CarFollowingModel, oscillation_candidates
+from avsat import simulate_runs as runs
 from avsat.scenarios import (
     default_model,
     jump_resonance,
@@ -392,6 +393,34 @@ def test_point_does_not_depend_on_its_grid():
     assert_array_equal(grid.final_state[1, 1], alone.final_state[0])
     assert grid.change[1, 1] == alone.change[0]
     assert grid.periods[1, 1] == alone.periods[0]
+
+
+def _arrays(resp):
+    return {name: np.asarray(value) for name, value in vars(resp).items()
+            if isinstance(value, np.ndarray)}
+
+
+@pytest.mark.parametrize("name, model", [
+    ("seed, both limits", BOTH),
+    ("actuator lag, both limits", CarFollowingModel(
+        1, 2, 1, accel_limits=(-5, 5), velocity_limits=(-10, 10), actuator_lag=0.3)),
+    ("actuation delay", CarFollowingModel(1, 2, 1, accel_limits=(-2, 3),
+                                          actuation_delay=0.2)),
+])
+def test_refilled_batches_give_the_result_bit_for_bit(monkeypatch, name, model):
+    """A batch of 3 rows, refilled as its cases are decided, gives every
+    array of the one-batch run: periodic, subharmonic and early-verdict
+    points alike (a loop with a delay keeps one batch per step count)."""
+    omega = HZ * np.array([0.1, 0.12, 0.3, 0.45])
+    amplitude = np.array([3.0, 20.0, 29.4, 34.4])
+    whole = simulated_frequency_response(model, omega, amplitude, max_periods=120)
+    monkeypatch.setattr(runs, "BATCH_ROWS", 3)
+    refilled = simulated_frequency_response(model, omega, amplitude, max_periods=120)
+    assert len(set(whole.kind.ravel())) >= 2, name
+    expected, got = _arrays(whole), _arrays(refilled)
+    assert expected.keys() == got.keys()
+    for key, value in expected.items():
+        assert_array_equal(got[key], value, err_msg=f"{name}: {key}")
 
 
 def test_process_pool_equals_serial_bit_for_bit():

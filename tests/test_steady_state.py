@@ -147,6 +147,39 @@ def test_monitor_select_and_running_state():
     assert decided.all() and np.all(monitor.status == PERIODIC)
 
 
+def test_admitted_cases_are_classified_as_if_alone():
+    sequences = [lambda k: _summary(1 + 0.5j + 0.3 * 0.6**k),
+                 lambda k: _summary(1 + 0.2 * (-1) ** k + 0.1 * 0.5**k),
+                 lambda k: _summary(1.0, v0=1e-3 * k)]
+    alone = [_run(sequence, periods=60) for sequence in sequences]
+    monitor = SteadyStateMonitor(np.ones(1), np.ones(1), rtol=1e-5)
+    started, decided_at = [0], {}
+    for period in range(80):
+        if period in (7, 9):       # the second and the third case come in
+            monitor.admit(np.ones(1), np.ones(1), [("v", np.ones(1))])
+            started.append(period)
+        summaries = [sequences[i](period - start)
+                     for i, start in enumerate(started)]
+        monitor.update({key: np.concatenate([s[key] for s in summaries])
+                        for key in summaries[0]})
+        monitor.give_up(monitor.age >= 60)
+        for i in np.flatnonzero(monitor.status != RUNNING):
+            decided_at.setdefault(int(i), int(monitor.age[i]))
+    assert monitor.periods == 80
+    assert [int(age) for age in monitor.age] == [80, 73, 71]
+    for i, (status, order, periods) in enumerate(alone):
+        assert int(monitor.status[i]) == status and int(monitor.order[i]) == order
+        assert decided_at[i] == periods
+    assert sorted({status for status, _, _ in alone}) == [PERIODIC, SUBHARMONIC,
+                                                          NOT_SETTLED]
+
+
+def test_admit_needs_the_same_signals():
+    monitor = SteadyStateMonitor(np.ones(1), np.ones(1), rtol=1e-5)
+    with pytest.raises(ValueError, match="monitored signals"):
+        monitor.admit(np.ones(1), np.ones(1), [("x0", np.ones(1))])
+
+
 def test_recent_windows_hold_the_subharmonic_cycle():
     """Once a cycle of three periods is recognised, its three first harmonics
     are the last three windows, oldest first."""
