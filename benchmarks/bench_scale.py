@@ -21,7 +21,12 @@ states). Sections:
    per worker) and, if dask is installed, on a
    `dask.distributed.LocalCluster` of 2 worker processes; all must equal
    the serial result. Each is warmed first with a 4 x 4 map (imports and
-   compiled kernels loaded in the workers, as in a long-lived pool).
+   compiled kernels loaded in the workers, as in a long-lived pool). The
+   serial and parallel runs alternate, in ``--rounds`` rounds (2 by
+   default): each round times the serial map before and after its parallel
+   runs, and each ratio is to the mean of those two, so that the drift of a
+   shared machine's speed over minutes moves both sides of a ratio alike;
+   the median over the rounds is reported.
 3. python-control's own route (backend 'control', `control.input_output_response`
    point by point), timed on a few points and extrapolated to the grid.
 4. Against a hand-written `scipy.integrate.solve_ivp` simulation of the
@@ -41,11 +46,13 @@ serial runs and wall-clock seconds for the parallel ones, whose ratio is the
 speed-up.
 
 Usage: ``python benchmarks/bench_scale.py [--loop seed|lagged] [--size N]
-[--control-points K] [--sections 1,2,3,4,5]`` (sections 2 and 3 need 1;
+[--control-points K] [--sections 1,2,3,4,5] [--rounds M]`` (sections 2 and 3
+need 1;
 4 and 5 run for the seed loop only).
 """
 
 import argparse
+import contextlib
 import os
 import resource
 import time
@@ -96,7 +103,20 @@ def _verdicts_checked(early, full):
     return verdict, false, same
 
 
-def simulated_map(loop, size, control_points, sections):
+def _dask_executor(stack):
+    """An executor on a 2-process dask LocalCluster, closed with `stack`;
+    None without dask.distributed."""
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        return None
+    cluster = stack.enter_context(LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0"))
+    client = stack.enter_context(Client(cluster))
+    return client.get_executor()
+
+
+def simulated_map(loop, size, control_points, sections, rounds):
     model = _loop_model(loop)
     omega = 2 * np.pi * np.linspace(0.1, 0.5, size)
     amplitude = ACCEL_BOUND * np.linspace(0, 8, size + 1)[1:]
@@ -151,39 +171,59 @@ def simulated_map(loop, size, control_points, sections):
           f"(kind, F, periods): {same}")
     if not sections & {2, 3}:
         return
-    print("\n## 2. the same map on 2 processes (wall time)")
-    _, t_wall = _timed(lambda: simulated_frequency_response(model, omega, amplitude))
-    print(f"serial, wall time:                               {t_wall:7.1f} s")
+    print(f"\n## 2. the same map on 2 processes (wall time), {rounds} "
+          f"round{'s' if rounds > 1 else ''}")
+    print("each round times the serial map before and after its parallel runs; "
+          "a ratio is to the mean of those two (this machine's speed drifts over "
+          "minutes)")
+
     def warm(executor):
         # a long-lived pool or cluster has its imports and kernels loaded
         simulated_frequency_response(model, omega[:4], amplitude[:4], executor=executor)
 
     half = -(-omega.size * amplitude.size // 2)
-    with ProcessPoolExecutor(2) as pool:
+    runs = {"ProcessPoolExecutor(2), default chunks":
+            lambda pool, dask: simulated_frequency_response(
+                model, omega, amplitude, executor=pool),
+            "ProcessPoolExecutor(2), one chunk per worker":
+            lambda pool, dask: simulated_frequency_response(
+                model, omega, amplitude, executor=pool, chunk_size=half)}
+    with contextlib.ExitStack() as stack:
+        pool = stack.enter_context(ProcessPoolExecutor(2))
         warm(pool)
-        pooled, t_pool = _timed(lambda: simulated_frequency_response(
-            model, omega, amplitude, executor=pool))
-        one, t_one = _timed(lambda: simulated_frequency_response(
-            model, omega, amplitude, executor=pool, chunk_size=half))
-    print(f"ProcessPoolExecutor(2), default chunks:         {t_pool:7.1f} s  ratio "
-          f"serial/pool {t_wall / t_pool:.2f}  (identical result: "
-          f"{_same(serial, pooled)})")
-    print(f"ProcessPoolExecutor(2), one chunk per worker:   {t_one:7.1f} s  ratio "
-          f"serial/pool {t_wall / t_one:.2f}  (identical result: {_same(serial, one)})")
-    try:
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
-        print("dask.distributed not installed: LocalCluster skipped")
-    else:
-        with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                          dashboard_address=":0") as cluster, Client(cluster) as client:
-            executor = client.get_executor()
-            warm(executor)
-            on_dask, t_dask = _timed(lambda: simulated_frequency_response(
-                model, omega, amplitude, executor=executor))
-        print(f"dask LocalCluster(2 procs), default chunks:     {t_dask:7.1f} s  ratio "
-              f"serial/dask {t_wall / t_dask:.2f}  (identical result: "
-              f"{_same(serial, on_dask)})")
+        dask = _dask_executor(stack)
+        if dask is None:
+            print("dask.distributed not installed: LocalCluster skipped")
+        else:
+            warm(dask)
+            runs["dask LocalCluster(2 procs), default chunks"] = (
+                lambda pool, dask: simulated_frequency_response(
+                    model, omega, amplitude, executor=dask))
+        ratios = {name: [] for name in runs}
+        identical = dict.fromkeys(runs, True)
+        walls = []
+        for round_ in range(1, rounds + 1):
+            _, before = _timed(lambda: simulated_frequency_response(
+                model, omega, amplitude))
+            times = {}
+            for name, run in runs.items():
+                result, times[name] = _timed(lambda run=run: run(pool, dask))
+                identical[name] &= _same(serial, result)
+            _, after = _timed(lambda: simulated_frequency_response(
+                model, omega, amplitude))
+            wall = 0.5 * (before + after)
+            walls += [before, after]
+            print(f"round {round_}: serial {before:.1f} s before, {after:.1f} s after")
+            for name, seconds in times.items():
+                ratios[name].append(wall / seconds)
+                print(f"  {name + ':':46s} {seconds:6.1f} s  ratio "
+                      f"{wall / seconds:.2f}")
+        for name, values in ratios.items():
+            print(f"{name + ':':48s} median ratio serial/parallel "
+                  f"{np.median(values):.2f} (rounds: "
+                  f"{', '.join(f'{v:.2f}' for v in values)}; identical result in "
+                  f"every round: {identical[name]})")
+    t_wall = float(np.median(walls))
     # python-control, point by point, on points spread over the grid
     rng = np.random.default_rng(0)
     rows = rng.integers(0, size, control_points)
@@ -328,9 +368,11 @@ def main():
     parser.add_argument("--size", type=int, default=200)
     parser.add_argument("--control-points", type=int, default=4)
     parser.add_argument("--sections", default="1,2,3,4,5")
+    parser.add_argument("--rounds", type=int, default=2,
+                        help="rounds of section 2 (serial and parallel in turn)")
     args = parser.parse_args()
-    if args.size < 2 or args.control_points < 1:
-        parser.error("need --size >= 2 and --control-points >= 1")
+    if args.size < 2 or args.control_points < 1 or args.rounds < 1:
+        parser.error("need --size >= 2, --control-points >= 1 and --rounds >= 1")
     try:
         sections = {int(part) for part in args.sections.split(",")}
     except ValueError:
@@ -338,7 +380,7 @@ def main():
     if not sections <= {1, 2, 3, 4, 5}:
         parser.error("--sections takes comma-separated numbers 1-5")
     if sections & {1, 2, 3}:
-        simulated_map(args.loop, args.size, args.control_points, sections)
+        simulated_map(args.loop, args.size, args.control_points, sections, args.rounds)
     if args.loop == "seed" and 4 in sections:
         against_solve_ivp()
     if args.loop == "seed" and 5 in sections:
