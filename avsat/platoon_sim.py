@@ -70,7 +70,7 @@ from .early_stop import EarlyVerdicts, checked_flag
 from .fastsim import BatchIntegrator, hermite, steps_per_period
 from .parallel import map_columns
 from .platoon_string import StringLoop
-from .simulate_runs import Watch, leader_signals
+from .simulate_runs import Watch, batch_width, leader_signals, refill
 
 if TYPE_CHECKING:
     from collections.abc import Iterable, Sequence
@@ -334,20 +334,18 @@ def _steady_states(string, omega, amplitude, settings):
                                       minimum=settings["steps_per_period"],
                                       max_step=settings["max_step"])
     for count in np.unique(counts):
-        rows = np.flatnonzero(counts == count)
-        run = BatchIntegrator(string.loop, omega[rows], amplitude[rows], count,
-                              compiled=settings["compiled"])
-        monitors = [ss.SteadyStateMonitor(omega[rows], amplitude[rows],
-                                          rtol=settings["rtol"],
-                                          max_order=settings["max_order"],
-                                          monitored=watch.monitored(omega[rows]))
-                    for watch in watches]
+        group = np.flatnonzero(counts == count)
+        # rows refilled as in `avsat.simulate_runs.fast_steady_states`
+        width = batch_width(string.loop, group.size)
+        rows, waiting = group[:width], group[width:]
+
+        def open_rows(taken, count=count):
+            return _open_batch(string, watches, omega[taken], amplitude[taken],
+                               count, settings)
+
+        run, monitors, verdicts = open_rows(rows)
         sums = [ss.PeriodSums(rows.size, count, watch.names) for watch in watches]
-        verdicts = (EarlyVerdicts(string.loop, rows.size, rtol=settings["rtol"],
-                                  max_periods=settings["max_periods"],
-                                  max_order=settings["max_order"])
-                    if settings["early_stop"] else None)
-        for period in range(settings["max_periods"]):
+        while rows.size:
             size = rows.size
             for vehicle_sums in sums:
                 vehicle_sums.reset(size)
@@ -369,11 +367,12 @@ def _steady_states(string, omega, amplitude, settings):
                 status = _string_verdicts(verdicts, monitors, status, run)
             decided = (np.all(status != ss.RUNNING, axis=0)
                        | np.any(status == ss.DIVERGED, axis=0))
-            if period == settings["max_periods"] - 1:
+            spent = monitors[0].age >= settings["max_periods"]
+            if spent.any():
                 for monitor in monitors:
-                    monitor.give_up()
+                    monitor.give_up(spent)
                 status = np.stack([monitor.status for monitor in monitors])
-                decided[:] = True
+                decided |= spent
             if not decided.any():
                 continue
             picked = np.flatnonzero(decided)
@@ -388,20 +387,36 @@ def _steady_states(string, omega, amplitude, settings):
                 out["p_mean"][k, index] = shaped["p_mean"]
                 out["thd"][k, index] = thd
                 out["order"][k, index] = monitor.order[picked]
-                out["periods"][k, index] = monitor.periods
+                out["periods"][k, index] = monitor.age[picked]
                 out["change"][k, index] = monitor.change[picked]
             out["status"][:, index] = status[:, picked]
             out["peak"][:, index] = 0.5 * (high - low)[:, picked]
             keep = ~decided
             rows = rows[keep]
-            if rows.size == 0:
-                break
             run.select(keep)
             for monitor in monitors:
                 monitor.select(keep)
             if verdicts is not None:
                 verdicts.select(keep)
+            rows, waiting = refill(rows, waiting, width, (run, monitors, verdicts),
+                                   open_rows)
     return out
+
+
+def _open_batch(string, watches, omega, amplitude, count, settings):
+    """A batch of cases from rest: (integrator, a monitor per vehicle,
+    early verdicts or None)."""
+    run = BatchIntegrator(string.loop, omega, amplitude, count,
+                          compiled=settings["compiled"])
+    monitors = [ss.SteadyStateMonitor(omega, amplitude, rtol=settings["rtol"],
+                                      max_order=settings["max_order"],
+                                      monitored=watch.monitored(omega))
+                for watch in watches]
+    verdicts = (EarlyVerdicts(string.loop, omega.size, rtol=settings["rtol"],
+                              max_periods=settings["max_periods"],
+                              max_order=settings["max_order"])
+                if settings["early_stop"] else None)
+    return run, monitors, verdicts
 
 
 def _string_verdicts(verdicts, monitors, status, run):
@@ -414,7 +429,7 @@ def _string_verdicts(verdicts, monitors, status, run):
     running = status == ss.RUNNING
     changes = np.stack([monitor.last_change for monitor in monitors])
     change = np.max(np.where(running, changes, -np.inf), axis=0)
-    decided = verdicts.update(monitors[0].periods, running.any(axis=0), change,
+    decided = verdicts.update(monitors[0].age, running.any(axis=0), change,
                               run.omega, run.amplitude, run.x)
     if not decided.any():
         return status

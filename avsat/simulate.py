@@ -40,7 +40,12 @@ States are in the loop's order, ``loop.view.state_labels`` (the seed's
 and reports ``F = p / p_lead`` from the first harmonic of p over one period;
 `avsat.steady_state` says how a steady state is recognised, and how
 subharmonic, unsettled and diverging responses are told apart, and
-`avsat.simulate_runs` which signals are watched (p and every state).
+`avsat.simulate_runs` which signals are watched (p and every state). The
+fast backend runs the cases that share a step count in batches of at most
+`avsat.simulate_runs.BATCH_ROWS` rows, which take waiting cases into the
+rows their decided cases free (continuous batching; one batch per step
+count for a loop with delays): every array is the same bit for bit, and the
+working memory is that of one batch, not of the grid.
 """
 
 from __future__ import annotations

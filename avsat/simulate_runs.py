@@ -4,7 +4,15 @@ Each backend gives trajectories at output times and runs to a steady state
 (period by period, `avsat.steady_state`):
 
 * ``'fast'``: `avsat.fastsim.BatchIntegrator`, batched over the cases that
-  share a step count;
+  share a step count, at most `BATCH_ROWS` at a time: a steady-state batch
+  drops its decided cases at the end of each period and, once 1 /
+  `REFILL_PARTS` of its rows is free, takes the next waiting cases in
+  (`refill`). They start at leader phase 0 as every run does, and a case's
+  arithmetic never involves another case, so each result is bit for bit
+  that of the case run alone. The cases come in as a block of neighbouring
+  grid points rather than a few at a time: runs of one age side by side
+  take the compiled step's branches alike (in random order the seed's map
+  costs the kernel 15 % more, and refilling every period 25-30 %);
 * ``'control'``: `control.input_output_response` on the loop's
   `nonlinear_system` (its delays as Padé blocks), one case at a time.
 
@@ -26,8 +34,9 @@ from . import steady_state as ss
 from .early_stop import EarlyVerdicts
 from .fastsim import BatchIntegrator, hermite, steps_per_period
 
-__all__ = ["BATCH_ROWS", "Watch", "control_steady_states", "control_trajectories",
-           "empty_results", "fast_steady_states", "fast_trajectories"]
+__all__ = ["BATCH_ROWS", "REFILL_PARTS", "Watch", "batch_width",
+           "control_steady_states", "control_trajectories", "empty_results",
+           "fast_steady_states", "fast_trajectories", "refill"]
 
 #: Default settings of the control backend (see `avsat.simulate`).
 CONTROL_SOLVER = {"method": "LSODA", "rtol": 1e-10, "atol": 1e-10,
@@ -38,12 +47,11 @@ CONTROL_MAX_STEP_PER_PERIOD = 1 / 64
 CONTROL_WINDOW_PERIODS = 4
 #: Rows of a fast steady-state batch, refilled from the waiting cases as its
 #: cases are decided: the working memory of a sweep is that of this many
-#: cases, however large its grid.
+#: cases, however large its grid (on the seed's 200 x 200 map, 4096 rows
+#: refilled in blocks ran as fast as one batch of 40000).
 BATCH_ROWS = 4096
-#: A batch takes waiting cases in once this fraction of its rows is free, so
-#: that they come in as a block of neighbouring grid points: runs of the same
-#: age side by side take the compiled step's branches alike (cases in random
-#: order cost it 15 % more on the seed's map).
+#: A batch takes waiting cases in once 1 / REFILL_PARTS of its rows is free
+#: (see the module).
 REFILL_PARTS = 4
 
 
@@ -241,13 +249,14 @@ def fast_trajectories(loop, omega, amplitude, state, history, timepts, options,
 
 
 def _open_batch(loop, omega, amplitude, state, history, count, settings, watch):
-    """A batch of cases from rest: (integrator, monitor, early verdicts)."""
+    """A batch of cases from their initial states: (integrator, [monitor],
+    early verdicts or None)."""
     run = BatchIntegrator(loop, omega, amplitude, count, initial_state=state.T,
                           delay_history=history.T, compiled=settings.get("compiled"))
     monitor = ss.SteadyStateMonitor(omega, amplitude, rtol=settings["rtol"],
                                     max_order=settings["max_order"],
                                     monitored=watch.monitored(omega))
-    return run, monitor, _verdicts(loop, omega.size, settings)
+    return run, [monitor], _verdicts(loop, omega.size, settings)
 
 
 def fast_steady_states(loop, omega, amplitude, state, history, settings, progress):
@@ -263,14 +272,16 @@ def fast_steady_states(loop, omega, amplitude, state, history, settings, progres
     view = loop.view
     watch = Watch(loop)
     results = empty_results(omega.size, view.n_states, view.q, settings["max_order"])
-    width = int(settings.get("batch_rows", BATCH_ROWS))
     for count, group in _batches(loop, omega, settings):
-        size = group.size if view.q else min(width, group.size)
-        refill = max(1, size // REFILL_PARTS)
-        rows, waiting = group[:size], group[size:]
-        run, monitor, verdicts = _open_batch(loop, omega[rows], amplitude[rows],
-                                             state[rows], history[rows], count,
-                                             settings, watch)
+        width = batch_width(loop, group.size)
+        rows, waiting = group[:width], group[width:]
+
+        def open_rows(taken, count=count):
+            return _open_batch(loop, omega[taken], amplitude[taken], state[taken],
+                               history[taken], count, settings, watch)
+
+        run, monitors, verdicts = open_rows(rows)
+        (monitor,) = monitors
         sums = ss.PeriodSums(rows.size, count, watch.names)
         while rows.size:
             sums.reset(rows.size)
@@ -295,22 +306,34 @@ def fast_steady_states(loop, omega, amplitude, state, history, settings, progres
                 monitor.select(keep)
                 if verdicts is not None:
                     verdicts.select(keep)
-                if waiting.size and size - rows.size >= min(refill, waiting.size):
-                    rows, waiting = _admit(loop, rows, waiting, size - rows.size,
-                                           (omega, amplitude, state, history), count,
-                                           settings, watch, (run, monitor, verdicts))
+                rows, waiting = refill(rows, waiting, width, (run, monitors, verdicts),
+                                       open_rows)
     return results
 
 
-def _admit(loop, rows, waiting, free, cases, count, settings, watch, batch):
-    """Take up to `free` waiting cases into a batch: its (rows, waiting)."""
+def batch_width(loop, cases):
+    """Rows of a batch for `cases` cases of a loop: at most `BATCH_ROWS`,
+    all of them for a loop with delays (its delay lines cannot admit)."""
+    return cases if loop.view.q else min(BATCH_ROWS, cases)
+
+
+def refill(rows, waiting, width, batch, open_rows):
+    """Take waiting cases into a batch's free rows: the new (rows, waiting).
+
+    `batch` is ``(integrator, monitors, early verdicts or None)``, and
+    ``open_rows(taken)`` the same for the cases `taken` (whose verdicts
+    are not used). Nothing is taken until 1 / `REFILL_PARTS` of the `width`
+    rows is free, or every waiting case fits.
+    """
+    free = width - rows.size
+    if not waiting.size or free < min(max(1, width // REFILL_PARTS), waiting.size):
+        return rows, waiting
     taken, waiting = waiting[:free], waiting[free:]
-    omega, amplitude, state, history = (values[taken] for values in cases)
-    new_run, new_monitor, _ = _open_batch(loop, omega, amplitude, state, history,
-                                          count, settings, watch)
-    run, monitor, verdicts = batch
+    new_run, new_monitors, _ = open_rows(taken)
+    run, monitors, verdicts = batch
     run.admit(new_run)
-    monitor.admit(omega, amplitude, new_monitor.monitored)
+    for monitor, new in zip(monitors, new_monitors, strict=True):
+        monitor.admit(new.omega, new.amplitude, new.monitored)
     if verdicts is not None:
         verdicts.admit(taken.size)
     return np.concatenate([rows, taken]), waiting

@@ -40,14 +40,18 @@ states). Sections:
    serially and on 2 processes (seed loop only), with the numpy step (the
    default for a string), then serially with ``compiled=True`` (the
    string's kernel compiled once per machine, or loaded from the cache).
+6. Working memory: the serial map at 200 x 200 and 400 x 400 in a fresh
+   process each (its peak resident memory is its own), in batches of
+   `avsat.simulate_runs.BATCH_ROWS` rows refilled as cases are decided (the
+   default) and as one batch of the whole grid, with F compared.
 
 All times are CPU seconds of this process (``time.process_time``) for the
 serial runs and wall-clock seconds for the parallel ones, whose ratio is the
 speed-up.
 
 Usage: ``python benchmarks/bench_scale.py [--loop seed|lagged] [--size N]
-[--control-points K] [--sections 1,2,3,4,5] [--rounds M]`` (sections 2 and 3
-need 1;
+[--control-points K] [--sections 1,2,3,4,5,6] [--rounds M]`` (sections 2 and
+3 need 1;
 4 and 5 run for the seed loop only).
 """
 
@@ -61,7 +65,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from avsat import CarFollowingModel, compiled, simulate_sinusoid
+from avsat import CarFollowingModel, compiled, simulate_runs, simulate_sinusoid
 from avsat.piecewise import PiecewiseLinearLoop
 from avsat.scenarios import ACCEL_BOUND, default_model, string_unstable_platoon
 from avsat.simulate import simulated_frequency_response
@@ -362,12 +366,64 @@ def platoon_sweep():
     print(f"IDF cascade, serial:    {t_cascade:7.2f} s")
 
 
+_MEMORY_RUN = """
+import resource, sys, time
+import numpy as np
+from avsat import simulate_runs
+from avsat.scenarios import ACCEL_BOUND
+from avsat.simulate import simulated_frequency_response
+sys.path.insert(0, {here!r})
+from bench_scale import _loop_model
+size, rows = {size}, {rows}
+if rows:
+    simulate_runs.BATCH_ROWS = rows
+model = _loop_model({loop!r})
+omega = 2 * np.pi * np.linspace(0.1, 0.5, size)
+amplitude = ACCEL_BOUND * np.linspace(0, 8, size + 1)[1:]
+simulated_frequency_response(model, omega[:4], amplitude[:4])
+start = time.process_time()
+resp = simulated_frequency_response(model, omega, amplitude, max_steps=1e12)
+seconds = time.process_time() - start
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+np.save({out!r}, resp.complex)
+print(f"{{seconds:.1f}} {{peak:.0f}}")
+"""
+
+
+def working_memory(loop, sizes=(200, 400)):
+    """Peak memory of the serial map in a fresh process: batches of
+    `avsat.simulate_runs.BATCH_ROWS` rows against one batch of the grid."""
+    import subprocess
+    import sys
+    import tempfile
+
+    print(f"\n## 6. working memory: the serial map in a fresh process, batches of "
+          f"{simulate_runs.BATCH_ROWS} rows refilled (the default) against one batch "
+          "of the whole grid")
+    here = os.path.dirname(os.path.abspath(__file__))
+    with tempfile.TemporaryDirectory() as folder:
+        for size in sizes:
+            runs = {}
+            for rows, name in ((0, "refilled"), (size * size, "one batch")):
+                out = os.path.join(folder, f"{size}_{rows}.npy")
+                code = _MEMORY_RUN.format(here=here, size=size, rows=rows, loop=loop,
+                                          out=out)
+                done = subprocess.run([sys.executable, "-c", code], check=True,
+                                      capture_output=True, text=True)
+                seconds, peak = done.stdout.split()
+                runs[name] = np.load(out)
+                print(f"{size} x {size}, {name + ':':10s} peak resident memory "
+                      f"{peak:>5s} MB, {seconds:>6s} s CPU")
+            same = np.array_equal(runs["refilled"], runs["one batch"], equal_nan=True)
+            print(f"{size} x {size}: F identical: {same}")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--loop", choices=("seed", "lagged"), default="seed")
     parser.add_argument("--size", type=int, default=200)
     parser.add_argument("--control-points", type=int, default=4)
-    parser.add_argument("--sections", default="1,2,3,4,5")
+    parser.add_argument("--sections", default="1,2,3,4,5,6")
     parser.add_argument("--rounds", type=int, default=2,
                         help="rounds of section 2 (serial and parallel in turn)")
     args = parser.parse_args()
@@ -376,15 +432,17 @@ def main():
     try:
         sections = {int(part) for part in args.sections.split(",")}
     except ValueError:
-        parser.error("--sections takes comma-separated numbers 1-5")
-    if not sections <= {1, 2, 3, 4, 5}:
-        parser.error("--sections takes comma-separated numbers 1-5")
+        parser.error("--sections takes comma-separated numbers 1-6")
+    if not sections <= {1, 2, 3, 4, 5, 6}:
+        parser.error("--sections takes comma-separated numbers 1-6")
     if sections & {1, 2, 3}:
         simulated_map(args.loop, args.size, args.control_points, sections, args.rounds)
     if args.loop == "seed" and 4 in sections:
         against_solve_ivp()
     if args.loop == "seed" and 5 in sections:
         platoon_sweep()
+    if 6 in sections:
+        working_memory(args.loop)
     return 0
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from avsat import Platoon
+from avsat import Platoon, simulate_runs
 from avsat.platoon_sim import platoon_steps_per_period
 from avsat.scenarios import (
     default_model,
@@ -213,6 +213,23 @@ def test_process_pool_simulation_equals_serial():
         assert np.array_equal(getattr(serial, name), getattr(fanned, name),
                               equal_nan=True), name
     assert serial.kind.tolist() == fanned.kind.tolist()
+
+
+def test_refilled_batches_give_the_platoon_profile_bit_for_bit(monkeypatch):
+    """A batch of 2 rows, refilled as its cases settle, gives the same
+    arrays as one batch of all 6 frequencies."""
+    platoon = Platoon([misjudged_model(), default_model(accel=True)])
+    w = HZ * np.array([0.1, 0.15, 0.2, 0.25, 0.3, 0.4])
+    options = dict(method="simulation", steps_per_period=64, max_periods=60)
+    whole = platoon.amplitude_profile(w, 2.0, **options)
+    monkeypatch.setattr(simulate_runs, "BATCH_ROWS", 2)
+    refilled = platoon.amplitude_profile(w, 2.0, **options)
+    assert len(set(whole.periods.ravel().tolist())) > 2
+    for name in ("amplitude", "response", "accel_amplitude", "thd", "peak_amplitude",
+                 "periods"):
+        assert np.array_equal(getattr(whole, name), getattr(refilled, name),
+                              equal_nan=True), name
+    assert whole.kind.tolist() == refilled.kind.tolist()
 
 
 def test_unconverged_vehicles_are_nan_with_their_kind():
