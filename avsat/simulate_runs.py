@@ -47,9 +47,12 @@ CONTROL_MAX_STEP_PER_PERIOD = 1 / 64
 CONTROL_WINDOW_PERIODS = 4
 #: Rows of a fast steady-state batch, refilled from the waiting cases as its
 #: cases are decided: the working memory of a sweep is that of this many
-#: cases, however large its grid (on the seed's 200 x 200 map, 4096 rows
-#: refilled in blocks ran as fast as one batch of 40000).
-BATCH_ROWS = 4096
+#: cases, however large its grid. On the seed's maps the compiled step ran
+#: as fast in batches of 4096 rows (refilled in blocks) as in one batch of
+#: the grid; the numpy step, whose every operation has its overhead, took
+#: 1.26 times as long in 4096 rows (100 x 100 map) and as long in 16384
+#: (200 x 200: 83.7 s against 87.2 s in one batch).
+BATCH_ROWS = 16384
 #: A batch takes waiting cases in once 1 / REFILL_PARTS of its rows is free
 #: (see the module).
 REFILL_PARTS = 4
