@@ -41,7 +41,8 @@ states). Sections:
    default for a string), then serially with ``compiled=True`` (the
    string's kernel compiled once per machine, or loaded from the cache).
 6. Working memory: the serial map at 200 x 200 and 400 x 400 in a fresh
-   process each (its peak resident memory is its own), in batches of
+   process each (its peak resident memory, ``VmHWM`` of ``/proc``: Linux
+   only), in batches of
    `avsat.simulate_runs.BATCH_ROWS` rows refilled as cases are decided (the
    default) and as one batch of the whole grid, with F compared.
 
@@ -367,7 +368,7 @@ def platoon_sweep():
 
 
 _MEMORY_RUN = """
-import resource, sys, time
+import sys, time
 import numpy as np
 from avsat import simulate_runs
 from avsat.scenarios import ACCEL_BOUND
@@ -384,7 +385,11 @@ simulated_frequency_response(model, omega[:4], amplitude[:4])
 start = time.process_time()
 resp = simulated_frequency_response(model, omega, amplitude, max_steps=1e12)
 seconds = time.process_time() - start
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+# the high-water mark of this process image: ru_maxrss would keep the
+# parent's, which survives the exec on Linux
+with open("/proc/self/status") as status:
+    peak = next(int(line.split()[1]) for line in status
+                if line.startswith("VmHWM")) / 1024
 np.save({out!r}, resp.complex)
 print(f"{{seconds:.1f}} {{peak:.0f}}")
 """
