@@ -94,7 +94,7 @@ from .delayline import (
 from .loopplan import UNTRACKED, LoopPlan, Stage, plan_for
 
 __all__ = ["BatchIntegrator", "default_max_step", "hermite", "phase_table",
-           "rk4_states", "steps_per_period"]
+           "rk4_states", "steps_per_period", "takes_compiled_step"]
 
 #: Smallest number of steps per leader period (default of `steps_per_period`).
 DEFAULT_STEPS_PER_PERIOD = 256
@@ -367,12 +367,7 @@ class BatchIntegrator:
 
     def _chosen_kernel(self, compiled):
         """The compiled step and its arguments, or None for the numpy step."""
-        reason = (None if isinstance(self.plan, LoopPlan) and not self.lines
-                  else "a loop with a delay, or a redefined evaluate, takes the "
-                       "numpy step")
-        choice = compiled_step.checked_choice(compiled, refused=reason)
-        if choice or (choice is None and reason is None and compiled_step.by_default()
-                      and compiled_step.worth_compiling(self.plan)):
+        if takes_compiled_step(self.model, compiled):
             self._kernels = {}
             return self._compiled_kernel(())
         return None
@@ -845,6 +840,22 @@ class BatchIntegrator:
         """The seed's name: `delayed_outputs` of a loop with one delay."""
         (value,) = self.delayed_outputs(times, [a_cmd_grid])
         return value
+
+
+def takes_compiled_step(model, compiled=None):
+    """Whether a `BatchIntegrator` of `model` takes the compiled step.
+
+    `compiled` as for `BatchIntegrator` (checked here: an error where True
+    cannot be honoured).
+    """
+    plan = _right_hand_side(model)
+    reason = (None if isinstance(plan, LoopPlan) and not model.view.q
+              else "a loop with a delay, or a redefined evaluate, takes the "
+                   "numpy step")
+    choice = compiled_step.checked_choice(compiled, refused=reason)
+    return bool(choice or (choice is None and reason is None
+                           and compiled_step.by_default()
+                           and compiled_step.worth_compiling(plan)))
 
 
 def _right_hand_side(model):

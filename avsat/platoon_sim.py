@@ -336,7 +336,7 @@ def _steady_states(string, omega, amplitude, settings):
     for count in np.unique(counts):
         group = np.flatnonzero(counts == count)
         # rows refilled as in `avsat.simulate_runs.fast_steady_states`
-        width = batch_width(string.loop, group.size)
+        width = batch_width(string.loop, group.size, settings["compiled"])
         rows, waiting = group[:width], group[width:]
 
         def open_rows(taken, count=count):

@@ -32,9 +32,9 @@ import numpy as np
 
 from . import steady_state as ss
 from .early_stop import EarlyVerdicts
-from .fastsim import BatchIntegrator, hermite, steps_per_period
+from .fastsim import BatchIntegrator, hermite, steps_per_period, takes_compiled_step
 
-__all__ = ["BATCH_ROWS", "REFILL_PARTS", "Watch", "batch_width",
+__all__ = ["BATCH_ROWS", "NUMPY_BATCH_ROWS", "REFILL_PARTS", "Watch", "batch_width",
            "control_steady_states", "control_trajectories", "empty_results",
            "fast_steady_states", "fast_trajectories", "refill"]
 
@@ -45,14 +45,18 @@ CONTROL_SOLVER = {"method": "LSODA", "rtol": 1e-10, "atol": 1e-10,
 CONTROL_MAX_STEP_PER_PERIOD = 1 / 64
 #: Periods per call of `control.input_output_response` in a steady-state run.
 CONTROL_WINDOW_PERIODS = 4
-#: Rows of a fast steady-state batch, refilled from the waiting cases as its
-#: cases are decided: the working memory of a sweep is that of this many
-#: cases, however large its grid. On the seed's maps the compiled step ran
-#: as fast in batches of 4096 rows (refilled in blocks) as in one batch of
-#: the grid; the numpy step, whose every operation has its overhead, took
-#: 1.26 times as long in 4096 rows (100 x 100 map) and as long in 16384
-#: (200 x 200: 83.7 s against 87.2 s in one batch).
+#: Rows of a fast steady-state batch that takes the compiled step, refilled
+#: from the waiting cases as its cases are decided: the working memory of a
+#: sweep is that of this many cases, however large its grid. On the seed's
+#: maps the compiled step ran as fast in batches of 4096 rows (refilled in
+#: blocks) as in one batch of the grid.
 BATCH_ROWS = 16384
+#: The same for the numpy step, whose every operation has its overhead: it
+#: took 1.26 times as long in 4096 rows (seed, 100 x 100 map) and about as
+#: long in 16384 (200 x 200: 83.7 s against 87.2 s in one batch), but 117 s
+#: against 77 s on the lagged loop's map (not side by side); at 65536 every
+#: map up to 256 x 256 runs in one batch.
+NUMPY_BATCH_ROWS = 65536
 #: A batch takes waiting cases in once 1 / REFILL_PARTS of its rows is free
 #: (see the module).
 REFILL_PARTS = 4
@@ -276,7 +280,7 @@ def fast_steady_states(loop, omega, amplitude, state, history, settings, progres
     watch = Watch(loop)
     results = empty_results(omega.size, view.n_states, view.q, settings["max_order"])
     for count, group in _batches(loop, omega, settings):
-        width = batch_width(loop, group.size)
+        width = batch_width(loop, group.size, settings.get("compiled"))
         rows, waiting = group[:width], group[width:]
 
         def open_rows(taken, count=count):
@@ -314,10 +318,15 @@ def fast_steady_states(loop, omega, amplitude, state, history, settings, progres
     return results
 
 
-def batch_width(loop, cases):
-    """Rows of a batch for `cases` cases of a loop: at most `BATCH_ROWS`,
-    all of them for a loop with delays (its delay lines cannot admit)."""
-    return cases if loop.view.q else min(BATCH_ROWS, cases)
+def batch_width(loop, cases, compiled=None):
+    """Rows of a batch for `cases` cases of a loop: at most `BATCH_ROWS`
+    (`NUMPY_BATCH_ROWS` for the numpy step; `compiled` as for
+    `BatchIntegrator`), all of them for a loop with delays (its delay lines
+    cannot admit)."""
+    if loop.view.q:
+        return cases
+    rows = BATCH_ROWS if takes_compiled_step(loop, compiled) else NUMPY_BATCH_ROWS
+    return min(rows, cases)
 
 
 def refill(rows, waiting, width, batch, open_rows):

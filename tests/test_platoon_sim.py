@@ -223,6 +223,7 @@ def test_refilled_batches_give_the_platoon_profile_bit_for_bit(monkeypatch):
     options = dict(method="simulation", steps_per_period=64, max_periods=60)
     whole = platoon.amplitude_profile(w, 2.0, **options)
     monkeypatch.setattr(simulate_runs, "BATCH_ROWS", 2)
+    monkeypatch.setattr(simulate_runs, "NUMPY_BATCH_ROWS", 2)
     refilled = platoon.amplitude_profile(w, 2.0, **options)
     assert len(set(whole.periods.ravel().tolist())) > 2
     for name in ("amplitude", "response", "accel_amplitude", "thd", "peak_amplitude",

@@ -11,6 +11,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 
 from avsat import CarFollowingModel, oscillation_candidates
 from avsat import simulate_runs as runs
+from avsat.fastsim import takes_compiled_step
 from avsat.scenarios import (
     default_model,
     jump_resonance,
@@ -400,27 +401,42 @@ def _arrays(resp):
             if isinstance(value, np.ndarray)}
 
 
-@pytest.mark.parametrize("name, model", [
-    ("seed, both limits", BOTH),
+@pytest.mark.parametrize("name, model, compiled", [
+    ("seed, both limits", BOTH, None),
+    ("seed, both limits, numpy step", BOTH, False),
     ("actuator lag, both limits", CarFollowingModel(
-        1, 2, 1, accel_limits=(-5, 5), velocity_limits=(-10, 10), actuator_lag=0.3)),
+        1, 2, 1, accel_limits=(-5, 5), velocity_limits=(-10, 10), actuator_lag=0.3),
+     None),
     ("actuation delay", CarFollowingModel(1, 2, 1, accel_limits=(-2, 3),
-                                          actuation_delay=0.2)),
+                                          actuation_delay=0.2), None),
 ])
-def test_refilled_batches_give_the_result_bit_for_bit(monkeypatch, name, model):
+def test_refilled_batches_give_the_result_bit_for_bit(monkeypatch, name, model,
+                                                      compiled):
     """A batch of 3 rows, refilled as its cases are decided, gives every
     array of the one-batch run: periodic, subharmonic and early-verdict
     points alike (a loop with a delay keeps one batch per step count)."""
     omega = HZ * np.array([0.1, 0.12, 0.3, 0.45])
     amplitude = np.array([3.0, 20.0, 29.4, 34.4])
-    whole = simulated_frequency_response(model, omega, amplitude, max_periods=120)
+    options = dict(max_periods=120, compiled=compiled)
+    whole = simulated_frequency_response(model, omega, amplitude, **options)
     monkeypatch.setattr(runs, "BATCH_ROWS", 3)
-    refilled = simulated_frequency_response(model, omega, amplitude, max_periods=120)
+    monkeypatch.setattr(runs, "NUMPY_BATCH_ROWS", 3)
+    refilled = simulated_frequency_response(model, omega, amplitude, **options)
     assert len(set(whole.kind.ravel())) >= 2, name
     expected, got = _arrays(whole), _arrays(refilled)
     assert expected.keys() == got.keys()
     for key, value in expected.items():
         assert_array_equal(got[key], value, err_msg=f"{name}: {key}")
+
+
+def test_batch_width_follows_the_step_and_the_delays():
+    delayed = CarFollowingModel(1, 2, 1, accel_limits=(-2, 3), actuation_delay=0.2)
+    assert runs.batch_width(delayed, 10**6) == 10**6
+    assert runs.batch_width(BOTH, 10**6, compiled=False) == runs.NUMPY_BATCH_ROWS
+    default = (runs.BATCH_ROWS if takes_compiled_step(BOTH)
+               else runs.NUMPY_BATCH_ROWS)
+    assert runs.batch_width(BOTH, 10**6) == default
+    assert runs.batch_width(BOTH, 5) == 5
 
 
 def test_process_pool_equals_serial_bit_for_bit():
