@@ -42,9 +42,9 @@ states). Sections:
    string's kernel compiled once per machine, or loaded from the cache).
 6. Working memory: the serial map at 200 x 200 and 400 x 400 in a fresh
    process each (its peak resident memory, ``VmHWM`` of ``/proc``: Linux
-   only), in batches of
-   `avsat.simulate_runs.BATCH_ROWS` rows refilled as cases are decided (the
-   default) and as one batch of the whole grid, with F compared.
+   only), in batches of `avsat.simulate_runs.BATCH_ROWS` rows
+   (`NUMPY_BATCH_ROWS` for the numpy step) refilled as cases are decided
+   (the default) and as one batch of the whole grid, with F compared.
 
 All times are CPU seconds of this process (``time.process_time``) for the
 serial runs and wall-clock seconds for the parallel ones, whose ratio is the
@@ -377,7 +377,7 @@ sys.path.insert(0, {here!r})
 from bench_scale import _loop_model
 size, rows = {size}, {rows}
 if rows:
-    simulate_runs.BATCH_ROWS = rows
+    simulate_runs.BATCH_ROWS = simulate_runs.NUMPY_BATCH_ROWS = rows
 model = _loop_model({loop!r})
 omega = 2 * np.pi * np.linspace(0.1, 0.5, size)
 amplitude = ACCEL_BOUND * np.linspace(0, 8, size + 1)[1:]
@@ -397,13 +397,15 @@ print(f"{{seconds:.1f}} {{peak:.0f}}")
 
 def working_memory(loop, sizes=(200, 400)):
     """Peak memory of the serial map in a fresh process: batches of
-    `avsat.simulate_runs.BATCH_ROWS` rows against one batch of the grid."""
+    `avsat.simulate_runs.BATCH_ROWS` rows (`NUMPY_BATCH_ROWS` for the numpy
+    step) against one batch of the grid."""
     import subprocess
     import sys
     import tempfile
 
     print(f"\n## 6. working memory: the serial map in a fresh process, batches of "
-          f"{simulate_runs.BATCH_ROWS} rows refilled (the default) against one batch "
+          f"{simulate_runs.BATCH_ROWS} rows refilled (the default; "
+          f"{simulate_runs.NUMPY_BATCH_ROWS} for the numpy step) against one batch "
           "of the whole grid")
     here = os.path.dirname(os.path.abspath(__file__))
     with tempfile.TemporaryDirectory() as folder:
