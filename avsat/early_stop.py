@@ -242,13 +242,11 @@ class EarlyVerdicts:
         self.multiplier = self.multiplier[keep]
         self.code = self.code[keep]
 
-    def admit(self, size: int) -> None:
-        """Append `size` new cases, which start their runs now."""
-        self.reference = np.concatenate([self.reference, np.full(size, np.nan)])
-        self.left = np.concatenate([self.left, np.full(size, MAX_EXAMINATIONS)])
-        self.multiplier = np.concatenate([self.multiplier,
-                                          np.full(size, np.nan, dtype=complex)])
-        self.code = np.concatenate([self.code, np.full(size, ss.RUNNING)])
+    def admit(self, other: EarlyVerdicts) -> None:
+        """Append the cases of `other`, new verdicts of the same loop."""
+        for name in ("reference", "left", "multiplier", "code"):
+            setattr(self, name, np.concatenate([getattr(self, name),
+                                                getattr(other, name)]))
 
     def update(self, periods: int | npt.NDArray[np.int64],
                running: npt.NDArray[np.bool_],

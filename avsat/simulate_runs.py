@@ -333,21 +333,21 @@ def refill(rows, waiting, width, batch, open_rows):
     """Take waiting cases into a batch's free rows: the new (rows, waiting).
 
     `batch` is ``(integrator, monitors, early verdicts or None)``, and
-    ``open_rows(taken)`` the same for the cases `taken` (whose verdicts
-    are not used). Nothing is taken until 1 / `REFILL_PARTS` of the `width`
-    rows is free, or every waiting case fits.
+    ``open_rows(taken)`` the same for the cases `taken`, which each part of
+    the batch admits. Nothing is taken until 1 / `REFILL_PARTS` of the
+    `width` rows is free, or every waiting case fits.
     """
     free = width - rows.size
     if not waiting.size or free < min(max(1, width // REFILL_PARTS), waiting.size):
         return rows, waiting
     taken, waiting = waiting[:free], waiting[free:]
-    new_run, new_monitors, _ = open_rows(taken)
-    run, monitors, verdicts = batch
+    (run, monitors, verdicts), (new_run, new_monitors, new_verdicts) = (
+        batch, open_rows(taken))
     run.admit(new_run)
     for monitor, new in zip(monitors, new_monitors, strict=True):
-        monitor.admit(new.omega, new.amplitude, new.monitored)
+        monitor.admit(new)
     if verdicts is not None:
-        verdicts.admit(taken.size)
+        verdicts.admit(new_verdicts)
     return np.concatenate([rows, taken]), waiting
 
 

@@ -305,33 +305,23 @@ class SteadyStateMonitor:
         self.last_change = np.full(n, np.inf)
         self.age = np.zeros(n, dtype=np.int64)
 
-    def admit(self, omega: npt.ArrayLike, amplitude: npt.ArrayLike,
-              monitored: Sequence[tuple[str, npt.ArrayLike]] | None = None) -> None:
-        """Append new cases, which start their first window now.
+    def admit(self, other: SteadyStateMonitor) -> None:
+        """Append the cases of `other`, a new monitor of the same signals.
 
-        `monitored` gives the same signals as the monitor's, with the new
-        cases' ratios. The windows before a case's admission are NaN for it
-        (as before a case's first windows), so its test and `recent` read
-        its own windows only: it is classified as if it ran alone.
+        The windows before their admission are NaN for them (as before a
+        case's first windows), so their tests and `recent` read their own
+        windows only: each is classified as if it ran alone.
         """
-        omega = np.asarray(omega, dtype=float)
-        amplitude = np.asarray(amplitude, dtype=float)
-        n = omega.size
-        if monitored is None:
-            monitored = (("v", omega),)
-        names = [name for name, _ in self.monitored]
-        if [str(name) for name, _ in monitored] != names:
-            raise ValueError(f"admit() needs the monitored signals {names}")
-        self.monitored = [(name, np.concatenate([ratio, np.broadcast_to(
-            np.asarray(new, dtype=float), omega.shape)]))
-            for (name, ratio), (_, new) in zip(self.monitored, monitored, strict=True)]
-        self.omega = np.concatenate([self.omega, omega])
-        self.amplitude = np.concatenate([self.amplitude, amplitude])
-        self.status = np.concatenate([self.status, np.zeros(n, dtype=np.int8)])
-        self.order = np.concatenate([self.order, np.zeros(n, dtype=np.int64)])
-        self.change = np.concatenate([self.change, np.full(n, np.inf)])
-        self.last_change = np.concatenate([self.last_change, np.full(n, np.inf)])
-        self.age = np.concatenate([self.age, np.zeros(n, dtype=np.int64)])
+        if other.periods or other._keys != self._keys:
+            raise ValueError(f"admit() needs a new monitor of the signals {self._keys}")
+        n = other.omega.size
+        for name in ("omega", "amplitude", "status", "order", "change", "last_change",
+                     "age"):
+            setattr(self, name, np.concatenate([getattr(self, name),
+                                                getattr(other, name)]))
+        self.monitored = [(name, np.concatenate([ratio, new]))
+                          for (name, ratio), (_, new) in zip(
+                              self.monitored, other.monitored, strict=True)]
         self._windows = [np.concatenate([window, np.full((window.shape[0], n), np.nan)],
                                         axis=1) for window in self._windows]
         self._changes = [np.concatenate([changes, np.full((changes.shape[0], n),

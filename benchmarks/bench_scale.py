@@ -187,23 +187,18 @@ def simulated_map(loop, size, control_points, sections, rounds):
         simulated_frequency_response(model, omega[:4], amplitude[:4], executor=executor)
 
     half = -(-omega.size * amplitude.size // 2)
-    runs = {"ProcessPoolExecutor(2), default chunks":
-            lambda pool, dask: simulated_frequency_response(
-                model, omega, amplitude, executor=pool),
-            "ProcessPoolExecutor(2), one chunk per worker":
-            lambda pool, dask: simulated_frequency_response(
-                model, omega, amplitude, executor=pool, chunk_size=half)}
     with contextlib.ExitStack() as stack:
         pool = stack.enter_context(ProcessPoolExecutor(2))
         warm(pool)
+        runs = {"ProcessPoolExecutor(2), default chunks": {"executor": pool},
+                "ProcessPoolExecutor(2), one chunk per worker":
+                {"executor": pool, "chunk_size": half}}
         dask = _dask_executor(stack)
         if dask is None:
             print("dask.distributed not installed: LocalCluster skipped")
         else:
             warm(dask)
-            runs["dask LocalCluster(2 procs), default chunks"] = (
-                lambda pool, dask: simulated_frequency_response(
-                    model, omega, amplitude, executor=dask))
+            runs["dask LocalCluster(2 procs), default chunks"] = {"executor": dask}
         ratios = {name: [] for name in runs}
         identical = dict.fromkeys(runs, True)
         walls = []
@@ -211,8 +206,10 @@ def simulated_map(loop, size, control_points, sections, rounds):
             _, before = _timed(lambda: simulated_frequency_response(
                 model, omega, amplitude))
             times = {}
-            for name, run in runs.items():
-                result, times[name] = _timed(lambda run=run: run(pool, dask))
+            for name, keywords in runs.items():
+                result, times[name] = _timed(lambda keywords=keywords:
+                                             simulated_frequency_response(
+                                                 model, omega, amplitude, **keywords))
                 identical[name] &= _same(serial, result)
             _, after = _timed(lambda: simulated_frequency_response(
                 model, omega, amplitude))

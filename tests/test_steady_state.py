@@ -156,7 +156,7 @@ def test_admitted_cases_are_classified_as_if_alone():
     started, decided_at = [0], {}
     for period in range(80):
         if period in (7, 9):       # the second and the third case come in
-            monitor.admit(np.ones(1), np.ones(1), [("v", np.ones(1))])
+            monitor.admit(SteadyStateMonitor(np.ones(1), np.ones(1), rtol=1e-5))
             started.append(period)
         summaries = [sequences[i](period - start)
                      for i, start in enumerate(started)]
@@ -176,8 +176,13 @@ def test_admitted_cases_are_classified_as_if_alone():
 
 def test_admit_needs_the_same_signals():
     monitor = SteadyStateMonitor(np.ones(1), np.ones(1), rtol=1e-5)
-    with pytest.raises(ValueError, match="monitored signals"):
-        monitor.admit(np.ones(1), np.ones(1), [("x0", np.ones(1))])
+    with pytest.raises(ValueError, match="new monitor of the signals"):
+        monitor.admit(SteadyStateMonitor(np.ones(1), np.ones(1), rtol=1e-5,
+                                         monitored=[("x0", np.ones(1))]))
+    running = SteadyStateMonitor(np.ones(1), np.ones(1), rtol=1e-5)
+    running.update(_summary(1.0))
+    with pytest.raises(ValueError, match="new monitor"):
+        monitor.admit(running)
 
 
 def test_recent_windows_hold_the_subharmonic_cycle():
